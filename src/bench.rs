@@ -24,8 +24,8 @@ use firmware_sim::{Device, Rig, SimTime};
 use serde::Serialize;
 
 use crate::{
-    BusError, CanBus, CanRecord, Clock, ContactRecord, Controller, ControllerError, ControllerTick,
-    EndpointId, EventKind, EventRecord, Executor, FrameId, GainCheck, GraspPolicy,
+    BusError, ByteIo, BytePipe, CanBus, CanRecord, Clock, ContactRecord, Controller, ControllerError, ControllerTick,
+    EndpointId, EventKind, EventRecord, Executor, FrameId, FtSensorKind, GainCheck, GraspPolicy,
     JointStateRecord, LoadedScenario, Observation, PolicyTermsRecord, PoseRecord, RealClock,
     RealClockConfig, Received, Record, RecordError, RecordSink, RecordStats, Recorder,
     RecorderHandle, RecorderOptions, RtReport, RtSetup, RunCounts, RunMetadata, Schedule, SimClock,
@@ -117,6 +117,9 @@ pub struct RunReport {
 /// The state of one run: everything the two tasks touch.
 struct Loop {
     bus: VirtualBus,
+    /// The FT 300's serial link when the scenario's sensor is `ft300`: (device end,
+    /// controller end) of an in-process pipe.
+    serial: Option<(BytePipe, BytePipe)>,
     rig: Rig,
     ctrl: Controller,
     sink: Option<RecordSink>,
@@ -190,11 +193,17 @@ impl System for Loop {
                 while let Some(rx) = ep.receive()? {
                     self.rig.handle_frame(rx.timestamp, &rx.frame);
                 }
+                if let Some((dev, _)) = self.serial.as_mut() {
+                    ft300_receive(&mut self.rig, dev, now);
+                }
                 self.rig.handle_tick(now);
                 while let Some(f) = self.rig.poll_transmit() {
                     if ep.transmit(&f).is_err() {
                         self.device_tx_errors += 1;
                     }
+                }
+                if let Some((dev, _)) = self.serial.as_mut() {
+                    self.device_tx_errors += ft300_transmit(&mut self.rig, dev);
                 }
             }
         } else if task == self.controller_task {
@@ -207,12 +216,48 @@ impl System for Loop {
                 if self.stopping {
                     self.ctrl.shutdown(now, &mut bus)?;
                 }
-                let t = *self.ctrl.step(now, &mut bus)?;
+                let t = match self.serial.as_mut() {
+                    Some((_, ctl)) => *self.ctrl.step_with_serial(now, &mut bus, ctl)?,
+                    None => *self.ctrl.step(now, &mut bus)?,
+                };
                 self.observe(now, &t);
             }
         }
         Ok(())
     }
+}
+
+/// Bytes from the host go to the rig's FT 300 firmware (the device side of its serial link).
+pub(crate) fn ft300_receive<S: ByteIo>(rig: &mut Rig, link: &mut S, now: SimTime) {
+    let Some(ft) = rig.ft300_mut() else {
+        return;
+    };
+    let mut buf = [0u8; 256];
+    loop {
+        let n = link.read(&mut buf);
+        if n == 0 {
+            break;
+        }
+        ft.handle_rx(now, &buf[..n]);
+    }
+}
+
+/// The FT 300 firmware's pending bytes go to the host; returns how many bytes the link
+/// refused (lost, as on a UART with a full FIFO).
+pub(crate) fn ft300_transmit<S: ByteIo>(rig: &mut Rig, link: &mut S) -> u64 {
+    let Some(ft) = rig.ft300_mut() else {
+        return 0;
+    };
+    let mut buf = [0u8; 256];
+    let mut lost = 0;
+    loop {
+        let n = ft.poll_tx(&mut buf);
+        if n == 0 {
+            break;
+        }
+        lost += (n - link.write(&buf[..n])) as u64;
+    }
+    lost
 }
 
 impl Loop {
@@ -448,8 +493,11 @@ fn build(
     let controller_task = schedule
         .add("controller", 1, 0)
         .map_err(|e| BenchError::Exec(e.to_string()))?;
+    let serial = (sc.controller.sensor == FtSensorKind::Ft300)
+        .then(|| BytePipe::pair(crate::SERIAL_RING_BYTES));
     let sys = Loop {
         bus,
+        serial,
         rig,
         ctrl,
         sink,
@@ -663,7 +711,7 @@ impl<C: Clock> Bench<C> {
             frames_received: cc.frames_received,
             frames_rejected: arm_rejects
                 + ft_rejects
-                + sys.ctrl.ft().counters().bad_frames
+                + sys.ctrl.ft_rejected()
                 + a.bad_crc
                 + a.bad_format,
             frames_dropped: bus_drops + sys.device_tx_errors,

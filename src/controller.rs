@@ -12,6 +12,13 @@
 //!
 //! The controller never knows which bus it runs on: the in-process virtual bus, SocketCAN or
 //! an SLCAN adapter all implement [`CanBus`].
+//!
+//! The F/T sensor is either an ATI NETCANOEM on the same CAN bus ([`Controller::new`]) or a
+//! Robotiq FT 300 on a serial link ([`Controller::with_ft300`], stepped with
+//! [`Controller::step_with_serial`]): the policy, supervisor and arm client do not change.
+//! With the FT 300 the supervisor's F/T timeout is the client's stream watchdog
+//! ([`Ft300ClientConfig::stream_loss_ms`], 160 ms by default) when that is longer, since the
+//! sensor streams at 100 Hz only, and a stream the client declares lost is a fault at once.
 
 use core::time::Duration;
 
@@ -19,21 +26,42 @@ use firmware_sim::{CanFrame, SimTime, Twist, is_arm_id};
 use serde::{Deserialize, Serialize};
 
 use crate::{
-    ArmClient, ArmClientConfig, ArmClientError, ArmInput, ArmState, BusError, CanBus, Fault,
-    FtClientError, FtClientState, FtInput, FtMeasurement, GraspPolicy, NetCanOemClient,
-    NetCanOemClientConfig, PolicyError, PolicyOutput, Supervisor, SupervisorConfig,
-    SupervisorError, Verdict,
+    ArmClient, ArmClientConfig, ArmClientError, ArmInput, ArmState, BusError, ByteIo, CanBus,
+    Fault, Ft300Client, Ft300ClientConfig, FtClientError, FtClientState, FtInput, FtMeasurement,
+    GraspPolicy, NetCanOemClient, NetCanOemClientConfig, PolicyError, PolicyOutput, Supervisor,
+    SupervisorConfig, SupervisorError, Verdict,
 };
+
+/// Bytes moved per serial read or write call.
+const SERIAL_CHUNK: usize = 256;
 
 /// The controller's configuration: its two bus clients (the policy and the supervisor have
 /// their own tables).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControllerConfig {
+    /// Which F/T sensor the bench reads. Default `netcanoem` (on the CAN bus); `ft300` reads
+    /// a Robotiq FT 300 on a serial link (an in-process pipe for `hilbench run`, a port for
+    /// `hilbench control --ft ft300:PORT`).
+    pub sensor: FtSensorKind,
     /// The NETCANOEM F/T client (base id, timeouts, tare, sensor-to-tool transform).
     pub ft: NetCanOemClientConfig,
+    /// The FT 300 client, used when the sensor is a Robotiq FT 300 on a serial port
+    /// (`hilbench control --ft ft300:PORT`).
+    pub ft300: Ft300ClientConfig,
     /// The arm client (command rate, twist frame, enable at start, status timeout).
     pub arm: ArmClientConfig,
+}
+
+/// Which F/T sensor the controller reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FtSensorKind {
+    /// ATI NETCANOEM on the CAN bus.
+    #[default]
+    Netcanoem,
+    /// Robotiq FT 300 on a serial link.
+    Ft300,
 }
 
 /// A controller that cannot be built.
@@ -77,6 +105,31 @@ pub struct ControllerTick {
     pub arm: ArmState,
 }
 
+/// A serial link that is never there, for [`Controller::step`].
+struct NoSerial;
+
+impl ByteIo for NoSerial {
+    fn read(&mut self, _: &mut [u8]) -> usize {
+        0
+    }
+    fn write(&mut self, _: &[u8]) -> usize {
+        0
+    }
+}
+
+/// Moves the FT 300 client's queued bytes to the link; what the link refuses is counted.
+fn flush_serial<S: ByteIo>(c: &mut Ft300Client, link: &mut S, counters: &mut ControllerCounters) {
+    let mut buf = [0u8; SERIAL_CHUNK];
+    while c.tx_pending() > 0 {
+        let n = c.poll_tx(&mut buf);
+        let taken = link.write(&buf[..n]);
+        if taken < n {
+            counters.serial_tx_dropped += (n - taken) as u64;
+            break;
+        }
+    }
+}
+
 /// Frame counters of the controller.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct ControllerCounters {
@@ -88,12 +141,37 @@ pub struct ControllerCounters {
     pub frames_foreign: u64,
     /// Transmissions the bus refused (queue full, bus off).
     pub transmit_errors: u64,
+    /// Bytes for the FT 300's serial link that its transmit queue refused.
+    pub serial_tx_dropped: u64,
+}
+
+/// The F/T sensor's client.
+#[derive(Debug)]
+enum FtSource {
+    NetCanOem(NetCanOemClient),
+    Ft300(Box<Ft300Client>),
+}
+
+impl FtSource {
+    fn state(&self) -> FtClientState {
+        match self {
+            FtSource::NetCanOem(c) => c.state(),
+            FtSource::Ft300(c) => c.state(),
+        }
+    }
+
+    fn latest(&self) -> Option<&FtMeasurement> {
+        match self {
+            FtSource::NetCanOem(c) => c.latest(),
+            FtSource::Ft300(c) => c.latest(),
+        }
+    }
 }
 
 /// The bench-side controller. See the module docs for the order of one step.
 #[derive(Debug)]
 pub struct Controller {
-    ft: NetCanOemClient,
+    ft: FtSource,
     arm: ArmClient,
     policy: GraspPolicy,
     supervisor: Supervisor,
@@ -105,16 +183,56 @@ pub struct Controller {
 }
 
 impl Controller {
-    /// Builds the controller for a base period of `period`.
+    /// Builds the controller `config.sensor` names (see [`Controller::netcanoem_based`] and
+    /// [`Controller::with_ft300`]).
     pub fn new(
         config: &ControllerConfig,
         policy: GraspPolicy,
         supervisor: &SupervisorConfig,
         period: Duration,
     ) -> Result<Controller, ControllerError> {
-        let ft = NetCanOemClient::new(&config.ft)?;
+        match config.sensor {
+            FtSensorKind::Netcanoem => Self::netcanoem_based(config, policy, supervisor, period),
+            FtSensorKind::Ft300 => Self::with_ft300(config, policy, supervisor, period),
+        }
+    }
+
+    /// Builds the controller with the NETCANOEM on the CAN bus, whatever `config.sensor` says.
+    pub fn netcanoem_based(
+        config: &ControllerConfig,
+        policy: GraspPolicy,
+        supervisor: &SupervisorConfig,
+        period: Duration,
+    ) -> Result<Controller, ControllerError> {
+        let ft = FtSource::NetCanOem(NetCanOemClient::new(&config.ft)?);
+        Self::build(config, ft, policy, supervisor.clone(), period)
+    }
+
+    /// Builds the controller with a Robotiq FT 300 on a serial link (`config.ft300`) instead
+    /// of the NETCANOEM; step it with [`Controller::step_with_serial`].
+    pub fn with_ft300(
+        config: &ControllerConfig,
+        policy: GraspPolicy,
+        supervisor: &SupervisorConfig,
+        period: Duration,
+    ) -> Result<Controller, ControllerError> {
+        let ft = FtSource::Ft300(Box::new(Ft300Client::new(&config.ft300)?));
+        let mut sup = supervisor.clone();
+        sup.ft_timeout_s = sup
+            .ft_timeout_s
+            .max(f64::from(config.ft300.stream_loss_ms) / 1e3);
+        Self::build(config, ft, policy, sup, period)
+    }
+
+    fn build(
+        config: &ControllerConfig,
+        ft: FtSource,
+        policy: GraspPolicy,
+        supervisor: SupervisorConfig,
+        period: Duration,
+    ) -> Result<Controller, ControllerError> {
         let arm = ArmClient::new(config.arm.clone(), period)?;
-        let supervisor = Supervisor::new(supervisor.clone())?;
+        let supervisor = Supervisor::new(supervisor)?;
         let base = u16::from(config.ft.base_id) << 4;
         let last = ControllerTick {
             now: SimTime::ZERO,
@@ -142,14 +260,49 @@ impl Controller {
 
     /// One control tick at `now` on `bus`. Frames the bus refuses are counted; only a bus
     /// failure that makes further steps pointless (e.g. an I/O error) is returned.
+    ///
+    /// With an FT 300 (built by [`Controller::with_ft300`]) this sees no sensor; use
+    /// [`Controller::step_with_serial`].
     pub fn step<B: CanBus>(
         &mut self,
         now: SimTime,
         bus: &mut B,
     ) -> Result<&ControllerTick, BusError> {
+        self.step_inner(now, bus, None::<&mut NoSerial>)
+    }
+
+    /// One control tick with the FT 300's serial link: its received bytes go to the FT 300
+    /// client first, its requests (and the stop jam) go out after. Same as
+    /// [`Controller::step`] for a NETCANOEM controller (the link is left alone).
+    pub fn step_with_serial<B: CanBus, S: ByteIo>(
+        &mut self,
+        now: SimTime,
+        bus: &mut B,
+        serial: &mut S,
+    ) -> Result<&ControllerTick, BusError> {
+        self.step_inner(now, bus, Some(serial))
+    }
+
+    fn step_inner<B: CanBus, S: ByteIo>(
+        &mut self,
+        now: SimTime,
+        bus: &mut B,
+        mut serial: Option<&mut S>,
+    ) -> Result<&ControllerTick, BusError> {
         while let Some(rx) = bus.receive()? {
             self.counters.frames_received += 1;
             self.route(rx.timestamp, &rx.frame);
+        }
+        if let (FtSource::Ft300(c), Some(link)) = (&mut self.ft, serial.as_deref_mut()) {
+            let mut buf = [0u8; SERIAL_CHUNK];
+            loop {
+                let n = link.read(&mut buf);
+                if n == 0 {
+                    break;
+                }
+                c.handle_rx(now, &buf[..n]);
+            }
+            c.handle_tick(now);
         }
         if self.ft.state() == FtClientState::Running && !self.supervisor.is_armed() {
             self.supervisor.arm(now);
@@ -165,7 +318,9 @@ impl Controller {
             }
             _ => (PolicyOutput::default(), false),
         };
-        let ft_input = measurement.map(|m| FtInput {
+        // A stream the FT 300 client declared lost counts as no data at all.
+        let ft_lost = matches!(&self.ft, FtSource::Ft300(c) if c.lost());
+        let ft_input = measurement.filter(|_| !ft_lost).map(|m| FtInput {
             wrench: m.wrench_tool,
             rx_time: m.rx_time,
             status_error: m.has_status_error(),
@@ -181,10 +336,26 @@ impl Controller {
         if self.arm.set_twist(&command).is_err() {
             self.arm.command_zero();
         }
-        self.ft.request_sample(now);
         let sent_before = self.arm.counters().twist_pairs_sent;
-        while let Some(f) = self.ft.poll_transmit(now) {
-            self.transmit(bus, &f)?;
+        match &mut self.ft {
+            FtSource::NetCanOem(c) => {
+                c.request_sample(now);
+                while let Some(f) = c.poll_transmit(now) {
+                    match bus.transmit(&f) {
+                        Ok(()) => self.counters.frames_sent += 1,
+                        Err(BusError::QueueFull { .. }) => self.counters.transmit_errors += 1,
+                        Err(e) => {
+                            self.counters.transmit_errors += 1;
+                            return Err(e);
+                        }
+                    }
+                }
+            }
+            FtSource::Ft300(c) => {
+                if let Some(link) = serial.as_deref_mut() {
+                    flush_serial(c, link, &mut self.counters);
+                }
+            }
         }
         while let Some(f) = self.arm.poll_transmit(now) {
             self.transmit(bus, &f)?;
@@ -213,11 +384,22 @@ impl Controller {
         Ok(())
     }
 
+    /// Stops the FT 300's stream: queues the 0xFF jam on `serial` so the sensor is left in
+    /// Modbus mode for the next session. Nothing for a NETCANOEM controller. Call it after the
+    /// last step and flush the link before closing it.
+    pub fn stop_sensor<S: ByteIo>(&mut self, serial: &mut S) {
+        if let FtSource::Ft300(c) = &mut self.ft {
+            c.begin_stop();
+            flush_serial(c, serial, &mut self.counters);
+        }
+    }
+
     fn route(&mut self, t: SimTime, frame: &CanFrame) {
         match frame.standard_id() {
-            Some(id) if (self.ft_ids.0..=self.ft_ids.1).contains(&id) => {
-                self.ft.handle_frame(t, frame)
-            }
+            Some(id) if (self.ft_ids.0..=self.ft_ids.1).contains(&id) => match &mut self.ft {
+                FtSource::NetCanOem(c) => c.handle_frame(t, frame),
+                FtSource::Ft300(_) => self.counters.frames_foreign += 1,
+            },
             Some(id) if is_arm_id(id) => self.arm.handle_frame(t, frame),
             _ => self.counters.frames_foreign += 1,
         }
@@ -255,9 +437,33 @@ impl Controller {
         &self.counters
     }
 
-    /// The F/T client (state, counters, calibration).
-    pub fn ft(&self) -> &NetCanOemClient {
-        &self.ft
+    /// The NETCANOEM F/T client (state, counters, calibration), if that is the sensor.
+    pub fn netcanoem(&self) -> Option<&NetCanOemClient> {
+        match &self.ft {
+            FtSource::NetCanOem(c) => Some(c),
+            FtSource::Ft300(_) => None,
+        }
+    }
+
+    /// The FT 300 client (state, counters, firmware version), if that is the sensor.
+    pub fn ft300(&self) -> Option<&Ft300Client> {
+        match &self.ft {
+            FtSource::Ft300(c) => Some(c),
+            FtSource::NetCanOem(_) => None,
+        }
+    }
+
+    /// The F/T client's state, whichever the sensor.
+    pub fn ft_state(&self) -> FtClientState {
+        self.ft.state()
+    }
+
+    /// F/T data the client refused: bad NETCANOEM frames, or FT 300 frames with a bad CRC.
+    pub fn ft_rejected(&self) -> u64 {
+        match &self.ft {
+            FtSource::NetCanOem(c) => c.counters().bad_frames,
+            FtSource::Ft300(c) => c.counters().bad_crc_frames,
+        }
     }
 
     /// The arm client (state, counters).

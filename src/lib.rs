@@ -95,6 +95,7 @@ pub use slcan::{
 mod bridge;
 mod bus_spec;
 mod cannelloni_bus;
+mod serial_link;
 mod slcan_bus;
 mod socketcan_bus;
 pub use bridge::{
@@ -108,6 +109,10 @@ pub use bus_spec::{
 pub use cannelloni_bus::{CannelloniBusConfig, open_cannelloni};
 pub use slcan_bus::{
     SlcanBusConfig, SlcanEndpoint, SlcanServer, open_slcan_serial, open_slcan_tcp,
+};
+pub use serial_link::{
+    ByteIo, BytePipe, SERIAL_RING_BYTES, SERIAL_TX_POLL_US, SerialLink, SerialLinkCounters,
+    SerialLinkState, SerialTarget,
 };
 pub use socketcan_bus::{CanIdFilter, SocketCanBus, SocketCanConfig};
 
@@ -155,7 +160,7 @@ pub use bench::{
     default_recording_path, run,
 };
 pub use controller::{
-    Controller, ControllerConfig, ControllerCounters, ControllerError, ControllerTick,
+    Controller, ControllerConfig, ControllerCounters, ControllerError, ControllerTick, FtSensorKind,
 };
 mod scenario;
 mod summary;

@@ -474,6 +474,12 @@ impl Scenario {
         };
         rig.arm.q0_rad = self.initial_q()?;
         rig.netcanoem.sensor = self.sensor.clone();
+        // The FT 300 streams at its own fixed rate; the rest of the transducer model is shared.
+        rig.ft300.sensor = firmware_sim::SensorConfig {
+            sample_rate_hz: rig.ft300.sensor.sample_rate_hz,
+            ..self.sensor.clone()
+        };
+        rig.ft300_enabled = self.controller.sensor == crate::FtSensorKind::Ft300;
         Ok(rig)
     }
 }
