@@ -24,13 +24,14 @@ use firmware_sim::{Device, Rig, SimTime};
 use serde::Serialize;
 
 use crate::{
-    BusError, ByteIo, BytePipe, CanBus, CanRecord, Clock, ContactRecord, Controller, ControllerError, ControllerTick,
-    EndpointId, EventKind, EventRecord, Executor, FrameId, FtSensorKind, GainCheck, GraspPolicy,
-    JointStateRecord, LoadedScenario, Observation, PolicyTermsRecord, PoseRecord, RealClock,
-    RealClockConfig, Received, Record, RecordError, RecordSink, RecordStats, Recorder,
-    RecorderHandle, RecorderOptions, RtReport, RtSetup, RunCounts, RunMetadata, Schedule, SimClock,
-    Summary, SummaryBuilder, System, TaskId, TickTiming, TimingRecord, TimingReport, TwistRecord,
-    VirtualBus, VirtualBusConfig, WrenchRecord,
+    BusError, ByteIo, BytePipe, CanBus, CanRecord, Clock, ContactRecord, Controller,
+    ControllerError, ControllerTick, EndpointId, EventKind, EventRecord, Executor, FrameId,
+    FtSensorKind, GainCheck, GraspPolicy, JointStateRecord, LoadedScenario, Observation,
+    PolicyTermsRecord, PoseRecord, RealClock, RealClockConfig, Received, Record, RecordError,
+    RecordSink, RecordStats, Recorder, RecorderHandle, RecorderOptions, RtReport, RtSetup,
+    RunCounts, RunMetadata, Schedule, SimClock, Summary, SummaryBuilder, System, TaskId,
+    TickTiming, TimingRecord, TimingReport, TwistRecord, VirtualBus, VirtualBusConfig,
+    WrenchRecord,
 };
 
 /// How long the loop keeps running after the zero-velocity command (s): thirty arm DSP cycles, six velocity time constants at the default 50 ms.
@@ -136,18 +137,18 @@ struct Loop {
 }
 
 #[derive(Debug, Default)]
-struct EventState {
+pub(crate) struct EventState {
     in_contact: bool,
     aligned: bool,
     gated: bool,
-    faulted: bool,
+    pub(crate) faulted: bool,
 }
 
 /// A bus endpoint that records every frame it moves.
-struct RecordingBus<'a, B: CanBus> {
-    inner: B,
-    sink: Option<&'a mut RecordSink>,
-    now: SimTime,
+pub(crate) struct RecordingBus<'a, B: CanBus> {
+    pub inner: B,
+    pub sink: Option<&'a mut RecordSink>,
+    pub now: SimTime,
 }
 
 impl<B: CanBus> CanBus for RecordingBus<'_, B> {
@@ -260,134 +261,185 @@ pub(crate) fn ft300_transmit<S: ByteIo>(rig: &mut Rig, link: &mut S) -> u64 {
     lost
 }
 
+/// What the summary and the recording see of the world in one tick: the rig's ground truth
+/// in-process, or the arm's own report and the scenario's surface model in `hilbench control`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct TickView {
+    pub in_contact: bool,
+    pub depth_m: f64,
+    pub misalignment_rad: f64,
+    pub pose_base: nalgebra::Isometry3<f64>,
+    pub q_rad: nalgebra::Vector6<f64>,
+    pub qdot_radps: nalgebra::Vector6<f64>,
+    /// The true wrench on the sensor (sensor frame), when a ground truth exists.
+    pub true_wrench: Option<firmware_sim::Wrench>,
+}
+
+impl TickView {
+    fn from_truth(truth: &firmware_sim::RigTruth) -> Self {
+        let c = &truth.contact;
+        TickView {
+            in_contact: c.in_contact,
+            depth_m: c.depth_m,
+            misalignment_rad: c.misalignment_rad,
+            pose_base: truth.pose_base,
+            q_rad: truth.q_rad,
+            qdot_radps: truth.qdot_radps,
+            true_wrench: Some(c.wrench_sensor),
+        }
+    }
+}
+
+/// Feeds one controller tick to the summary and records it with its events.
+pub(crate) fn observe_tick(
+    now: SimTime,
+    t: &ControllerTick,
+    view: &TickView,
+    fault: Option<crate::Fault>,
+    summary: &mut SummaryBuilder,
+    events: &mut EventState,
+    sink: Option<&mut RecordSink>,
+) {
+    let gate = if t.policy_ran { t.policy.gate } else { 1.0 };
+    let m = t.measurement.map(|m| m.wrench_tool).unwrap_or_default();
+    summary.observe(&Observation {
+        t_s: now.as_secs_f64(),
+        in_contact: view.in_contact,
+        misalignment_rad: Some(view.misalignment_rad),
+        tau_xy_nm: [m.torque_nm.x, m.torque_nm.y],
+        contact_force_z_n: -m.force_n.z,
+        gate,
+        cmd_vy_mps: t.command.linear_mps.y,
+        pose_base: view.pose_base,
+    });
+    let Some(sink) = sink else {
+        return;
+    };
+    if let (true, Some(meas)) = (t.fresh_measurement, t.measurement) {
+        sink.push(
+            now,
+            Record::FtMeasured(WrenchRecord::from(meas.wrench_tool)),
+        );
+    }
+    if let Some(w) = view.true_wrench {
+        sink.push(now, Record::FtTrue(WrenchRecord::from(w)));
+    }
+    if t.command_sent {
+        sink.push(
+            now,
+            Record::CmdTwist(TwistRecord::new(t.command, FrameId::Tool)),
+        );
+    }
+    if t.policy_ran {
+        let p = &t.policy;
+        sink.push(
+            now,
+            Record::PolicyTerms(PolicyTermsRecord {
+                gate: p.gate,
+                force_error_y_n: p.error_y_n,
+                force_error_z_n: p.error_z_n,
+                tau_x_nm: p.torque_used_nm[0],
+                tau_y_nm: p.torque_used_nm[1],
+                wrench_force_n: p.wrench_filtered.force_n.into(),
+                wrench_torque_nm: p.wrench_filtered.torque_nm.into(),
+                twist_linear_mps: p.twist_tool.linear_mps.into(),
+                twist_angular_radps: p.twist_tool.angular_radps.into(),
+            }),
+        );
+    }
+    sink.push(
+        now,
+        Record::ToolPose(PoseRecord::from_isometry(&view.pose_base, FrameId::Base)),
+    );
+    sink.push(
+        now,
+        Record::JointState(JointStateRecord {
+            position_rad: view.q_rad.into(),
+            velocity_radps: view.qdot_radps.into(),
+        }),
+    );
+    sink.push(
+        now,
+        Record::Contact(ContactRecord {
+            in_contact: view.in_contact,
+            depth_m: view.depth_m,
+            misalignment_rad: view.misalignment_rad,
+        }),
+    );
+    // Events on transitions.
+    let aligned = view.in_contact && view.misalignment_rad < 1f64.to_radians();
+    let gated = gate < crate::GATED_BELOW;
+    let e = events;
+    let mut ev = |kind: EventKind, value: f64| {
+        sink.push(
+            now,
+            Record::Event(EventRecord {
+                kind,
+                code: 0,
+                value,
+                detail: "",
+            }),
+        );
+    };
+    if view.in_contact != e.in_contact {
+        ev(
+            if view.in_contact {
+                EventKind::Contact
+            } else {
+                EventKind::ContactLost
+            },
+            view.depth_m,
+        );
+        e.in_contact = view.in_contact;
+    }
+    if aligned != e.aligned {
+        ev(
+            if aligned {
+                EventKind::Aligned
+            } else {
+                EventKind::Misaligned
+            },
+            view.misalignment_rad,
+        );
+        e.aligned = aligned;
+    }
+    if gated != e.gated {
+        ev(
+            if gated {
+                EventKind::Gated
+            } else {
+                EventKind::Ungated
+            },
+            gate,
+        );
+        e.gated = gated;
+    }
+    if let (Some(f), false) = (fault, e.faulted) {
+        sink.push(
+            now,
+            Record::Event(EventRecord {
+                kind: EventKind::Fault,
+                code: f.cause.code(),
+                value: 0.0,
+                detail: f.cause.name(),
+            }),
+        );
+        e.faulted = true;
+    }
+}
+
 impl Loop {
     fn observe(&mut self, now: SimTime, t: &ControllerTick) {
-        let truth = *self.rig.truth();
-        let c = truth.contact;
-        let gate = if t.policy_ran { t.policy.gate } else { 1.0 };
-        let m = t.measurement.map(|m| m.wrench_tool).unwrap_or_default();
-        self.summary.observe(&Observation {
-            t_s: now.as_secs_f64(),
-            in_contact: c.in_contact,
-            misalignment_rad: Some(c.misalignment_rad),
-            tau_xy_nm: [m.torque_nm.x, m.torque_nm.y],
-            contact_force_z_n: -m.force_n.z,
-            gate,
-            cmd_vy_mps: t.command.linear_mps.y,
-            pose_base: truth.pose_base,
-        });
-        let Some(sink) = self.sink.as_mut() else {
-            return;
-        };
-        if let (true, Some(meas)) = (t.fresh_measurement, t.measurement) {
-            sink.push(
-                now,
-                Record::FtMeasured(WrenchRecord::from(meas.wrench_tool)),
-            );
-        }
-        sink.push(now, Record::FtTrue(WrenchRecord::from(c.wrench_sensor)));
-        if t.command_sent {
-            sink.push(
-                now,
-                Record::CmdTwist(TwistRecord::new(t.command, FrameId::Tool)),
-            );
-        }
-        if t.policy_ran {
-            let p = &t.policy;
-            sink.push(
-                now,
-                Record::PolicyTerms(PolicyTermsRecord {
-                    gate: p.gate,
-                    force_error_y_n: p.error_y_n,
-                    force_error_z_n: p.error_z_n,
-                    tau_x_nm: p.torque_used_nm[0],
-                    tau_y_nm: p.torque_used_nm[1],
-                    wrench_force_n: p.wrench_filtered.force_n.into(),
-                    wrench_torque_nm: p.wrench_filtered.torque_nm.into(),
-                    twist_linear_mps: p.twist_tool.linear_mps.into(),
-                    twist_angular_radps: p.twist_tool.angular_radps.into(),
-                }),
-            );
-        }
-        sink.push(
+        let view = TickView::from_truth(self.rig.truth());
+        observe_tick(
             now,
-            Record::ToolPose(PoseRecord::from_isometry(&truth.pose_base, FrameId::Base)),
+            t,
+            &view,
+            self.ctrl.fault(),
+            &mut self.summary,
+            &mut self.events,
+            self.sink.as_mut(),
         );
-        sink.push(
-            now,
-            Record::JointState(JointStateRecord {
-                position_rad: truth.q_rad.into(),
-                velocity_radps: truth.qdot_radps.into(),
-            }),
-        );
-        sink.push(
-            now,
-            Record::Contact(ContactRecord {
-                in_contact: c.in_contact,
-                depth_m: c.depth_m,
-                misalignment_rad: c.misalignment_rad,
-            }),
-        );
-        // Events on transitions.
-        let aligned = c.in_contact && c.misalignment_rad < 1f64.to_radians();
-        let gated = gate < crate::GATED_BELOW;
-        let e = &mut self.events;
-        let mut ev = |kind: EventKind, value: f64| {
-            sink.push(
-                now,
-                Record::Event(EventRecord {
-                    kind,
-                    code: 0,
-                    value,
-                    detail: "",
-                }),
-            );
-        };
-        if c.in_contact != e.in_contact {
-            ev(
-                if c.in_contact {
-                    EventKind::Contact
-                } else {
-                    EventKind::ContactLost
-                },
-                c.depth_m,
-            );
-            e.in_contact = c.in_contact;
-        }
-        if aligned != e.aligned {
-            ev(
-                if aligned {
-                    EventKind::Aligned
-                } else {
-                    EventKind::Misaligned
-                },
-                c.misalignment_rad,
-            );
-            e.aligned = aligned;
-        }
-        if gated != e.gated {
-            ev(
-                if gated {
-                    EventKind::Gated
-                } else {
-                    EventKind::Ungated
-                },
-                gate,
-            );
-            e.gated = gated;
-        }
-        if let (Some(f), false) = (self.ctrl.fault(), e.faulted) {
-            sink.push(
-                now,
-                Record::Event(EventRecord {
-                    kind: EventKind::Fault,
-                    code: f.cause.code(),
-                    value: 0.0,
-                    detail: f.cause.name(),
-                }),
-            );
-            e.faulted = true;
-        }
     }
 
     fn record_timing(&mut self, t: &TickTiming) {
@@ -415,21 +467,18 @@ struct Parts {
     seed: u64,
 }
 
-fn build(
+/// The scenario's controller (gains checked against the scenario's contact), reading the
+/// sensor `sensor` names (`None`: the scenario's `controller.sensor`).
+pub(crate) fn controller_for(
     loaded: &LoadedScenario,
-    opts: &RunOptions<'_>,
-    realtime: bool,
-) -> Result<Parts, BenchError> {
+    sensor: Option<FtSensorKind>,
+) -> Result<Controller, BenchError> {
     let sc = &loaded.scenario;
     let origin = loaded.origin.clone();
     let scenario_err = |message: String| BenchError::Scenario {
         origin: origin.clone(),
         message,
     };
-    let seed = opts.seed.unwrap_or(sc.seed);
-    let duration_s = opts.duration_s.unwrap_or(sc.duration_s);
-    let rig_cfg = sc.rig_config().map_err(scenario_err)?;
-    let rig = Rig::new(&rig_cfg, seed).map_err(|e| scenario_err(e.to_string()))?;
     let period = Duration::from_micros(sc.executor.period_us);
     let gains = GainCheck {
         contact_stiffness_npm: sc.contact.stiffness_n_per_m,
@@ -446,46 +495,108 @@ fn build(
         .map_err(|e| scenario_err(format!("policy gains: {e}")))?;
     let policy =
         GraspPolicy::new(sc.policy.clone()).map_err(|e| scenario_err(format!("policy: {e}")))?;
-    let ctrl =
-        Controller::new(&sc.controller, policy, &sc.supervisor, period).map_err(|source| {
-            BenchError::Controller {
-                origin: origin.clone(),
-                source,
-            }
-        })?;
+    let mut cfg = sc.controller.clone();
+    if let Some(k) = sensor {
+        cfg.sensor = k;
+    }
+    Controller::new(&cfg, policy, &sc.supervisor, period).map_err(|source| BenchError::Controller {
+        origin: origin.clone(),
+        source,
+    })
+}
+
+/// Opens the run's recording when `opts.out` asks for one; `clock` and `extra` go into the
+/// metadata record next to the scenario, its origin, the seed and the duration.
+pub(crate) fn recording_for(
+    loaded: &LoadedScenario,
+    opts: &RunOptions<'_>,
+    realtime: bool,
+    seed: u64,
+    duration_s: f64,
+    extra: &[(&str, String)],
+) -> Result<(Option<RecordSink>, Option<RecorderHandle>), BenchError> {
+    let Some(path) = &opts.out else {
+        return Ok((None, None));
+    };
+    let sc = &loaded.scenario;
+    let rec_opts = opts.recorder.unwrap_or_else(|| {
+        if realtime {
+            RecorderOptions::real_time()
+        } else {
+            RecorderOptions::simulated()
+        }
+    });
+    let mut meta = RunMetadata {
+        scenario_name: sc.name.clone(),
+        scenario_toml: loaded.text.clone(),
+        seed,
+        extra: Default::default(),
+    };
+    meta.extra
+        .insert("scenario_origin".into(), loaded.origin.clone());
+    meta.extra
+        .insert("duration_s".into(), format!("{duration_s}"));
+    meta.extra.insert(
+        "clock".into(),
+        if realtime { "realtime" } else { "simulated" }.into(),
+    );
+    for (k, v) in extra {
+        meta.extra.insert((*k).to_string(), v.clone());
+    }
+    let (s, h) = Recorder::create(path, &meta, rec_opts)?;
+    Ok((Some(s), Some(h)))
+}
+
+/// Ends a recording: the end-of-run timing report goes into a trailing Metadata record (on
+/// the simulated clock only its clock-based part, which is deterministic), the sink is
+/// dropped and the file finished.
+pub(crate) fn finish_recording(
+    handle: Option<RecorderHandle>,
+    sink: Option<RecordSink>,
+    timing: &TimingReport,
+) -> Result<Option<RecordStats>, BenchError> {
+    let Some(h) = handle else {
+        return Ok(None);
+    };
+    let mut trailer = std::collections::BTreeMap::new();
+    trailer.insert(
+        "timing_clock".to_string(),
+        serde_json::to_string(&timing.clock).unwrap_or_default(),
+    );
+    if !timing.simulated_clock {
+        trailer.insert(
+            "timing_wall".to_string(),
+            serde_json::to_string(&timing.wall).unwrap_or_default(),
+        );
+    }
+    h.set_trailer(trailer);
+    drop(sink);
+    Ok(Some(h.finish()?))
+}
+
+fn build(
+    loaded: &LoadedScenario,
+    opts: &RunOptions<'_>,
+    realtime: bool,
+) -> Result<Parts, BenchError> {
+    let sc = &loaded.scenario;
+    let origin = loaded.origin.clone();
+    let scenario_err = |message: String| BenchError::Scenario {
+        origin: origin.clone(),
+        message,
+    };
+    let seed = opts.seed.unwrap_or(sc.seed);
+    let duration_s = opts.duration_s.unwrap_or(sc.duration_s);
+    let rig_cfg = sc.rig_config().map_err(scenario_err)?;
+    let rig = Rig::new(&rig_cfg, seed).map_err(|e| scenario_err(e.to_string()))?;
+    let ctrl = controller_for(loaded, None)?;
     let bus = VirtualBus::new(&VirtualBusConfig {
         latency_ticks: sc.bus.latency_ticks,
         rx_capacity: sc.bus.queue_capacity,
         in_flight_capacity: sc.bus.queue_capacity.max(256),
         ..VirtualBusConfig::default()
     })?;
-    let (sink, handle) = match &opts.out {
-        Some(path) => {
-            let rec_opts = opts.recorder.unwrap_or_else(|| {
-                if realtime {
-                    RecorderOptions::real_time()
-                } else {
-                    RecorderOptions::simulated()
-                }
-            });
-            let mut meta = RunMetadata {
-                scenario_name: sc.name.clone(),
-                scenario_toml: loaded.text.clone(),
-                seed,
-                extra: Default::default(),
-            };
-            meta.extra.insert("scenario_origin".into(), origin.clone());
-            meta.extra
-                .insert("duration_s".into(), format!("{duration_s}"));
-            meta.extra.insert(
-                "clock".into(),
-                if realtime { "realtime" } else { "simulated" }.into(),
-            );
-            let (s, h) = Recorder::create(path, &meta, rec_opts)?;
-            (Some(s), Some(h))
-        }
-        None => (None, None),
-    };
+    let (sink, handle) = recording_for(loaded, opts, realtime, seed, duration_s, &[])?;
     let mut schedule = Schedule::new();
     let device_task = schedule
         .add("device", 1, 0)
@@ -676,27 +787,7 @@ impl<C: Clock> Bench<C> {
         let sys = &mut self.sys;
         let final_joint_speed = sys.rig.truth().qdot_radps.amax();
         let fault = sys.ctrl.fault();
-        let record_stats = match self.handle.take() {
-            Some(h) => {
-                // The end-of-run timing report, as a Metadata record at the end of the file.
-                // On the simulated clock only the clock-based part, which is deterministic.
-                let mut trailer = std::collections::BTreeMap::new();
-                trailer.insert(
-                    "timing_clock".to_string(),
-                    serde_json::to_string(&timing.clock).unwrap_or_default(),
-                );
-                if !timing.simulated_clock {
-                    trailer.insert(
-                        "timing_wall".to_string(),
-                        serde_json::to_string(&timing.wall).unwrap_or_default(),
-                    );
-                }
-                h.set_trailer(trailer);
-                drop(sys.sink.take());
-                Some(h.finish()?)
-            }
-            None => None,
-        };
+        let record_stats = finish_recording(self.handle.take(), sys.sink.take(), &timing)?;
         let arm_rejects = sys.rig.arm_counters().rejected_total();
         let ft_rejects = sys.rig.netcanoem_status().invalid_frames();
         let cc = *sys.ctrl.counters();

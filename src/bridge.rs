@@ -483,6 +483,16 @@ impl LinkStatusHandle {
     pub fn snapshot(&self) -> LinkStatus {
         self.0.snapshot()
     }
+
+    /// The link state alone: two atomic loads, no allocation (for the real-time thread).
+    pub fn link_state(&self) -> LinkState {
+        self.0.state()
+    }
+
+    /// The CAN controller's error state alone: an atomic load, no allocation.
+    pub fn bus_state(&self) -> CanBusState {
+        self.0.bus_state()
+    }
 }
 
 /// A frame with the `CLOCK_MONOTONIC` time it arrived at the I/O thread.

@@ -148,7 +148,7 @@ pub struct ControllerCounters {
 /// The F/T sensor's client.
 #[derive(Debug)]
 enum FtSource {
-    NetCanOem(NetCanOemClient),
+    NetCanOem(Box<NetCanOemClient>),
     Ft300(Box<Ft300Client>),
 }
 
@@ -204,7 +204,7 @@ impl Controller {
         supervisor: &SupervisorConfig,
         period: Duration,
     ) -> Result<Controller, ControllerError> {
-        let ft = FtSource::NetCanOem(NetCanOemClient::new(&config.ft)?);
+        let ft = FtSource::NetCanOem(Box::new(NetCanOemClient::new(&config.ft)?));
         Self::build(config, ft, policy, supervisor.clone(), period)
     }
 
@@ -352,7 +352,7 @@ impl Controller {
                 }
             }
             FtSource::Ft300(c) => {
-                if let Some(link) = serial.as_deref_mut() {
+                if let Some(link) = serial {
                     flush_serial(c, link, &mut self.counters);
                 }
             }
@@ -425,6 +425,12 @@ impl Controller {
     /// The last tick's results.
     pub fn last(&self) -> &ControllerTick {
         &self.last
+    }
+
+    /// Latches a bus failure in the supervisor: every later command is zero.
+    pub fn latch_bus_fault(&mut self, now: SimTime) {
+        self.supervisor.latch(crate::FaultCause::BusFault, now);
+        self.arm.command_zero();
     }
 
     /// The latched fault, if any.

@@ -107,12 +107,12 @@ pub use bus_spec::{
     SLCAN_MAX_TTY_BAUD, SLCAN_MIN_TTY_BAUD, open_bus,
 };
 pub use cannelloni_bus::{CannelloniBusConfig, open_cannelloni};
-pub use slcan_bus::{
-    SlcanBusConfig, SlcanEndpoint, SlcanServer, open_slcan_serial, open_slcan_tcp,
-};
 pub use serial_link::{
     ByteIo, BytePipe, SERIAL_RING_BYTES, SERIAL_TX_POLL_US, SerialLink, SerialLinkCounters,
     SerialLinkState, SerialTarget,
+};
+pub use slcan_bus::{
+    SlcanBusConfig, SlcanEndpoint, SlcanServer, open_slcan_serial, open_slcan_tcp,
 };
 pub use socketcan_bus::{CanIdFilter, SocketCanBus, SocketCanConfig};
 
@@ -155,12 +155,17 @@ pub use record::{
 // --- scenarios ---
 mod bench;
 mod controller;
+mod split;
 pub use bench::{
     Bench, BenchError, ControlLoad, RunOptions, RunReport, STOP_WINDOW_S, control_load,
     default_recording_path, run,
 };
 pub use controller::{
     Controller, ControllerConfig, ControllerCounters, ControllerError, ControllerTick, FtSensorKind,
+};
+pub use split::{
+    CONTACT_FORCE_N, ControlOptions, EmulateCounters, EmulateOptions, EmulateReport, Emulator,
+    EmulatorEndpoint, FT300_BAUD, SplitError, control,
 };
 mod scenario;
 mod summary;

@@ -27,6 +27,12 @@ enum Command {
         #[arg(long)]
         template: bool,
     },
+    /// Run the virtual device (arm, F/T sensor, contact model) in real time on a real bus, for
+    /// a controller in another process or on other hardware.
+    Emulate(EmulateArgs),
+    /// Run the controller in real time against whatever answers on a real bus (the emulator
+    /// or the real arm and sensor), recorded and judged as `run` does.
+    Control(ControlArgs),
     /// Measure how precisely the real-time executor keeps time: wake-up latency and execution
     /// time per tick, as cyclictest reports them.
     Jitter(JitterArgs),
@@ -94,6 +100,21 @@ fn main() -> ExitCode {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("hilbench jitter: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Emulate(args) => match emulate(&args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("hilbench emulate: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Control(args) => match control(&args) {
+            Ok(true) => ExitCode::SUCCESS,
+            Ok(false) => ExitCode::from(1),
+            Err(e) => {
+                eprintln!("hilbench control: {e:#}");
                 ExitCode::from(2)
             }
         },
@@ -234,6 +255,245 @@ fn print_report(origin: &str, r: &RunReport, wall_s: f64, json: bool) {
     } else {
         print!("{out}");
     }
+}
+
+// --- `hilbench emulate` and `hilbench control` ---
+
+/// The real-time options both split-process commands share.
+#[derive(Debug, clap::Args)]
+struct RtArgs {
+    /// CPU core for the real-time thread, or `any`; the bus I/O threads go to another core.
+    #[arg(long, default_value = "1", value_parser = parse_cpu, value_name = "N|any")]
+    cpu: CpuArg,
+    /// SCHED_FIFO priority, 1..=99; 0 stays on SCHED_OTHER.
+    #[arg(long, default_value_t = 80)]
+    priority: u8,
+}
+
+impl RtArgs {
+    fn setup(&self) -> RtSetup {
+        let mut s = RtSetup::recommended();
+        s.cpu = self.cpu.0;
+        s.fifo_priority = (self.priority > 0).then_some(self.priority);
+        s
+    }
+}
+
+#[derive(Debug, clap::Args)]
+struct EmulateArgs {
+    /// A built-in scenario name or a path to a scenario .toml file: the surface, contact,
+    /// arm and sensor to emulate.
+    #[arg(default_value = DEFAULT_SCENARIO)]
+    scenario: String,
+    /// The bus: socketcan:IFACE, slcan:pty (a new pseudo-terminal; its path is printed),
+    /// slcan-tcp:HOST:PORT (a TCP SLCAN adapter), cannelloni:LOCALPORT@HOST:PORT.
+    #[arg(long, value_name = "SPEC")]
+    can: String,
+    /// Also emulate a Robotiq FT 300 on a serial link: `pty` (a new pseudo-terminal; its
+    /// path is printed) or an existing port.
+    #[arg(long, value_name = "pty|PORT")]
+    ft300: Option<String>,
+    /// Accept hosts from other machines (SLCAN TCP on 0.0.0.0, remote cannelloni peers).
+    #[arg(long)]
+    allow_remote: bool,
+    /// Stop after this many seconds (default: run until Ctrl-C or SIGTERM).
+    #[arg(long, value_name = "S")]
+    duration: Option<f64>,
+    /// Override the scenario's seed (sensor noise and drift).
+    #[arg(long, value_name = "N")]
+    seed: Option<u64>,
+    #[command(flatten)]
+    rt: RtArgs,
+    /// Print the end-of-run report as one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, clap::Args)]
+struct ControlArgs {
+    /// A built-in scenario name or a path to a scenario .toml file: the policy, gains,
+    /// supervisor, duration and acceptance criteria.
+    #[arg(default_value = DEFAULT_SCENARIO)]
+    scenario: String,
+    /// The bus: virtual, socketcan:IFACE, slcan:PORT[@BAUD], slcan-tcp:HOST:PORT,
+    /// cannelloni:LOCALPORT@HOST:PORT.
+    #[arg(long, value_name = "SPEC")]
+    can: String,
+    /// Read the F/T sensor as a Robotiq FT 300 on a serial port (19200 8N1), e.g.
+    /// `ft300:/dev/ttyUSB0`, instead of the NETCANOEM on the bus.
+    #[arg(long, value_name = "ft300:PORT")]
+    ft: Option<String>,
+    /// Let cannelloni talk to a peer on another machine.
+    #[arg(long)]
+    allow_remote: bool,
+    /// Recording path (default: `<scenario>.mcap` in the current directory).
+    #[arg(long, value_name = "FILE")]
+    out: Option<PathBuf>,
+    /// Do not record.
+    #[arg(long, conflicts_with = "out")]
+    no_record: bool,
+    /// Override the scenario's seed.
+    #[arg(long, value_name = "N")]
+    seed: Option<u64>,
+    /// Override the scenario's duration (seconds).
+    #[arg(long, value_name = "S")]
+    duration: Option<f64>,
+    #[command(flatten)]
+    rt: RtArgs,
+    /// Print the summary as one JSON object on stdout (human text goes to stderr).
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_spec(text: &str) -> anyhow::Result<hilbench::BusSpec> {
+    text.parse::<hilbench::BusSpec>()
+        .map_err(|e| anyhow::anyhow!("--can: {e}"))
+}
+
+fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
+    let spec = parse_spec(&args.can)?;
+    let loaded = Scenario::resolve(&args.scenario)?;
+    let ft300 = match args.ft300.as_deref() {
+        None => None,
+        Some("pty") => Some(hilbench::SerialTarget::Pty),
+        Some(p) => Some(hilbench::SerialTarget::Port {
+            path: p.to_string(),
+            baud: hilbench::FT300_BAUD,
+        }),
+    };
+    let mut bus = hilbench::BusOptions::default();
+    bus.cannelloni.allow_remote = args.allow_remote;
+    let opts = hilbench::EmulateOptions {
+        can: Some(spec),
+        ft300,
+        allow_remote: args.allow_remote,
+        bus,
+        seed: args.seed,
+        duration_s: args.duration,
+        setup: args.rt.setup(),
+        clock: RealClockConfig::default(),
+    };
+    install_signal_handlers();
+    let emu = hilbench::Emulator::open(&loaded, &opts)?;
+    let say = |s: String| {
+        if args.json {
+            eprintln!("{s}");
+        } else {
+            println!("{s}");
+        }
+    };
+    say(format!(
+        "hilbench emulate {} ({}): the virtual device is up; Ctrl-C or SIGTERM stops it",
+        loaded.scenario.name, loaded.origin
+    ));
+    for ep in emu.endpoints() {
+        say(format!(
+            "  {:<7} {}  (hilbench control {})",
+            ep.what, ep.address, ep.connect_with
+        ));
+    }
+    use std::io::Write;
+    let _ = std::io::stdout().flush();
+    let quiet = args.json || !std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let report = emu.run(Some(&STOP), |t, c| {
+        if !quiet {
+            eprint!(
+                "\r  t {:>7.1} s  frames rx {} tx {}  tx errors {}  bus errors {}   ",
+                t.as_secs_f64(),
+                c.frames_received,
+                c.frames_sent,
+                c.transmit_errors,
+                c.bus_errors
+            );
+        }
+    })?;
+    if !quiet {
+        eprintln!();
+    }
+    let c = &report.counters;
+    say(format!(
+        "hilbench emulate {}: ran {:.2} s, ended by {}\n  frames received/sent {}/{}, transmit errors {}, bus errors {}, rejected by arm/sensor {}/{}\n  final truth: in contact {}, misalignment {:.3} deg, normal force {:.2} N\n  overruns {}, wake-up latency p50/p99/max {}/{}/{} us",
+        report.scenario,
+        report.duration_s,
+        report.ended_by,
+        c.frames_received,
+        c.frames_sent,
+        c.transmit_errors,
+        c.bus_errors,
+        report.arm_rejected,
+        report.netcanoem_rejected,
+        report.final_in_contact,
+        report.final_misalignment_deg,
+        report.final_contact_force_n,
+        report.timing.clock.overruns,
+        report.timing.clock.wake_latency.p50_ns / 1000,
+        report.timing.clock.wake_latency.p99_ns / 1000,
+        report.timing.clock.wake_latency.max_ns / 1000,
+    ));
+    if let Some(s) = &report.serial {
+        say(format!(
+            "  FT 300 link: {} bytes out, {} in",
+            s.tx_bytes, s.rx_bytes
+        ));
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    }
+    Ok(())
+}
+
+fn control(args: &ControlArgs) -> anyhow::Result<bool> {
+    let spec = parse_spec(&args.can)?;
+    let ft300_port = match args.ft.as_deref() {
+        None => None,
+        Some(f) => match f.strip_prefix("ft300:") {
+            Some(p) if !p.is_empty() => Some(p.to_string()),
+            _ => anyhow::bail!("--ft {f}: expected `ft300:PORT`, e.g. `ft300:/dev/ttyUSB0`"),
+        },
+    };
+    let loaded = Scenario::resolve(&args.scenario)?;
+    if let Some(d) = args.duration {
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0 && d <= 3600.0,
+            "--duration {d}: expected seconds in (0, 3600]"
+        );
+    }
+    let out = if args.no_record {
+        None
+    } else {
+        Some(
+            args.out
+                .clone()
+                .unwrap_or_else(|| hilbench::default_recording_path(&loaded.scenario.name)),
+        )
+    };
+    let mut bus = hilbench::BusOptions::default();
+    bus.cannelloni.allow_remote = args.allow_remote;
+    install_signal_handlers();
+    let opts = hilbench::ControlOptions {
+        can: Some(spec),
+        ft300_port,
+        bus,
+        run: RunOptions {
+            out,
+            seed: args.seed,
+            duration_s: args.duration,
+            realtime: Some((args.rt.setup(), RealClockConfig::default())),
+            stop: Some(&STOP),
+            recorder: None,
+        },
+    };
+    let wall = Instant::now();
+    let report = hilbench::control(&loaded, &opts)?;
+    let wall_s = wall.elapsed().as_secs_f64();
+    print_report(&loaded.origin, &report, wall_s, args.json);
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&report).context("serialising the summary")?
+        );
+    }
+    Ok(report.summary.passed)
 }
 
 // --- `hilbench jitter` ---

@@ -21,6 +21,7 @@
 //! | 9 | [`FaultCause::ArmLost`] | no arm status, or the last is older than `arm_timeout_s` |
 //! | 10 | [`FaultCause::CommandOverspeed`] | commanded `|v| > max_tool_speed_mps` (when set) |
 //! | 11 | [`FaultCause::CommandAngularOverspeed`] | commanded `|w| > max_tool_angular_speed_radps` (when set) |
+//! | 12 | [`FaultCause::BusFault`] | the bus backend failed (bus-off, link down); latched by the caller with [`Supervisor::latch`] |
 //!
 //! `|F|` and `|tau|` are Euclidean norms of the force and moment vectors.
 //!
@@ -186,11 +187,13 @@ pub enum FaultCause {
     CommandOverspeed,
     /// The commanded angular speed is above `max_tool_angular_speed_radps`.
     CommandAngularOverspeed,
+    /// The CAN bus failed: the controller went bus-off or the backend's link is down.
+    BusFault,
 }
 
 impl FaultCause {
     /// Every cause, in check order.
-    pub const ALL: [FaultCause; 11] = [
+    pub const ALL: [FaultCause; 12] = [
         FaultCause::CommandNonFinite,
         FaultCause::FtNonFinite,
         FaultCause::ArmNonFinite,
@@ -202,9 +205,10 @@ impl FaultCause {
         FaultCause::ArmLost,
         FaultCause::CommandOverspeed,
         FaultCause::CommandAngularOverspeed,
+        FaultCause::BusFault,
     ];
 
-    /// The stable numeric code (1..=11, see the module table); 0 is never used.
+    /// The stable numeric code (1..=12, see the module table); 0 is never used.
     pub const fn code(self) -> u32 {
         match self {
             FaultCause::CommandNonFinite => 1,
@@ -218,6 +222,7 @@ impl FaultCause {
             FaultCause::ArmLost => 9,
             FaultCause::CommandOverspeed => 10,
             FaultCause::CommandAngularOverspeed => 11,
+            FaultCause::BusFault => 12,
         }
     }
 
@@ -240,6 +245,7 @@ impl FaultCause {
             FaultCause::ArmLost => "arm status lost",
             FaultCause::CommandOverspeed => "commanded linear speed too high",
             FaultCause::CommandAngularOverspeed => "commanded angular speed too high",
+            FaultCause::BusFault => "CAN bus failed (bus-off or link down)",
         }
     }
 }
@@ -385,6 +391,14 @@ impl Supervisor {
     /// if the cause persists). Arming is unchanged.
     pub fn clear(&mut self) {
         self.fault = None;
+    }
+
+    /// Latches `cause` at `now` from outside the per-tick checks (e.g. a bus failure seen by
+    /// the loop); an earlier fault stays the one reported.
+    pub fn latch(&mut self, cause: FaultCause, now: SimTime) {
+        if self.fault.is_none() {
+            self.fault = Some(Fault { cause, at: now });
+        }
     }
 
     /// The first failing check for these inputs, without latching anything.
