@@ -367,6 +367,8 @@ pub struct EmulateReport {
     pub final_misalignment_deg: f64,
     /// Ground truth at the end: the true normal force on the tool (N, pressing).
     pub final_contact_force_n: f64,
+    /// Ground truth at the end: the largest joint speed (rad/s).
+    pub final_joint_speed_radps: f64,
     /// Executor timing.
     pub timing: TimingReport,
     /// The real-time set-up it got.
@@ -532,6 +534,7 @@ impl Emulator {
             final_in_contact: c.in_contact,
             final_misalignment_deg: c.misalignment_rad.to_degrees(),
             final_contact_force_n: -c.wrench_sensor.force_n.z,
+            final_joint_speed_radps: truth.qdot_radps.amax(),
             timing,
             realtime: self.realtime,
         })

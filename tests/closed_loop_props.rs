@@ -20,15 +20,17 @@
 //!   Jacobian is well conditioned; tilt about tool x in [-15, 30] deg and about tool y in
 //!   [-30, 30] deg. Tilts below -15 deg about x fold the 60-degree wrist toward its
 //!   singularity or leave the joint 2/3 limits: the arm cannot hold that start pose.
-//! - surfaces: plane; sphere of radius 0.05-0.3 m; cylinder lying on its side, radius
-//!   0.05-0.15 m, any yaw; superquadric with half extents 0.08-0.2 m (x, y), 0.03-0.1 m (z)
+//! - surfaces: plane; sphere of radius 0.07-0.3 m; cylinder lying on its side, radius
+//!   0.05-0.15 m, any yaw (curved one way only, so the plate rests along a line); superquadric with half extents 0.08-0.2 m (x, y), 0.03-0.1 m (z)
 //!   and exponents 0.1-1 (boxes with rounded edges to ellipsoids), placed under the tool with
 //!   10-30 mm of clearance below the lowest point of the plate's rim. So every top's radius of
 //!   curvature (about min(a, b)^2 / c for a superquadric) stays above 1.8 times the 35 mm plate
 //!   radius: on tighter caps (a superquadric with a
 //!   26 mm top radius was found by this test) the plate's quadrature points straddle the cap and
 //!   the loop settles a few degrees off the local normal with a near-zero torque, a limit of
-//!   the 17-point contact model documented in firmware-sim. Superquadrics narrower than 0.08 m
+//!   the 17-point contact model documented in firmware-sim. The same holds for spheres: one
+//!   of 0.05 m, tilted 30 deg about both axes at the start, settled 5 deg off with F_z at
+//!   0.9 N (found by this test), so spheres start at two plate radii. Superquadrics narrower than 0.08 m
 //!   (half extent) are left out for the same reason: with a 0.05 m half width the plate rests
 //!   across the rounded edge and settles 1.2 deg off with 0.0005 N m of torque (found by
 //!   this test).
@@ -79,7 +81,7 @@ enum Surf {
 fn surf() -> impl Strategy<Value = Surf> {
     prop_oneof![
         Just(Surf::Plane),
-        (0.05..0.3f64).prop_map(|radius_m| Surf::Sphere { radius_m }),
+        (0.07..0.3f64).prop_map(|radius_m| Surf::Sphere { radius_m }),
         (0.05..0.15f64, -3.1..3.1f64)
             .prop_map(|(radius_m, yaw_rad)| Surf::Cylinder { radius_m, yaw_rad }),
         (

@@ -260,7 +260,7 @@ fn before_arming_present_bad_data_still_faults() {
 #[test]
 fn fault_codes_are_stable_unique_and_named() {
     let codes: Vec<u32> = FaultCause::ALL.iter().map(|c| c.code()).collect();
-    assert_eq!(codes, (1..=11).collect::<Vec<_>>());
+    assert_eq!(codes, (1..=12).collect::<Vec<_>>());
     for c in FaultCause::ALL {
         assert_eq!(FaultCause::from_code(c.code()), Some(c));
         assert!(!c.name().is_empty());
@@ -269,6 +269,7 @@ fn fault_codes_are_stable_unique_and_named() {
     assert_eq!(FaultCause::from_code(0), None);
     assert_eq!(FaultCause::FtStale.code(), 5);
     assert_eq!(FaultCause::ArmLost.code(), 9);
+    assert_eq!(FaultCause::BusFault.code(), 12);
     let mut names: Vec<_> = FaultCause::ALL.iter().map(|c| c.name()).collect();
     names.sort();
     names.dedup();

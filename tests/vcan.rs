@@ -194,3 +194,82 @@ fn open_bus_gives_a_socketcan_backend() {
         "{msg}"
     );
 }
+
+/// The bench's built-in `bottle`, with an executor that logs overruns instead of halting:
+/// the VM's software-emulated CPU stalls far more than real hardware.
+fn bottle_in_vm() -> hilbench::LoadedScenario {
+    let mut text = hilbench::Scenario::resolve("bottle").unwrap().text;
+    text.push_str("\n[executor]\noverrun = \"log_only\"\n");
+    hilbench::Scenario::from_toml_str(&text, "bottle-vm").unwrap()
+}
+
+#[test]
+#[cfg_attr(
+    not(hilbench_vcan),
+    ignore = "needs vcan0: build with HILBENCH_VCAN=1, run in hil/vcan-vm"
+)]
+fn bus_off_in_a_closed_loop_is_a_bus_fault_and_the_arm_stops() {
+    use socketcan::{CanErrorFrame, Socket};
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    let loaded = bottle_in_vm();
+    let spec: BusSpec = format!("socketcan:{IFACE}").parse().unwrap();
+    let stop_emu = Arc::new(AtomicBool::new(false));
+    let emu_loaded = loaded.clone();
+    let emu_spec = spec.clone();
+    let emu_stop = Arc::clone(&stop_emu);
+    let emu = std::thread::spawn(move || {
+        let opts = hilbench::EmulateOptions {
+            can: Some(emu_spec),
+            ..Default::default()
+        };
+        let e = hilbench::Emulator::open(&emu_loaded, &opts).unwrap();
+        e.run(Some(&emu_stop), |_, _| {}).unwrap()
+    });
+    // Bus-off reported 3 s into the run: the tool is in contact by then.
+    let injector = std::thread::spawn(|| {
+        std::thread::sleep(Duration::from_secs(3));
+        let raw = socketcan::CanSocket::open(IFACE).unwrap();
+        raw.write_frame(&CanErrorFrame::new_error(0x40, &[]).unwrap())
+            .unwrap();
+    });
+    let dir = std::env::temp_dir().join(format!("hilbench-vcan-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("busoff.mcap");
+    let report = hilbench::control(
+        &loaded,
+        &hilbench::ControlOptions {
+            can: Some(spec),
+            run: hilbench::RunOptions {
+                out: Some(out.clone()),
+                duration_s: Some(5.0),
+                realtime: Some((
+                    hilbench::RtSetup::new(),
+                    hilbench::RealClockConfig::default(),
+                )),
+                ..Default::default()
+            },
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    injector.join().unwrap();
+    // Give the arm's watchdog time to act on the silence, then stop the emulator.
+    std::thread::sleep(Duration::from_millis(500));
+    stop_emu.store(true, Ordering::Relaxed);
+    let emu = emu.join().unwrap();
+    println!(
+        "control ended by {}; emulator: {:?}",
+        report.ended_by, emu.counters
+    );
+    assert!(!report.summary.passed, "a bus-off run must not pass");
+    assert_eq!(report.summary.counts.faults, 1);
+    assert!(report.ended_by.contains("bus"), "{}", report.ended_by);
+    assert!(
+        emu.final_joint_speed_radps < 1e-3,
+        "the arm must stop once commands stop: {} rad/s",
+        emu.final_joint_speed_radps
+    );
+    assert!(std::fs::metadata(&out).unwrap().len() > 1000);
+}
