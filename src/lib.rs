@@ -165,7 +165,7 @@ pub use controller::{
 };
 pub use split::{
     CONTACT_FORCE_N, ControlOptions, EmulateCounters, EmulateOptions, EmulateReport, Emulator,
-    EmulatorEndpoint, FT300_BAUD, SplitError, control,
+    EmulatorEndpoint, FT300_BAUD, STARTUP_TIMEOUT_S, SplitError, control,
 };
 mod scenario;
 mod summary;

@@ -38,16 +38,20 @@ use crate::bench::{
 };
 use crate::{
     BenchError, BusError, BusOptions, BusSpec, CanBus, CanBusState, Controller, EventKind,
-    EventRecord, ExecConfig, Executor, FtSensorKind, LinkState, LinkStatusHandle, LoadedScenario,
-    OverrunPolicy, RealBus, RealClock, RealClockConfig, Received, Record, RecordSink, RtReport,
-    RtSetup, RunCounts, RunOptions, RunReport, Schedule, SerialLink, SerialLinkCounters,
-    SerialTarget, SlcanAdapterConfig, SlcanServer, SummaryBuilder, System, TaskId, TickTiming,
-    TimingRecord, TimingReport, monotonic_ns, open_bus,
+    EventRecord, ExecConfig, Executor, FtClientState, FtSensorKind, LinkState, LinkStatusHandle,
+    LoadedScenario, OverrunPolicy, RealBus, RealClock, RealClockConfig, Received, Record,
+    RecordSink, RtReport, RtSetup, RunCounts, RunOptions, RunReport, Schedule, SerialLink,
+    SerialLinkCounters, SerialTarget, SlcanAdapterConfig, SlcanServer, SummaryBuilder, System,
+    TaskId, TickTiming, TimingRecord, TimingReport, monotonic_ns, open_bus,
 };
 
 /// Measured contact force (N, pressing) above which the controller process counts the tool
 /// as in contact: five standard deviations of the default sensor noise (0.1 N).
 pub const CONTACT_FORCE_N: f64 = 0.5;
+
+/// How long the controller waits for the arm's first status report and the F/T sensor's
+/// stream before it gives up (s).
+pub const STARTUP_TIMEOUT_S: f64 = 3.0;
 
 /// The FT 300's line rate (baud): 19 200, 8N1.
 pub const FT300_BAUD: u32 = 19_200;
@@ -72,6 +76,15 @@ pub enum SplitError {
         /// The cause.
         #[source]
         source: crate::TransportError,
+    },
+    /// Nothing (or not the expected device) answered on the bus; the run was stopped with
+    /// zero velocity and its recording finished.
+    #[error("--can {bus}: {why}")]
+    NoAnswer {
+        /// The bus spec.
+        bus: String,
+        /// What did not answer.
+        why: &'static str,
     },
     /// Setting up the run failed.
     #[error(transparent)]
@@ -620,6 +633,27 @@ impl ControlLoop {
         self.event(now, EventKind::Fault, f.code(), f.name());
     }
 
+    /// Why the run cannot get going, if it cannot: the F/T client gave up starting, or no
+    /// arm status arrived within [`STARTUP_TIMEOUT_S`].
+    fn startup_failure(&self, now: SimTime) -> Option<&'static str> {
+        if self.ctrl.ft_state() == FtClientState::Failed {
+            return Some(
+                "the F/T sensor did not start (no answer, or it refused the start-up sequence): \
+                 check that the emulator or the sensor is on this bus",
+            );
+        }
+        let waited = now.as_secs_f64() > STARTUP_TIMEOUT_S;
+        if waited && !self.ctrl.arm().state().complete {
+            return Some(
+                "no status from the arm: check that the emulator or the arm is on this bus",
+            );
+        }
+        if waited && self.ctrl.ft_state() != FtClientState::Running && self.ctrl.fault().is_none() {
+            return Some("the F/T sensor did not start streaming in time");
+        }
+        None
+    }
+
     fn record_timing(&mut self, t: &TickTiming) {
         if let Some(sink) = self.sink.as_mut() {
             let c = &t.clock;
@@ -821,11 +855,19 @@ pub fn control(
     if let Some(flag) = opts.run.stop {
         when = when.or_flag(flag);
     }
+    let mut startup_failure = None;
     let ran = exec.run_until(&mut sys, when, |s, t| {
         s.record_timing(t);
-        ControlFlow::Continue(())
+        match s.startup_failure(t.clock.deadline) {
+            Some(why) => {
+                startup_failure = Some(why);
+                ControlFlow::Break(())
+            }
+            None => ControlFlow::Continue(()),
+        }
     });
     let ended_by = match &ran {
+        _ if startup_failure.is_some() => "start-up failed",
         Ok(crate::StopReason::Flag) => "stop requested (signal)",
         Ok(_) if exec.halted_at().is_some() => "overrun policy halted the executor",
         Ok(_) => "end of scenario",
@@ -860,6 +902,12 @@ pub fn control(
     let timing = exec.report();
     let record_stats = finish_recording(handle, sys.sink.take(), &timing)?;
     ran.map_err(|e| BenchError::Exec(e.to_string()))?;
+    if let Some(why) = startup_failure {
+        return Err(SplitError::NoAnswer {
+            bus: spec.to_string(),
+            why,
+        });
+    }
     let cc = *sys.ctrl.counters();
     let a = sys.ctrl.arm().counters();
     let link = sys.status.snapshot();

@@ -14,9 +14,10 @@ use std::time::{Duration, Instant};
 
 use hilbench::firmware_sim::CanFrame;
 use hilbench::{
-    BusError, BusOptions, BusSpec, CanBus, CannelloniBusConfig, IoConfig, LinkState, Received,
-    RingBus, SlcanAdapterConfig, SlcanBusConfig, SlcanServer, TransportError, TxWake, monotonic_ns,
-    open_bus, open_cannelloni, open_slcan_serial, open_slcan_tcp,
+    BusError, BusOptions, BusSpec, ByteIo, CanBus, CannelloniBusConfig, IoConfig, LinkState,
+    Received, RingBus, SerialLink, SerialTarget, SlcanAdapterConfig, SlcanBusConfig, SlcanServer,
+    TransportError, TxWake, monotonic_ns, open_bus, open_cannelloni, open_slcan_serial,
+    open_slcan_tcp,
 };
 
 const WAIT: Duration = Duration::from_secs(5);
@@ -586,4 +587,35 @@ fn transport_latency() {
             );
         }
     }
+    // The FT 300's serial link: one 16-byte stream frame there and back over a pty.
+    let mut device = SerialLink::open(&SerialTarget::Pty).unwrap();
+    let path = device.pty_path().unwrap().to_string_lossy().into_owned();
+    let mut host = SerialLink::open(&SerialTarget::Port {
+        path,
+        baud: hilbench::FT300_BAUD,
+    })
+    .unwrap();
+    let mut rt = Vec::with_capacity(n);
+    let mut buf = [0u8; 64];
+    // Spin (with yields) rather than sleep between polls, so the figure is the link's.
+    let read_exact = |link: &mut SerialLink, buf: &mut [u8], len: usize| {
+        let (mut got, start) = (0, Instant::now());
+        while got < len {
+            got += link.read(&mut buf[got..len]);
+            assert!(start.elapsed() < WAIT, "serial bytes lost");
+            std::thread::yield_now();
+        }
+    };
+    for i in 0..n {
+        let frame = [i as u8; 16];
+        let t0 = monotonic_ns();
+        assert_eq!(host.write(&frame), 16);
+        read_exact(&mut device, &mut buf, 16);
+        assert_eq!(device.write(&buf[..16]), 16);
+        read_exact(&mut host, &mut buf, 16);
+        rt.push((monotonic_ns() - t0) / 1_000);
+        assert_eq!(buf[..16], frame);
+    }
+    rt.sort_unstable();
+    report("ft300 serial pty, 16-byte frame", &rt);
 }
