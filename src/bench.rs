@@ -111,6 +111,8 @@ pub struct RunReport {
     pub record_stats: Option<RecordStats>,
     /// Largest joint speed at the end of the stop window (rad/s): the arm really stopped.
     pub final_joint_speed_radps: f64,
+    /// The supervisor's latched fault, if any: its cause and when.
+    pub fault: Option<crate::Fault>,
     /// How the run ended.
     pub ended_by: &'static str,
 }
@@ -821,6 +823,7 @@ impl<C: Clock> Bench<C> {
             recording: sys.out.clone(),
             record_stats,
             final_joint_speed_radps: final_joint_speed,
+            fault,
             ended_by,
         })
     }

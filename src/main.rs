@@ -220,6 +220,13 @@ fn print_report(origin: &str, r: &RunReport, wall_s: f64, json: bool) {
         "  overruns {}, faults {}, arm speed after stop {:.2e} rad/s\n",
         c.overruns, c.faults, r.final_joint_speed_radps
     ));
+    if let Some(f) = &r.fault {
+        out.push_str(&format!(
+            "  fault                    {} at {:.3} s\n",
+            f.cause,
+            f.at.as_secs_f64()
+        ));
+    }
     if let Some(p) = &r.recording {
         let (n, d) = r
             .record_stats

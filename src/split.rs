@@ -934,6 +934,7 @@ pub fn control(
         recording: opts.run.out.clone(),
         record_stats,
         final_joint_speed_radps: sys.ctrl.arm().state().qdot_radps.amax(),
+        fault: sys.ctrl.fault(),
         ended_by: if sys.bus_failed && ended_by == "end of scenario" {
             "bus failure (zero velocity sent where the bus allowed)"
         } else {
