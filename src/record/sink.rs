@@ -12,11 +12,24 @@ use super::payload::{Record, Stamped};
 /// Spins before the blocking policy starts yielding the CPU.
 const SPINS_BEFORE_YIELD: u32 = 64;
 
+/// Yields before the blocking policy starts sleeping.
+const YIELDS_BEFORE_SLEEP: u32 = 64;
+
+/// How long a blocked push sleeps between looks at the ring, once spinning and yielding
+/// have not made room. A few records' worth of the writer's time: short against the
+/// refill it waits for, long enough not to burn a core another thread could use.
+const BLOCKED_SLEEP: std::time::Duration = std::time::Duration::from_micros(50);
+
+/// A blocked push waits until this fraction (1/n) of the ring is free, so that producer
+/// and writer do not trade the ring's indexes back and forth one record at a time.
+const REFILL_DIVISOR: usize = 8;
+
 /// The producer end of a recording: owned by the thread that runs the tick.
 ///
 /// [`RecordSink::push`] never allocates and never takes a lock. With
 /// [`Backpressure::Drop`] it is wait-free: a full ring costs one atomic increment. With
-/// [`Backpressure::Block`] it spins, then yields, until the writer thread makes room.
+/// [`Backpressure::Block`] a full ring makes it spin, then yield, then sleep in short
+/// steps until the writer thread has freed an eighth of the ring.
 ///
 /// Dropping the sink tells the writer thread that no more records come: it drains the
 /// ring, writes `/stats` and finishes the file on its own, so a file is complete even when
@@ -61,7 +74,6 @@ impl RecordSink {
             time,
             record: record.into(),
         };
-        let mut spins = 0u32;
         loop {
             if self.producer.is_abandoned() {
                 self.count_drop();
@@ -76,15 +88,28 @@ impl RecordSink {
                     }
                     Backpressure::Block => {
                         item = back;
-                        if spins < SPINS_BEFORE_YIELD {
-                            spins += 1;
-                            core::hint::spin_loop();
-                        } else {
-                            std::thread::yield_now();
-                        }
+                        self.wait_for_room();
                     }
                 },
             }
+        }
+    }
+
+    /// Under [`Backpressure::Block`], after a push found the ring full: waits until an
+    /// eighth of it is free or the writer is gone.
+    #[cold]
+    fn wait_for_room(&self) {
+        let want = (self.producer.buffer().capacity() / REFILL_DIVISOR).max(1);
+        let mut waits = 0u32;
+        while self.producer.slots() < want && !self.producer.is_abandoned() {
+            if waits < SPINS_BEFORE_YIELD {
+                core::hint::spin_loop();
+            } else if waits < SPINS_BEFORE_YIELD + YIELDS_BEFORE_SLEEP {
+                std::thread::yield_now();
+            } else {
+                std::thread::sleep(BLOCKED_SLEEP);
+            }
+            waits = waits.saturating_add(1);
         }
     }
 

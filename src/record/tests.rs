@@ -270,7 +270,7 @@ fn reserved_metadata_key_is_rejected() {
 #[test]
 fn invalid_options_are_rejected_naming_the_field() {
     let base = RecorderOptions::default();
-    let cases: [(RecorderOptions, &str); 5] = [
+    let cases: [(RecorderOptions, &str); 7] = [
         (
             RecorderOptions {
                 ring_capacity: 0,
@@ -305,6 +305,20 @@ fn invalid_options_are_rejected_naming_the_field() {
                 ..base
             },
             "chunk_size_bytes",
+        ),
+        (
+            RecorderOptions {
+                zstd_level: 0,
+                ..base
+            },
+            "zstd_level",
+        ),
+        (
+            RecorderOptions {
+                zstd_level: 20,
+                ..base
+            },
+            "zstd_level",
         ),
     ];
     for (opts, field) in cases {
@@ -544,6 +558,7 @@ fn write_failure_is_reported_and_blocking_push_does_not_hang() {
         backpressure: Backpressure::Block,
         compression: RecordCompression::None,
         chunk_size_bytes: 4096,
+        ..RecorderOptions::default()
     };
     let out = FailingOut {
         inner: Mem::default(),

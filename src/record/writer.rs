@@ -23,6 +23,9 @@ use super::{RecordCompression, RecordError, RecordStats, RecorderOptions, RunMet
 /// How long the writer sleeps when the ring is empty.
 const IDLE_SLEEP: Duration = Duration::from_millis(1);
 
+/// Most records the writer takes from the ring before it hands their slots back.
+const BATCH: usize = 1024;
+
 /// Opens recordings: one MCAP file per run, fed by a [`RecordSink`] and written by a
 /// thread that a [`RecorderHandle`] owns.
 ///
@@ -108,11 +111,20 @@ impl Recorder {
 
 /// A recording whose file is open and whose ring exists, before its writer thread runs.
 pub(crate) struct Prepared<W: Write + Seek> {
-    writer: mcap::Writer<W>,
+    out: Output<W>,
     consumer: Consumer<Stamped>,
     dropped: Arc<AtomicU64>,
-    channel_ids: [u16; Topic::COUNT],
     trailer: Arc<Mutex<BTreeMap<String, String>>>,
+}
+
+/// The writer thread's side of the file: the MCAP writer and the per-channel counters.
+struct Output<W: Write + Seek> {
+    writer: mcap::Writer<W>,
+    channel_ids: [u16; Topic::COUNT],
+    json: JsonBuf,
+    sequence: [u32; Topic::COUNT],
+    per_topic: [u64; Topic::COUNT],
+    end_time: SimTime,
 }
 
 impl<W: Write + Seek + Send + 'static> Prepared<W> {
@@ -135,6 +147,7 @@ impl<W: Write + Seek + Send + 'static> Prepared<W> {
                 mcap::LIBRARY_IDENTIFIER
             ))
             .compression(compression)
+            .compression_level(opts.zstd_level)
             // No worker pool: compress on this thread, deterministically.
             .compression_threads(0)
             .chunk_size(Some(opts.chunk_size_bytes))
@@ -157,10 +170,16 @@ impl<W: Write + Seek + Send + 'static> Prepared<W> {
         Ok((
             sink,
             Prepared {
-                writer,
+                out: Output {
+                    writer,
+                    channel_ids,
+                    json: JsonBuf::with_capacity(1024),
+                    sequence: [0; Topic::COUNT],
+                    per_topic: [0; Topic::COUNT],
+                    end_time: SimTime::ZERO,
+                },
                 consumer,
                 dropped,
-                channel_ids,
                 trailer: Arc::new(Mutex::new(BTreeMap::new())),
             },
         ))
@@ -184,66 +203,61 @@ impl<W: Write + Seek + Send + 'static> Prepared<W> {
 
     /// The writer loop: drain the ring until the sink is gone or a shutdown is asked, then
     /// write `/stats` and finish the file.
-    fn run(mut self, shutdown: &AtomicBool) -> Result<(RecordStats, W), RecordError> {
-        let mut json = JsonBuf::with_capacity(1024);
-        let mut sequence = [0u32; Topic::COUNT];
-        let mut per_topic = [0u64; Topic::COUNT];
-        let mut end_time = SimTime::ZERO;
+    fn run(self, shutdown: &AtomicBool) -> Result<(RecordStats, W), RecordError> {
+        let Prepared {
+            mut out,
+            mut consumer,
+            dropped,
+            trailer,
+        } = self;
         loop {
             if shutdown.load(Ordering::Acquire) {
                 // Write what is queued now and stop, even if the producer keeps pushing.
-                for _ in 0..self.consumer.slots() {
-                    match self.consumer.pop() {
-                        Ok(item) => {
-                            self.write_record(&item, &mut json, &mut sequence, &mut per_topic)?;
-                            end_time = end_time.max(item.time);
-                        }
-                        Err(rtrb::PopError::Empty) => break,
-                    }
-                }
+                let queued = consumer.slots();
+                out.drain(&mut consumer, queued)?;
                 break;
             }
-            match self.consumer.pop() {
-                Ok(item) => {
-                    self.write_record(&item, &mut json, &mut sequence, &mut per_topic)?;
-                    end_time = end_time.max(item.time);
+            let queued = consumer.slots();
+            if queued > 0 {
+                out.drain(&mut consumer, queued.min(BATCH))?;
+            } else if consumer.is_abandoned() {
+                // Pair with the producer's release on drop so its last pushes are
+                // visible, then look once more before stopping.
+                fence(Ordering::Acquire);
+                if consumer.is_empty() {
+                    break;
                 }
-                Err(rtrb::PopError::Empty) => {
-                    if self.consumer.is_abandoned() {
-                        // Pair with the producer's release on drop so its last pushes are
-                        // visible, then look once more before stopping.
-                        fence(Ordering::Acquire);
-                        if self.consumer.is_empty() {
-                            break;
-                        }
-                    } else {
-                        std::thread::sleep(IDLE_SLEEP);
-                    }
-                }
+            } else {
+                std::thread::sleep(IDLE_SLEEP);
             }
         }
-        let records_written = per_topic.iter().sum();
-        let dropped_records = self.dropped.load(Ordering::Relaxed);
-        json.encode_stats(
+        let records_written = out.per_topic.iter().sum();
+        let dropped_records = dropped.load(Ordering::Relaxed);
+        let end_time = out.end_time;
+        out.json.encode_stats(
             end_time,
             &StatsPayload {
                 dropped_records,
                 records_written,
-                per_topic: &per_topic,
+                per_topic: &out.per_topic,
             },
         );
-        self.write(Topic::Stats, end_time, &mut sequence, json.as_bytes())?;
-        per_topic[Topic::Stats.index()] += 1;
-        let trailer = std::mem::take(&mut *self.trailer.lock().unwrap_or_else(|p| p.into_inner()));
+        out.write_json(Topic::Stats, end_time)?;
+        let trailer = std::mem::take(&mut *trailer.lock().unwrap_or_else(|p| p.into_inner()));
+        let Output {
+            mut writer,
+            per_topic,
+            ..
+        } = out;
         if !trailer.is_empty() {
-            self.writer.write_metadata(&Metadata {
+            writer.write_metadata(&Metadata {
                 name: TRAILER_METADATA.to_string(),
                 metadata: trailer,
             })?;
         }
-        self.writer.finish()?;
-        let mut out = self.writer.into_inner();
-        out.flush()?;
+        writer.finish()?;
+        let mut inner = writer.into_inner();
+        inner.flush()?;
         Ok((
             RecordStats {
                 records_written,
@@ -251,42 +265,42 @@ impl<W: Write + Seek + Send + 'static> Prepared<W> {
                 per_topic,
                 end_time,
             },
-            out,
+            inner,
         ))
     }
+}
 
-    fn write_record(
-        &mut self,
-        item: &Stamped,
-        json: &mut JsonBuf,
-        sequence: &mut [u32; Topic::COUNT],
-        per_topic: &mut [u64; Topic::COUNT],
-    ) -> Result<(), RecordError> {
-        let topic = item.record.topic();
-        json.encode(item.time, &item.record);
-        self.write(topic, item.time, sequence, json.as_bytes())?;
-        per_topic[topic.index()] += 1;
+impl<W: Write + Seek> Output<W> {
+    /// Writes the next `n` queued records straight from the ring's slots, then frees them
+    /// all at once (one release store per batch instead of one per record).
+    fn drain(&mut self, consumer: &mut Consumer<Stamped>, n: usize) -> Result<(), RecordError> {
+        let Ok(chunk) = consumer.read_chunk(n) else {
+            return Ok(());
+        };
+        let (first, second) = chunk.as_slices();
+        for item in first.iter().chain(second) {
+            self.json.encode(item.time, &item.record);
+            self.write_json(item.record.topic(), item.time)?;
+            self.end_time = self.end_time.max(item.time);
+        }
+        chunk.commit_all();
         Ok(())
     }
 
-    fn write(
-        &mut self,
-        topic: Topic,
-        time: SimTime,
-        sequence: &mut [u32; Topic::COUNT],
-        data: &[u8],
-    ) -> Result<(), RecordError> {
+    /// Writes the JSON buffer as the next message of `topic`.
+    fn write_json(&mut self, topic: Topic, time: SimTime) -> Result<(), RecordError> {
         let i = topic.index();
-        sequence[i] = sequence[i].wrapping_add(1);
+        self.sequence[i] = self.sequence[i].wrapping_add(1);
         self.writer.write_to_known_channel(
             &MessageHeader {
                 channel_id: self.channel_ids[i],
-                sequence: sequence[i],
+                sequence: self.sequence[i],
                 log_time: time.as_nanos(),
                 publish_time: time.as_nanos(),
             },
-            data,
+            self.json.as_bytes(),
         )?;
+        self.per_topic[i] += 1;
         Ok(())
     }
 }
