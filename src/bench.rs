@@ -33,6 +33,29 @@ use crate::{
     VirtualBus, VirtualBusConfig, WrenchRecord,
 };
 
+/// Key of the recording's end-of-run Metadata record ([`crate::TRAILER_METADATA`]) that holds
+/// the executor's wake-up latency histogram: a JSON list of `[value_ns, count]` pairs, one
+/// per non-empty HdrHistogram bucket in increasing order, `value_ns` being the bucket's upper
+/// edge (3 significant digits). The counts add up to the run's ticks. Measured on the
+/// executor's clock, so on the simulated clock it is one bucket `[0, ticks]` and the file
+/// stays byte-identical between runs.
+pub const WAKE_LATENCY_HISTOGRAM_KEY: &str = "wake_latency_histogram_ns";
+
+/// Key of the end-of-run Metadata record that holds each task's wall-clock execution-time
+/// histogram: a JSON object from task name to a bucket list as in
+/// [`WAKE_LATENCY_HISTOGRAM_KEY`]. Written on the real-time clock only: wall-clock figures
+/// differ between runs and would break the byte-identical recordings of the simulated clock.
+pub const TASK_WALL_HISTOGRAM_KEY: &str = "task_wall_histograms_ns";
+
+/// An HdrHistogram as the JSON list `[[value_ns, count], ...]` of its non-empty buckets.
+fn histogram_json(h: &hdrhistogram::Histogram<u64>) -> String {
+    let buckets: Vec<[u64; 2]> = h
+        .iter_recorded()
+        .map(|v| [v.value_iterated_to(), v.count_at_value()])
+        .collect();
+    serde_json::to_string(&buckets).unwrap_or_default()
+}
+
 /// How long the loop keeps running after the zero-velocity command (s): thirty arm DSP cycles, six velocity time constants at the default 50 ms.
 pub const STOP_WINDOW_S: f64 = 0.3;
 
@@ -637,10 +660,28 @@ impl<C: Clock> Bench<C> {
                     "timing_clock".to_string(),
                     serde_json::to_string(&timing.clock).unwrap_or_default(),
                 );
+                trailer.insert(
+                    WAKE_LATENCY_HISTOGRAM_KEY.to_string(),
+                    histogram_json(self.exec.wake_latency_histogram()),
+                );
                 if !timing.simulated_clock {
                     trailer.insert(
                         "timing_wall".to_string(),
                         serde_json::to_string(&timing.wall).unwrap_or_default(),
+                    );
+                    let tasks = [sys.device_task, sys.controller_task];
+                    let per_task: Vec<String> = tasks
+                        .iter()
+                        .zip(&timing.wall.tasks)
+                        .filter_map(|(id, report)| {
+                            let h = self.exec.task_wall_histogram(*id)?;
+                            let name = serde_json::to_string(report.name).ok()?;
+                            Some(format!("{name}:{}", histogram_json(h)))
+                        })
+                        .collect();
+                    trailer.insert(
+                        TASK_WALL_HISTOGRAM_KEY.to_string(),
+                        format!("{{{}}}", per_task.join(",")),
                     );
                 }
                 h.set_trailer(trailer);

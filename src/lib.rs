@@ -151,8 +151,8 @@ pub use record::{
 mod bench;
 mod controller;
 pub use bench::{
-    Bench, BenchError, ControlLoad, RunOptions, RunReport, STOP_WINDOW_S, control_load,
-    default_recording_path, run,
+    Bench, BenchError, ControlLoad, RunOptions, RunReport, STOP_WINDOW_S, TASK_WALL_HISTOGRAM_KEY,
+    WAKE_LATENCY_HISTOGRAM_KEY, control_load, default_recording_path, run,
 };
 pub use controller::{
     Controller, ControllerConfig, ControllerCounters, ControllerError, ControllerTick,

@@ -110,6 +110,46 @@ fn a_stop_request_commands_zero_and_leaves_a_readable_recording() {
 }
 
 #[test]
+fn the_recording_ends_with_the_wake_latency_histogram_of_every_tick() {
+    let loaded = Scenario::resolve("bottle").unwrap();
+    let path = tmp("histogram.mcap");
+    let opts = RunOptions {
+        out: Some(path.clone()),
+        duration_s: Some(0.5),
+        ..RunOptions::default()
+    };
+    let report = run(&loaded, &opts).unwrap();
+    let ticks = report.timing.clock.ticks;
+    assert!(ticks > 500, "the run and its stop window ({ticks} ticks)");
+    let bytes = std::fs::read(&path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
+    let index = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == hilbench::TRAILER_METADATA)
+        .expect("the end-of-run metadata record");
+    let end = mcap::read::metadata(&bytes, index).unwrap();
+    let buckets: Vec<[u64; 2]> =
+        serde_json::from_str(&end.metadata[hilbench::WAKE_LATENCY_HISTOGRAM_KEY]).unwrap();
+    assert!(!buckets.is_empty());
+    assert!(
+        buckets.iter().all(|[_, count]| *count > 0),
+        "only non-empty buckets"
+    );
+    assert!(
+        buckets.windows(2).all(|w| w[0][0] < w[1][0]),
+        "buckets in increasing order: {buckets:?}"
+    );
+    let total: u64 = buckets.iter().map(|[_, count]| count).sum();
+    assert_eq!(total, ticks, "one wake-up per tick: {buckets:?}");
+    // The simulated clock wakes exactly on the deadline.
+    assert_eq!(buckets, vec![[0, ticks]]);
+    // Wall-clock figures stay out of a simulated run's file, so it stays reproducible.
+    assert!(!end.metadata.contains_key(hilbench::TASK_WALL_HISTOGRAM_KEY));
+    assert!(!end.metadata.contains_key("timing_wall"));
+}
+
+#[test]
 fn a_sensor_that_goes_silent_faults_the_supervisor_and_stops_the_arm() {
     // The sensor answers at 1 kHz until a RESET puts its firmware into a 10 ms reboot window,
     // longer than the supervisor's 5 ms F/T timeout.
