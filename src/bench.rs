@@ -625,6 +625,11 @@ impl<C: Clock> Bench<C> {
 
     /// Commands zero velocity, runs the stop window so the arm executes it, finishes the
     /// recording and reports. Every run ends here, whatever ended it.
+    ///
+    /// The recording ends with the Metadata record [`crate::TRAILER_METADATA`]: key
+    /// `timing_clock` (the executor-clock part of the timing report, JSON) and
+    /// [`WAKE_LATENCY_HISTOGRAM_KEY`]; on the real-time clock also `timing_wall` and
+    /// [`TASK_WALL_HISTOGRAM_KEY`].
     pub fn finish(mut self, ended_by: &'static str) -> Result<RunReport, BenchError> {
         self.sys.stopping = true;
         let period_ns = self.exec.config().period_ns();

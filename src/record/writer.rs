@@ -40,7 +40,11 @@ const BATCH: usize = 1024;
 /// - Messages in push order; log time = publish time = the record's [`SimTime`](firmware_sim::SimTime) in ns;
 ///   sequence numbers count per channel from 1.
 /// - One `/stats` message at the end, stamped with the latest record time.
-/// - Zstd chunks (or none) compressed on the writer thread itself (`compression_threads(0)`),
+/// - A Metadata record named [`TRAILER_METADATA`] after it, with what the caller gave
+///   [`RecorderHandle::set_trailer`]; the bench puts its timing report there (see
+///   [`WAKE_LATENCY_HISTOGRAM_KEY`](crate::WAKE_LATENCY_HISTOGRAM_KEY)).
+/// - Zstd chunks at [`RecorderOptions::zstd_level`](crate::RecorderOptions::zstd_level)
+///   (or none) compressed on the writer thread itself (`compression_threads(0)`),
 ///   so the output depends only on the records: nothing from the wall clock goes in, and the
 ///   same records give a byte-identical file.
 ///
