@@ -34,6 +34,29 @@ use crate::{
     WrenchRecord,
 };
 
+/// Key of the recording's end-of-run Metadata record ([`crate::TRAILER_METADATA`]) that holds
+/// the executor's wake-up latency histogram: a JSON list of `[value_ns, count]` pairs, one
+/// per non-empty HdrHistogram bucket in increasing order, `value_ns` being the bucket's upper
+/// edge (3 significant digits). The counts add up to the run's ticks. Measured on the
+/// executor's clock, so on the simulated clock it is one bucket `[0, ticks]` and the file
+/// stays byte-identical between runs.
+pub const WAKE_LATENCY_HISTOGRAM_KEY: &str = "wake_latency_histogram_ns";
+
+/// Key of the end-of-run Metadata record that holds each task's wall-clock execution-time
+/// histogram: a JSON object from task name to a bucket list as in
+/// [`WAKE_LATENCY_HISTOGRAM_KEY`]. Written on the real-time clock only: wall-clock figures
+/// differ between runs and would break the byte-identical recordings of the simulated clock.
+pub const TASK_WALL_HISTOGRAM_KEY: &str = "task_wall_histograms_ns";
+
+/// An HdrHistogram as the JSON list `[[value_ns, count], ...]` of its non-empty buckets.
+fn histogram_json(h: &hdrhistogram::Histogram<u64>) -> String {
+    let buckets: Vec<[u64; 2]> = h
+        .iter_recorded()
+        .map(|v| [v.value_iterated_to(), v.count_at_value()])
+        .collect();
+    serde_json::to_string(&buckets).unwrap_or_default()
+}
+
 /// How long the loop keeps running after the zero-velocity command (s): thirty arm DSP cycles, six velocity time constants at the default 50 ms.
 pub const STOP_WINDOW_S: f64 = 0.3;
 
@@ -549,13 +572,16 @@ pub(crate) fn recording_for(
     Ok((Some(s), Some(h)))
 }
 
-/// Ends a recording: the end-of-run timing report goes into a trailing Metadata record (on
-/// the simulated clock only its clock-based part, which is deterministic), the sink is
-/// dropped and the file finished.
-pub(crate) fn finish_recording(
+/// Ends a recording: the end-of-run timing report goes into a trailing Metadata record (the
+/// clock-based report and the wake-up latency histogram buckets; on the real-time clock also
+/// the wall-clock report and each task's wall-clock histogram), the sink is dropped and the
+/// file finished. On the simulated clock everything in it is deterministic.
+pub(crate) fn finish_recording<C: Clock>(
     handle: Option<RecorderHandle>,
     sink: Option<RecordSink>,
     timing: &TimingReport,
+    exec: &Executor<C>,
+    tasks: &[TaskId],
 ) -> Result<Option<RecordStats>, BenchError> {
     let Some(h) = handle else {
         return Ok(None);
@@ -565,10 +591,27 @@ pub(crate) fn finish_recording(
         "timing_clock".to_string(),
         serde_json::to_string(&timing.clock).unwrap_or_default(),
     );
+    trailer.insert(
+        WAKE_LATENCY_HISTOGRAM_KEY.to_string(),
+        histogram_json(exec.wake_latency_histogram()),
+    );
     if !timing.simulated_clock {
         trailer.insert(
             "timing_wall".to_string(),
             serde_json::to_string(&timing.wall).unwrap_or_default(),
+        );
+        let per_task: Vec<String> = tasks
+            .iter()
+            .zip(&timing.wall.tasks)
+            .filter_map(|(id, report)| {
+                let h = exec.task_wall_histogram(*id)?;
+                let name = serde_json::to_string(report.name).ok()?;
+                Some(format!("{name}:{}", histogram_json(h)))
+            })
+            .collect();
+        trailer.insert(
+            TASK_WALL_HISTOGRAM_KEY.to_string(),
+            format!("{{{}}}", per_task.join(",")),
         );
     }
     h.set_trailer(trailer);
@@ -763,6 +806,11 @@ impl<C: Clock> Bench<C> {
 
     /// Commands zero velocity, runs the stop window so the arm executes it, finishes the
     /// recording and reports. Every run ends here, whatever ended it.
+    ///
+    /// The recording ends with the Metadata record [`crate::TRAILER_METADATA`]: key
+    /// `timing_clock` (the executor-clock part of the timing report, JSON) and
+    /// [`WAKE_LATENCY_HISTOGRAM_KEY`]; on the real-time clock also `timing_wall` and
+    /// [`TASK_WALL_HISTOGRAM_KEY`].
     pub fn finish(mut self, ended_by: &'static str) -> Result<RunReport, BenchError> {
         self.sys.stopping = true;
         let period_ns = self.exec.config().period_ns();
@@ -789,7 +837,14 @@ impl<C: Clock> Bench<C> {
         let sys = &mut self.sys;
         let final_joint_speed = sys.rig.truth().qdot_radps.amax();
         let fault = sys.ctrl.fault();
-        let record_stats = finish_recording(self.handle.take(), sys.sink.take(), &timing)?;
+        let tasks = [sys.device_task, sys.controller_task];
+        let record_stats = finish_recording(
+            self.handle.take(),
+            sys.sink.take(),
+            &timing,
+            &self.exec,
+            &tasks,
+        )?;
         let arm_rejects = sys.rig.arm_counters().rejected_total();
         let ft_rejects = sys.rig.netcanoem_status().invalid_frames();
         let cc = *sys.ctrl.counters();

@@ -157,8 +157,8 @@ mod bench;
 mod controller;
 mod split;
 pub use bench::{
-    Bench, BenchError, ControlLoad, RunOptions, RunReport, STOP_WINDOW_S, control_load,
-    default_recording_path, run,
+    Bench, BenchError, ControlLoad, RunOptions, RunReport, STOP_WINDOW_S, TASK_WALL_HISTOGRAM_KEY,
+    WAKE_LATENCY_HISTOGRAM_KEY, control_load, default_recording_path, run,
 };
 pub use controller::{
     Controller, ControllerConfig, ControllerCounters, ControllerError, ControllerTick, FtSensorKind,

@@ -900,7 +900,7 @@ pub fn control(
         link.flush(Duration::from_millis(200));
     }
     let timing = exec.report();
-    let record_stats = finish_recording(handle, sys.sink.take(), &timing)?;
+    let record_stats = finish_recording(handle, sys.sink.take(), &timing, &exec, &[task])?;
     ran.map_err(|e| BenchError::Exec(e.to_string()))?;
     if let Some(why) = startup_failure {
         return Err(SplitError::NoAnswer {
