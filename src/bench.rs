@@ -298,6 +298,9 @@ pub(crate) struct TickView {
     pub qdot_radps: nalgebra::Vector6<f64>,
     /// The true wrench on the sensor (sensor frame), when a ground truth exists.
     pub true_wrench: Option<firmware_sim::Wrench>,
+    /// True when the contact fields are an estimate (recorded to `/estimate/contact`), false
+    /// for the ground truth (`/truth/contact`).
+    pub estimated: bool,
 }
 
 impl TickView {
@@ -311,6 +314,7 @@ impl TickView {
             q_rad: truth.q_rad,
             qdot_radps: truth.qdot_radps,
             true_wrench: Some(c.wrench_sensor),
+            estimated: false,
         }
     }
 }
@@ -383,13 +387,18 @@ pub(crate) fn observe_tick(
             velocity_radps: view.qdot_radps.into(),
         }),
     );
+    let contact = ContactRecord {
+        in_contact: view.in_contact,
+        depth_m: view.depth_m,
+        misalignment_rad: view.misalignment_rad,
+    };
     sink.push(
         now,
-        Record::Contact(ContactRecord {
-            in_contact: view.in_contact,
-            depth_m: view.depth_m,
-            misalignment_rad: view.misalignment_rad,
-        }),
+        if view.estimated {
+            Record::ContactEstimate(contact)
+        } else {
+            Record::Contact(contact)
+        },
     );
     // Events on transitions.
     let aligned = view.in_contact && view.misalignment_rad < 1f64.to_radians();

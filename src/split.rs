@@ -705,6 +705,7 @@ impl System for ControlLoop {
                     q_rad: arm.q_rad,
                     qdot_radps: arm.qdot_radps,
                     true_wrench: None,
+                    estimated: true,
                 };
                 observe_tick(
                     now,

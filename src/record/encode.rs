@@ -134,7 +134,7 @@ impl JsonBuf {
             Record::ToolPose(p) => self.pose(time, p),
             Record::JointState(j) => self.joint_state(time, j),
             Record::PolicyTerms(p) => self.policy_terms(time, p),
-            Record::Contact(c) => self.contact(time, c),
+            Record::Contact(c) | Record::ContactEstimate(c) => self.contact(time, c),
             Record::Timing(t) => self.timing(time, t),
             Record::CanRx(c) => self.can(c, "rx"),
             Record::CanTx(c) => self.can(c, "tx"),

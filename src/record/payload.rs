@@ -35,11 +35,14 @@ pub enum Topic {
     Events,
     /// `/stats`: one message at the end with the recorder's own counters.
     Stats,
+    /// `/estimate/contact`: the contact state a controller without ground truth estimates
+    /// (`hilbench control`: measured force, the arm's reported pose, the scenario's model).
+    ContactEstimate,
 }
 
 impl Topic {
     /// Number of topics.
-    pub const COUNT: usize = 12;
+    pub const COUNT: usize = 13;
 
     /// Every topic, in channel-id order (channel id = index + 1).
     pub const ALL: [Topic; Topic::COUNT] = [
@@ -55,6 +58,7 @@ impl Topic {
         Topic::CanTx,
         Topic::Events,
         Topic::Stats,
+        Topic::ContactEstimate,
     ];
 
     /// The MCAP topic name, e.g. `/ft/measured`.
@@ -72,6 +76,7 @@ impl Topic {
             Topic::CanTx => "/can/tx",
             Topic::Events => "/events",
             Topic::Stats => "/stats",
+            Topic::ContactEstimate => "/estimate/contact",
         }
     }
 
@@ -90,6 +95,7 @@ impl Topic {
             Topic::CanTx => "can_tx",
             Topic::Events => "events",
             Topic::Stats => "stats",
+            Topic::ContactEstimate => "estimate_contact",
         }
     }
 
@@ -408,6 +414,8 @@ pub enum Record {
     PolicyTerms(PolicyTermsRecord),
     /// To `/truth/contact`.
     Contact(ContactRecord),
+    /// To `/estimate/contact`.
+    ContactEstimate(ContactRecord),
     /// To `/exec/timing`.
     Timing(TimingRecord),
     /// To `/can/rx`.
@@ -429,6 +437,7 @@ impl Record {
             Record::JointState(_) => Topic::JointState,
             Record::PolicyTerms(_) => Topic::PolicyTerms,
             Record::Contact(_) => Topic::Contact,
+            Record::ContactEstimate(_) => Topic::ContactEstimate,
             Record::Timing(_) => Topic::Timing,
             Record::CanRx(_) => Topic::CanRx,
             Record::CanTx(_) => Topic::CanTx,

@@ -165,11 +165,11 @@ pub(crate) fn schema_for(topic: Topic) -> (&'static str, Vec<u8>) {
                 }),
             ),
         ),
-        Topic::Contact => (
+        Topic::Contact | Topic::ContactEstimate => (
             "hilbench.Contact",
             object(
                 "hilbench.Contact",
-                "Ground-truth contact state",
+                "Contact state: ground truth on /truth/contact, a controller's estimate on /estimate/contact",
                 json!({
                     "timestamp": time(),
                     "in_contact": {"type": "boolean"},

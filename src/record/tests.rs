@@ -59,6 +59,11 @@ fn tick_records(k: u64) -> Vec<Record> {
             depth_m: 1e-4 * x,
             misalignment_rad: 0.05,
         }),
+        Record::ContactEstimate(ContactRecord {
+            in_contact: k % 2 == 0,
+            depth_m: 2e-4 * x,
+            misalignment_rad: 0.04,
+        }),
         Record::Timing(TimingRecord::new(k, 0, &[1000 + k, 2000], false)),
         Record::CanRx(CanRecord {
             frame,
@@ -145,8 +150,8 @@ fn round_trip_preserves_topics_schemas_counts_and_fields() {
     );
 
     let file_stats = summary.stats.as_ref().expect("statistics");
-    assert_eq!(file_stats.message_count, 20 * 11 + 1);
-    assert_eq!(stats.records_written, 20 * 11);
+    assert_eq!(file_stats.message_count, 20 * 12 + 1);
+    assert_eq!(stats.records_written, 20 * 12);
     assert_eq!(stats.dropped_records, 0);
     for t in Topic::ALL {
         let want = if t == Topic::Stats { 1 } else { 20 };
@@ -158,7 +163,7 @@ fn round_trip_preserves_topics_schemas_counts_and_fields() {
     assert_eq!(file_stats.message_end_time, 19_000_000);
 
     let msgs = messages(&bytes);
-    assert_eq!(msgs.len(), 20 * 11 + 1);
+    assert_eq!(msgs.len(), 20 * 12 + 1);
     for m in &msgs {
         assert_eq!(m.log_time, m.publish_time);
         let v = json_of(m);
@@ -202,7 +207,8 @@ fn round_trip_preserves_topics_schemas_counts_and_fields() {
     assert_eq!(last.log_time, 19_000_000);
     let s = json_of(last);
     assert_eq!(s["dropped_records"], 0);
-    assert_eq!(s["records_written"], 220);
+    assert_eq!(s["records_written"], 240);
+    assert_eq!(s["messages"]["estimate_contact"], 20);
     assert_eq!(s["messages"]["can_tx"], 20);
 }
 
@@ -235,7 +241,7 @@ fn small_chunks_still_deterministic_and_readable() {
     assert!(a == b);
     let summary = mcap::Summary::read(&a).expect("summary").expect("some");
     assert!(summary.chunk_indexes.len() > 1, "expected several chunks");
-    assert_eq!(messages(&a).len(), 200 * 11 + 1);
+    assert_eq!(messages(&a).len(), 200 * 12 + 1);
 }
 
 #[test]

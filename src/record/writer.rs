@@ -63,6 +63,7 @@ const BATCH: usize = 1024;
 /// | `/arm/joint_state` | `hilbench.JointState` | `name[6]`, `position[6]` (rad), `velocity[6]` (rad/s) |
 /// | `/policy/terms` | `hilbench.PolicyTerms` | `gate`, `force_error_y_n`, `force_error_z_n`, `tau_x_nm`, `tau_y_nm`, `wrench.{force,torque}`, `twist.{linear,angular}` |
 /// | `/truth/contact` | `hilbench.Contact` | `in_contact`, `depth_m`, `misalignment_rad` |
+/// | `/estimate/contact` | `hilbench.Contact` | the same, estimated by `hilbench control` (no ground truth there) |
 /// | `/exec/timing` | `hilbench.ExecTiming` | `tick`, `wake_latency_ns`, `task_exec_ns[]`, `overrun` |
 /// | `/can/rx`, `/can/tx` | `hilbench.CanFrame` | `bus`, `direction`, `id`, `extended`, `rtr`, `dlc`, `data[]` (bytes), `data_hex` |
 /// | `/events` | `hilbench.Event` | `kind` ([`EventKind::as_str`](crate::EventKind::as_str)), `code`, `value`, `detail` |
