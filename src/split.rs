@@ -304,6 +304,18 @@ struct EmuLoop {
     counters: EmulateCounters,
 }
 
+impl EmuLoop {
+    /// Puts what the rig has to send on the bus.
+    fn transmit_pending(&mut self) {
+        while let Some(f) = self.rig.poll_transmit() {
+            match self.bus.transmit(&f) {
+                Ok(()) => self.counters.frames_sent += 1,
+                Err(_) => self.counters.transmit_errors += 1,
+            }
+        }
+    }
+}
+
 impl System for EmuLoop {
     type Error = BusError;
 
@@ -317,6 +329,11 @@ impl System for EmuLoop {
                 Ok(Some(rx)) => {
                     self.counters.frames_received += 1;
                     self.rig.handle_frame(rx.timestamp.min(now), &rx.frame);
+                    // A board puts each reply on the bus before the next request arrives;
+                    // after a stall many requests arrive in one tick, and holding all their
+                    // replies until the end of it would overflow the firmware's reply queue
+                    // (the NETCANOEM's holds 8 READ_SG replies) and latch its CAN-error bit.
+                    self.transmit_pending();
                 }
                 Ok(None) => break,
                 Err(_) => {
@@ -329,12 +346,7 @@ impl System for EmuLoop {
             ft300_receive(&mut self.rig, link, now);
         }
         self.rig.handle_tick(now);
-        while let Some(f) = self.rig.poll_transmit() {
-            match self.bus.transmit(&f) {
-                Ok(()) => self.counters.frames_sent += 1,
-                Err(_) => self.counters.transmit_errors += 1,
-            }
-        }
+        self.transmit_pending();
         if let Some(link) = self.serial.as_mut() {
             self.counters.serial_bytes_lost += ft300_transmit(&mut self.rig, link);
         }
