@@ -97,9 +97,11 @@ pub struct ControllerTick {
     pub policy_ran: bool,
     /// The supervisor's verdict.
     pub verdict: Verdict,
-    /// The twist the arm client now sends (tool frame).
+    /// The twist the arm client now sends (tool frame): zero once
+    /// [`Controller::shutdown`] was called.
     pub command: Twist,
-    /// True when the arm client sent a twist pair this tick.
+    /// True when the arm client sent a twist pair since the previous tick (including the
+    /// immediate zero pair of a [`Controller::shutdown`] just before this step).
     pub command_sent: bool,
     /// The arm's last reported state.
     pub arm: ArmState,
@@ -180,6 +182,10 @@ pub struct Controller {
     last_seq: u64,
     last: ControllerTick,
     counters: ControllerCounters,
+    /// Set by [`Controller::shutdown`]: every later step commands zero.
+    stopping: bool,
+    /// The arm client's `twist_pairs_sent` at the end of the previous step.
+    pairs_sent_at_last_step: u64,
 }
 
 impl Controller {
@@ -255,6 +261,8 @@ impl Controller {
             last_seq: 0,
             last,
             counters: ControllerCounters::default(),
+            stopping: false,
+            pairs_sent_at_last_step: 0,
         })
     }
 
@@ -332,11 +340,16 @@ impl Controller {
             &ArmInput::from(&arm_state),
             &policy.twist_tool,
         );
-        let command = verdict.twist();
+        // After a shutdown the policy still runs (its terms are recorded) but only zero
+        // goes out.
+        let command = if self.stopping {
+            Twist::zero()
+        } else {
+            verdict.twist()
+        };
         if self.arm.set_twist(&command).is_err() {
             self.arm.command_zero();
         }
-        let sent_before = self.arm.counters().twist_pairs_sent;
         match &mut self.ft {
             FtSource::NetCanOem(c) => {
                 c.request_sample(now);
@@ -368,15 +381,18 @@ impl Controller {
             policy_ran,
             verdict,
             command: self.arm.latest_twist(),
-            command_sent: self.arm.counters().twist_pairs_sent != sent_before,
+            command_sent: self.arm.counters().twist_pairs_sent != self.pairs_sent_at_last_step,
             arm: arm_state,
         };
+        self.pairs_sent_at_last_step = self.arm.counters().twist_pairs_sent;
         Ok(&self.last)
     }
 
     /// Commands zero velocity at once and flushes it to the bus: every exit path (end of
-    /// run, error, Ctrl-C, timeout) calls this before it stops.
+    /// run, error, Ctrl-C, timeout) calls this before it stops. From then on every
+    /// [`Controller::step`] commands zero too (and reports it in [`ControllerTick::command`]).
     pub fn shutdown<B: CanBus>(&mut self, now: SimTime, bus: &mut B) -> Result<(), BusError> {
+        self.stopping = true;
         self.arm.command_zero();
         while let Some(f) = self.arm.poll_transmit(now) {
             self.transmit(bus, &f)?;

@@ -1055,10 +1055,15 @@ fn sigterm_stops_hilbench_control_which_finishes_its_recording() {
         .expect("timing records");
     let end_ns = (loaded.scenario.duration_s * 1e9) as u64;
     assert!(last_tick < end_ns, "stopped before the scenario's end");
-    // The stop window is 0.3 s of zero commands.
+    // The stop window is 0.3 s of zero commands, on the wire and in /cmd/twist.
+    let window = last_tick.saturating_sub(200_000_000);
     assert!(
-        twist_frames_zero_after(&rec, last_tick.saturating_sub(200_000_000)),
+        twist_frames_zero_after(&rec, window),
         "the arm gets zero velocity before the controller exits"
+    );
+    assert!(
+        commands_zero_after(&rec, window),
+        "the recording shows the zero command"
     );
     assert!(emu.counters.frames_received > 0);
 }
@@ -1125,4 +1130,42 @@ fn a_burst_of_sensor_requests_in_one_emulator_tick_is_answered_in_full() {
         statuses.iter().all(|s| s & 0x4000 == 0),
         "a reply was dropped (status bit 14): {statuses:04x?}"
     );
+}
+
+#[test]
+fn the_stop_window_records_the_zero_command_it_sends() {
+    // In-process on the simulated clock: the same controller and stop window as `control`.
+    let loaded = scenario();
+    let out = tmp("stop-window.mcap");
+    let stop = AtomicBool::new(false);
+    let opts = RunOptions {
+        out: Some(out.clone()),
+        stop: Some(&stop),
+        ..RunOptions::default()
+    };
+    let mut bench = hilbench::Bench::simulated(&loaded, &opts).unwrap();
+    // Stop during the approach, while the policy commands motion.
+    bench
+        .run_until(hilbench::firmware_sim::SimTime::from_millis(1000), None)
+        .unwrap();
+    assert!(bench.controller().last().command.linear_mps.norm() > 1e-3);
+    stop.store(true, Ordering::Relaxed);
+    let end = bench.end();
+    bench.run_until(end, Some(&stop)).unwrap();
+    let report = bench.finish("stop requested (signal)").unwrap();
+    assert!(report.final_joint_speed_radps < 1e-3);
+    let rec = Recording::read(&out);
+    let stop_ns = 1_000_000_000;
+    assert!(twist_frames_zero_after(&rec, stop_ns + 1_000_000));
+    // Ten arm command periods in the 0.3 s window at least, every one zero.
+    let recorded = rec
+        .messages
+        .iter()
+        .filter(|(t, time, _)| t == "/cmd/twist" && *time > stop_ns)
+        .count();
+    assert!(
+        recorded >= 10,
+        "{recorded} commands recorded in the stop window"
+    );
+    assert!(commands_zero_after(&rec, stop_ns));
 }
