@@ -658,8 +658,9 @@ pub struct CannelloniConfig {
     /// The peers talk IPv6 (40-byte IP header instead of 20). Default false.
     pub ipv6: bool,
     /// Longest time a frame waits in a batch before the batch is due, in microseconds.
-    /// Default 1000 (cannelloni itself defaults to 100 000), bounds 0..=10 000 000; 0 makes
-    /// every frame due at once.
+    /// Default 200 (cannelloni itself defaults to 100 000): long enough to carry the burst a
+    /// 1 kHz control tick sends in one packet, short enough that a request and its reply still
+    /// meet within a tick or two. Bounds 0..=10 000 000; 0 makes every frame due at once.
     pub flush_timeout_us: u32,
     /// Frames per packet at which a batch is due regardless of size. Default 65535 (only the
     /// size limits), bounds 1..=65535.
@@ -671,7 +672,7 @@ impl Default for CannelloniConfig {
         CannelloniConfig {
             mtu_bytes: 1500,
             ipv6: false,
-            flush_timeout_us: 1000,
+            flush_timeout_us: 200,
             max_frames_per_packet: u16::MAX,
         }
     }
@@ -1489,7 +1490,7 @@ mod tests {
         }
         let cfg: CannelloniConfig = toml::from_str("mtu_bytes = 9000\nipv6 = true").unwrap();
         assert_eq!(cfg.payload_bytes(), 8952);
-        assert_eq!(cfg.flush_timeout_us, 1000);
+        assert_eq!(cfg.flush_timeout_us, 200);
         assert!(toml::from_str::<CannelloniConfig>("mtu = 1500").is_err());
     }
 

@@ -3,7 +3,7 @@
 //!
 //! A thin shell over the sans-IO codec in [`cannelloni`](crate::CannelloniBatcher): frames the
 //! real-time side sends are batched by a [`CannelloniBatcher`] (a packet goes out when it is
-//! full or its oldest frame has waited [`CannelloniConfig::flush_timeout_us`], 1 ms by
+//! full or its oldest frame has waited [`CannelloniConfig::flush_timeout_us`], 200 µs by
 //! default, timed by a `timerfd` so the wait is not rounded to tokio's millisecond timer);
 //! each packet carries the next sequence number. Received datagrams go through a
 //! [`CannelloniReceiver`], which counts what it cannot use instead of failing: a truncated
@@ -37,7 +37,7 @@ use crate::clock::monotonic_ns;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CannelloniBusConfig {
-    /// Batching: MTU, flush timeout (default 1000 us), frames per packet.
+    /// Batching: MTU, flush timeout (default 200 us), frames per packet.
     pub batch: CannelloniConfig,
     /// Bind every interface instead of loopback only, and accept a non-loopback peer.
     /// Default false.

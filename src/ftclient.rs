@@ -492,9 +492,16 @@ pub struct NetCanOemClientConfig {
     /// How many times an unanswered start-up request is sent again before start-up fails.
     /// Default 3. Bounds: `0..=100`.
     pub retries: u32,
-    /// How long a READ_SG request may go unanswered before the next one may be sent (ms).
-    /// Default 5. Bounds: `1..=1000`.
+    /// How long a READ_SG request may go unanswered before it counts as lost (ms). Default
+    /// 5. Bounds: `1..=1000`.
     pub sample_timeout_ms: u32,
+    /// READ_SG requests that may be outstanding at once. With 1 the client waits for each
+    /// reply before the next request, so a bus whose round trip is longer than a tick halves
+    /// the sample rate; with 2 (the default) it keeps polling every tick across a round trip of
+    /// up to two ticks (SLCAN, cannelloni, a loaded SocketCAN host). Replies come back in
+    /// request order, so pairing is unchanged. Bounds: `1..=4` (the board queues 8 reply
+    /// frames, two per reading).
+    pub max_in_flight: u32,
     /// Readings averaged for a tare (at the 1 kHz tick, 200 = 0.2 s); 0 disables taring.
     /// Default 200. Bounds: `0..=100_000`.
     pub tare_samples: u32,
@@ -514,6 +521,7 @@ impl Default for NetCanOemClientConfig {
             request_timeout_ms: 50,
             retries: 3,
             sample_timeout_ms: 5,
+            max_in_flight: 2,
             tare_samples: 200,
             tare_at_start: true,
             stale_timeout_ms: 10,
@@ -543,6 +551,7 @@ impl NetCanOemClientConfig {
             1000,
             "1..=1000 ms",
         )?;
+        check_u32("max_in_flight", self.max_in_flight, 1, 4, "1..=4")?;
         check_u32("tare_samples", self.tare_samples, 0, 100_000, "0..=100000")?;
         check_u32(
             "stale_timeout_ms",
@@ -626,7 +635,8 @@ pub struct NetCanOemClient {
     gauge_to_wrench: Matrix6<f64>,
     identity: NetCanOemIdentity,
     sample_wanted: bool,
-    sg_sent_at: Option<SimTime>,
+    /// Send times of the outstanding READ_SG requests, oldest first.
+    sg_sent_at: InFlight,
     pending_a: Option<(u16, [i16; 3])>,
     tare: Tare,
     latest: Option<FtMeasurement>,
@@ -635,6 +645,47 @@ pub struct NetCanOemClient {
 }
 
 const FIRST_STEP: FtStartupStep = FtStartupStep::CalibrationRow { row: 0 };
+
+/// Most READ_SG requests ever outstanding (the bound of `max_in_flight`).
+const MAX_IN_FLIGHT: usize = 4;
+
+/// Send times of outstanding requests, oldest first: a fixed ring, no allocation.
+#[derive(Debug, Clone, Copy, Default)]
+struct InFlight {
+    at: [SimTime; MAX_IN_FLIGHT],
+    head: usize,
+    len: usize,
+}
+
+impl InFlight {
+    fn oldest(&self) -> Option<SimTime> {
+        (self.len > 0).then(|| self.at[self.head])
+    }
+
+    fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Records a request sent at `t`; when full, the oldest is forgotten.
+    fn push(&mut self, t: SimTime) {
+        if self.len == MAX_IN_FLIGHT {
+            self.pop();
+        }
+        self.at[(self.head + self.len) % MAX_IN_FLIGHT] = t;
+        self.len += 1;
+    }
+
+    fn pop(&mut self) {
+        if self.len > 0 {
+            self.head = (self.head + 1) % MAX_IN_FLIGHT;
+            self.len -= 1;
+        }
+    }
+
+    fn clear(&mut self) {
+        self.len = 0;
+    }
+}
 
 impl NetCanOemClient {
     /// A client in its first start-up step. Fails when the config is out of bounds.
@@ -652,7 +703,7 @@ impl NetCanOemClient {
             gauge_to_wrench: Matrix6::zeros(),
             identity: NetCanOemIdentity::default(),
             sample_wanted: false,
-            sg_sent_at: None,
+            sg_sent_at: InFlight::default(),
             pending_a: None,
             tare: Tare::new(config.tare_samples, config.tare_at_start),
             latest: None,
@@ -753,15 +804,17 @@ impl NetCanOemClient {
         if !matches!(self.state, FtClientState::Taring | FtClientState::Running) {
             return false;
         }
-        if let Some(t) = self.sg_sent_at {
-            if now.saturating_since(t) < ms(self.config.sample_timeout_ms) {
+        if let Some(t) = self.sg_sent_at.oldest() {
+            if now.saturating_since(t) >= ms(self.config.sample_timeout_ms) {
+                // The oldest went unanswered: give up on every outstanding one.
+                self.counters.timeouts += 1;
+                self.sg_sent_at.clear();
+                if self.pending_a.take().is_some() {
+                    self.counters.unpaired += 1;
+                }
+            } else if self.sg_sent_at.len() >= self.config.max_in_flight as usize {
                 self.counters.overruns += 1;
                 return false;
-            }
-            self.counters.timeouts += 1;
-            self.sg_sent_at = None;
-            if self.pending_a.take().is_some() {
-                self.counters.unpaired += 1;
             }
         }
         self.sample_wanted = true;
@@ -797,7 +850,7 @@ impl NetCanOemClient {
             }
             FtClientState::Taring | FtClientState::Running if self.sample_wanted => {
                 self.sample_wanted = false;
-                self.sg_sent_at = Some(now);
+                self.sg_sent_at.push(now);
                 self.counters.requests_tx += 1;
                 Some(NetCanOemRequest::ReadSg.to_frame(base))
             }
@@ -987,7 +1040,7 @@ impl NetCanOemClient {
     }
 
     fn on_reading(&mut self, now: SimTime, status: u16, gauges: [i16; 6]) {
-        self.sg_sent_at = None;
+        self.sg_sent_at.pop();
         self.counters.samples += 1;
         if status & NetCanOemStatusWord::WATCHDOG_RESET != 0 {
             self.counters.watchdog_resets += 1;

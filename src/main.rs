@@ -303,6 +303,9 @@ struct EmulateArgs {
     /// Accept hosts from other machines (SLCAN TCP on 0.0.0.0, remote cannelloni peers).
     #[arg(long)]
     allow_remote: bool,
+    /// cannelloni: longest time a frame waits to share a UDP packet (microseconds).
+    #[arg(long, value_name = "US", default_value_t = hilbench::CannelloniConfig::default().flush_timeout_us)]
+    cannelloni_flush_us: u32,
     /// Stop after this many seconds (default: run until Ctrl-C or SIGTERM).
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
@@ -333,6 +336,9 @@ struct ControlArgs {
     /// Let cannelloni talk to a peer on another machine.
     #[arg(long)]
     allow_remote: bool,
+    /// cannelloni: longest time a frame waits to share a UDP packet (microseconds).
+    #[arg(long, value_name = "US", default_value_t = hilbench::CannelloniConfig::default().flush_timeout_us)]
+    cannelloni_flush_us: u32,
     /// Recording path (default: `<scenario>.mcap` in the current directory).
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
@@ -370,6 +376,7 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
     };
     let mut bus = hilbench::BusOptions::default();
     bus.cannelloni.allow_remote = args.allow_remote;
+    bus.cannelloni.batch.flush_timeout_us = args.cannelloni_flush_us;
     let opts = hilbench::EmulateOptions {
         can: Some(spec),
         ft300,
@@ -476,6 +483,7 @@ fn control(args: &ControlArgs) -> anyhow::Result<bool> {
     };
     let mut bus = hilbench::BusOptions::default();
     bus.cannelloni.allow_remote = args.allow_remote;
+    bus.cannelloni.batch.flush_timeout_us = args.cannelloni_flush_us;
     install_signal_handlers();
     let opts = hilbench::ControlOptions {
         can: Some(spec),

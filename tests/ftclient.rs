@@ -573,3 +573,62 @@ proptest! {
         }
     }
 }
+
+/// Replies delivered `delay` ticks after the tick that sent them (1: at the start of the next
+/// tick, as the in-process bus does; 2: a round trip longer than a tick): how many readings
+/// arrive in 100 ticks of running.
+fn readings_with_reply_delay(max_in_flight: u32, delay: usize) -> u64 {
+    let cfg = NetCanOemClientConfig {
+        max_in_flight,
+        sample_timeout_ms: 10,
+        ..NetCanOemClientConfig::default()
+    };
+    let mut client = NetCanOemClient::new(&cfg).unwrap();
+    let mut board = NetCanOem::new(&ideal_board(), Rng::seed_from_u64(3)).unwrap();
+    let mut in_transit: std::collections::VecDeque<(usize, CanFrame)> = Default::default();
+    let mut now = SimTime::ZERO;
+    let mut running_since = None;
+    for tick in 0..2000 {
+        while in_transit.front().is_some_and(|(due, _)| *due <= tick) {
+            let (_, f) = in_transit.pop_front().unwrap();
+            client.handle_frame(now, &f);
+        }
+        if client.state() == FtClientState::Running && running_since.is_none() {
+            running_since = Some((tick, client.counters().samples));
+        }
+        if let Some((t0, s0)) = running_since {
+            if tick == t0 + 100 {
+                return client.counters().samples - s0;
+            }
+        }
+        client.request_sample(now);
+        while let Some(f) = client.poll_transmit(now) {
+            board.handle_frame(now, &f);
+        }
+        board.handle_tick(now);
+        while let Some(f) = board.poll_transmit() {
+            in_transit.push_back((tick + delay, f));
+        }
+        now = now + TICK;
+    }
+    panic!("the client never ran: {:?}", client.state());
+}
+
+#[test]
+fn requests_overlap_a_round_trip_longer_than_a_tick() {
+    // A reply a tick late: one request at a time gets a reading every other tick, two in
+    // flight get one every tick.
+    let one = readings_with_reply_delay(1, 2);
+    let two = readings_with_reply_delay(2, 2);
+    assert!(
+        (45..=55).contains(&one),
+        "one in flight: {one} readings in 100 ticks"
+    );
+    assert!(
+        (98..=100).contains(&two),
+        "two in flight: {two} readings in 100 ticks"
+    );
+    // With replies by the next tick (the in-process bus) both poll every tick.
+    assert_eq!(readings_with_reply_delay(1, 1), 100);
+    assert_eq!(readings_with_reply_delay(2, 1), 100);
+}
