@@ -15,8 +15,11 @@
 //! With recording on, the scenario's MCAP recording goes to a file in the temp directory
 //! (at most 23 s of it, about 20 MB, overwritten by each new instance and removed at the
 //! end). The recorder's writer thread runs on the other core with the `Block` policy of the
-//! simulated clock, so the figure is the sustained cost per tick with the writer keeping up,
-//! i.e. at most the writer's own pace.
+//! simulated clock, so once the recorder's ring (32768 records, about 3000 ticks) is full a
+//! tick costs what the writer needs to keep up. The median table therefore times each case
+//! in consecutive batches of about 200 ms (thousands of ticks, the ring full throughout);
+//! short batches interleaved with other work would let the writer drain the ring in
+//! between and report the cost of a push into a ring with room, a few microseconds.
 //!
 //! ```text
 //! cargo bench --bench closed_loop       # criterion, then a median table
@@ -170,7 +173,11 @@ fn bench_closed_loop(c: &mut Criterion) {
                 Box::new(|iters| on.time(iters)),
             ),
         ];
-        common::print_medians("closed_loop_tick", &mut routines, common::Sampling::FAST);
+        common::print_medians(
+            "closed_loop_tick",
+            &mut routines,
+            common::Sampling::SUSTAINED,
+        );
         drop(routines);
         off.done();
         on.done();

@@ -310,9 +310,6 @@ fn bench_record(c: &mut Criterion) {
         std::env::temp_dir().join(format!("hilbench-bench-record-{}.mcap", std::process::id()));
     let mut group = c.benchmark_group(format!("record_{TICKS}_ticks"));
     group.throughput(Throughput::Elements(n));
-    group.sample_size(20);
-    group.measurement_time(Duration::from_secs(4));
-    group.warm_up_time(Duration::from_secs(1));
     for case in &CASES {
         group.bench_function(case.name, |b| {
             b.iter_custom(|iters| {
@@ -365,5 +362,14 @@ fn summary(records: &[(SimTime, Record)], path: &Path) {
     }
 }
 
-criterion_group!(benches, bench_record);
+// Sample size and times are set here rather than on the group so that `--sample-size`,
+// `--warm-up-time` and `--measurement-time` on the command line override them.
+criterion_group! {
+    name = benches;
+    config = Criterion::default()
+        .sample_size(20)
+        .measurement_time(Duration::from_secs(4))
+        .warm_up_time(Duration::from_secs(1));
+    targets = bench_record
+}
 criterion_main!(benches);

@@ -8,8 +8,9 @@
 //! report is the simulated time of a run (its executor ticks times the period) divided by the
 //! median wall time of a run.
 //!
-//! Criterion takes 10 samples of one run each (flat sampling) in a short measurement time;
-//! `--measurement-time`, `--sample-size` on the command line override that.
+//! Criterion takes 10 samples of one run each (flat sampling), 0.5 s warm-up, 3 s
+//! measurement; `--warm-up-time`, `--measurement-time`, `--sample-size` on the command line
+//! override that.
 //!
 //! ```text
 //! cargo bench --bench rt_factor         # criterion, then the factors
@@ -56,10 +57,9 @@ fn bench_rt_factor(c: &mut Criterion) {
     let simulated_s = clock.ticks as f64 * clock.period_ns as f64 * 1e-9;
 
     let mut g = c.benchmark_group("rt_factor_bottle");
+    // Sample size and times come from the criterion config below, so that the command
+    // line can override them (a group's own settings would take precedence over it).
     g.sampling_mode(SamplingMode::Flat);
-    g.sample_size(10);
-    g.warm_up_time(Duration::from_millis(500));
-    g.measurement_time(Duration::from_secs(2));
     for (name, out) in &cases {
         g.bench_function(*name, |b| {
             b.iter(|| black_box(run_once(&loaded, out.as_ref())))
@@ -101,7 +101,10 @@ fn bench_rt_factor(c: &mut Criterion) {
 
 criterion_group! {
     name = benches;
-    config = common::short_criterion();
+    config = common::short_criterion()
+        .sample_size(10)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(3));
     targets = bench_rt_factor
 }
 criterion_main!(benches);

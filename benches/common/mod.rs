@@ -50,6 +50,10 @@ pub struct Sampling {
     pub samples: usize,
     /// Target duration of one sample (one batch of calls of one routine).
     pub batch: Duration,
+    /// Sample the routines in turn (true), or take all samples of one routine before the
+    /// next (false: for routines with a background thread, such as the recorder's writer,
+    /// that would otherwise catch up while the other routines run).
+    pub interleaved: bool,
 }
 
 impl Sampling {
@@ -57,31 +61,56 @@ impl Sampling {
     pub const FAST: Sampling = Sampling {
         samples: 51,
         batch: Duration::from_millis(2),
+        interleaved: true,
     };
 
     /// For whole runs (milliseconds and more): 7 samples of one call each.
     pub const SLOW: Sampling = Sampling {
         samples: 7,
         batch: Duration::ZERO,
+        interleaved: true,
+    };
+
+    /// For ticks of the whole loop: 11 consecutive batches of about 200 ms per routine, so
+    /// a recording routine is measured at the pace its writer thread sustains.
+    pub const SUSTAINED: Sampling = Sampling {
+        samples: 11,
+        batch: Duration::from_millis(200),
+        interleaved: false,
     };
 }
 
 /// Median time per call (seconds) of each routine: the batch size of each is calibrated to
-/// `sampling.batch` first (at least one call), then the routines are sampled in turn.
+/// `sampling.batch` first (at least one call), then the routines are sampled, in turn or
+/// one after the other as `sampling.interleaved` says.
 pub fn medians(routines: &mut [(&str, Timed<'_>)], sampling: Sampling) -> Vec<f64> {
-    let mut batch = vec![1u64; routines.len()];
-    for (n, (_, r)) in batch.iter_mut().zip(routines.iter_mut()) {
+    fn calibrate(r: &mut Timed<'_>, target: Duration) -> u64 {
         // One warm call, then grow the batch until it takes at least the target.
+        let mut n = 1u64;
         let mut t = r(1);
-        while t < sampling.batch && *n < 1 << 30 {
-            *n *= 2;
-            t = r(*n);
+        while t < target && n < 1 << 30 {
+            n *= 2;
+            t = r(n);
         }
+        n
     }
     let mut times = vec![Vec::with_capacity(sampling.samples); routines.len()];
-    for _ in 0..sampling.samples {
-        for ((column, (_, r)), n) in times.iter_mut().zip(routines.iter_mut()).zip(&batch) {
-            column.push(r(*n).as_secs_f64() / *n as f64);
+    if sampling.interleaved {
+        let batch: Vec<u64> = routines
+            .iter_mut()
+            .map(|(_, r)| calibrate(r, sampling.batch))
+            .collect();
+        for _ in 0..sampling.samples {
+            for ((column, (_, r)), n) in times.iter_mut().zip(routines.iter_mut()).zip(&batch) {
+                column.push(r(*n).as_secs_f64() / *n as f64);
+            }
+        }
+    } else {
+        for (column, (_, r)) in times.iter_mut().zip(routines.iter_mut()) {
+            let n = calibrate(r, sampling.batch);
+            for _ in 0..sampling.samples {
+                column.push(r(n).as_secs_f64() / n as f64);
+            }
         }
     }
     times
@@ -111,8 +140,13 @@ pub fn print_medians(title: &str, routines: &mut [(&str, Timed<'_>)], sampling: 
     let m = medians(routines, sampling);
     println!();
     println!(
-        "{title}: median time per call ({} interleaved samples per routine)",
-        sampling.samples
+        "{title}: median time per call ({} {} samples per routine)",
+        sampling.samples,
+        if sampling.interleaved {
+            "interleaved"
+        } else {
+            "consecutive"
+        }
     );
     let width = routines.iter().map(|(n, _)| n.len()).max().unwrap_or(0);
     for ((name, _), secs) in routines.iter().zip(m) {
