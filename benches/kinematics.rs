@@ -16,6 +16,8 @@
 //! (timed here in interleaved batches with `Instant`) and the ratio k/ours is printed. With
 //! `cargo test --benches` criterion runs each routine once and the table is skipped.
 
+mod common;
+
 use std::f64::consts::PI;
 use std::hint::black_box;
 use std::time::Instant;
@@ -282,11 +284,11 @@ fn main() {
     let theirs = KArm::load();
     check_agreement(&ours, &theirs);
 
-    let mut c = Criterion::default().configure_from_args();
+    let mut c = common::short_criterion().configure_from_args();
     criterion_groups(&mut c, &ours, &theirs);
     c.final_summary();
 
-    if std::env::args().any(|a| a == "--bench") {
+    if common::is_bench_run() {
         print_table(&ours, &theirs);
     }
 }

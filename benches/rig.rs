@@ -1,5 +1,12 @@
 //! One Rig tick at 1 kHz: the host's request and command frames encoded, the rig's physics and
 //! both firmwares, and the host decoding the replies.
+//!
+//! ```text
+//! cargo bench --bench rig               # criterion, then a median table
+//! cargo test --bench rig                # each case once, as a smoke test
+//! ```
+
+mod common;
 
 use std::hint::black_box;
 
@@ -48,36 +55,46 @@ impl Host {
     }
 }
 
-fn rig_tick(c: &mut Criterion) {
-    let mut g = c.benchmark_group("rig_tick_1khz");
-    // In contact: the plane is 20 mm below the tool, so press it before measuring.
+/// A rig in contact and the host driving it: the plane is 20 mm below the tool, so the
+/// host presses it for 1.5 s before anything is measured.
+fn pressed(name: &str, cfg: &RigConfig) -> (Rig, Host) {
     let press = Twist {
         linear_mps: Vector3::new(0.0, 0.005, 0.02),
         angular_radps: Vector3::new(0.0, 0.02, 0.0),
     };
-    for (name, cfg) in [
+    let mut rig = Rig::new(cfg, 1).expect("rig");
+    let mut host = Host {
+        counter: AliveCounter::new(0).unwrap(),
+        tick: 0,
+        decoded: 0,
+    };
+    for _ in 0..1_500 {
+        host.tick(&mut rig, &press);
+    }
+    assert!(
+        rig.truth().contact.in_contact,
+        "{name}: the bench must measure a tick in contact"
+    );
+    (rig, host)
+}
+
+fn cases() -> [(&'static str, RigConfig); 2] {
+    [
         ("plane_in_contact", RigConfig::default()),
         ("bottle_in_contact", bottle()),
-    ] {
-        let mut rig = Rig::new(&cfg, 1).expect("rig");
-        let mut host = Host {
-            counter: AliveCounter::new(0).unwrap(),
-            tick: 0,
-            decoded: 0,
-        };
-        for _ in 0..1_500 {
-            host.tick(&mut rig, &press);
-        }
-        assert!(
-            rig.truth().contact.in_contact,
-            "{name}: the bench must measure a tick in contact"
-        );
-        // Hold still: criterion runs millions of ticks (an hour of simulated time and more),
-        // so any residual motion would carry the measured state far from the one named (a
-        // 0.5 mm/s push ran the plate 0.5 m into the plane, joint 2 into its stop and the arm
-        // next to a singularity, and slid the bottle away). A zero twist still goes through
-        // the whole command path (FIFO, DLS) every DSP cycle.
-        let hold = Twist::zero();
+    ]
+}
+
+fn rig_tick(c: &mut Criterion) {
+    let mut g = c.benchmark_group("rig_tick_1khz");
+    // Hold still: criterion runs millions of ticks (an hour of simulated time and more),
+    // so any residual motion would carry the measured state far from the one named (a
+    // 0.5 mm/s push ran the plate 0.5 m into the plane, joint 2 into its stop and the arm
+    // next to a singularity, and slid the bottle away). A zero twist still goes through
+    // the whole command path (FIFO, DLS) every DSP cycle.
+    let hold = Twist::zero();
+    for (name, cfg) in cases() {
+        let (mut rig, mut host) = pressed(name, &cfg);
         g.bench_function(name, |b| {
             b.iter(|| host.tick(black_box(&mut rig), black_box(&hold)))
         });
@@ -88,6 +105,35 @@ fn rig_tick(c: &mut Criterion) {
         black_box(host.decoded);
     }
     g.finish();
+
+    if common::is_bench_run() {
+        let mut states: Vec<(&str, Rig, Host)> = cases()
+            .into_iter()
+            .map(|(name, cfg)| {
+                let (rig, host) = pressed(name, &cfg);
+                (name, rig, host)
+            })
+            .collect();
+        let hold = &hold;
+        let mut routines: Vec<(&str, common::Timed<'_>)> = states
+            .iter_mut()
+            .map(|(name, rig, host)| {
+                let name: &str = name;
+                (
+                    name,
+                    common::timed(move || host.tick(black_box(rig), black_box(hold))),
+                )
+            })
+            .collect();
+        common::print_medians("rig_tick_1khz", &mut routines, common::Sampling::FAST);
+        drop(routines);
+        for (name, rig, _) in &states {
+            assert!(
+                rig.truth().contact.in_contact,
+                "{name}: the tick measured must stay in contact"
+            );
+        }
+    }
 }
 
 /// A cylinder (the bottle) lying along base x, its top 20 mm below the tool at the ready pose.
@@ -103,5 +149,9 @@ fn bottle() -> RigConfig {
     cfg
 }
 
-criterion_group!(benches, rig_tick);
+criterion_group! {
+    name = benches;
+    config = common::short_criterion();
+    targets = rig_tick
+}
 criterion_main!(benches);
