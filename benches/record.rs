@@ -22,6 +22,8 @@
 //! Besides criterion's own report it prints, per case, messages/s, output MB/s, JSON MB/s
 //! and the producer's share (time until the last push returned), from a few extra runs.
 
+mod common;
+
 use std::hint::black_box;
 use std::io::Cursor;
 use std::path::Path;
@@ -322,7 +324,7 @@ fn bench_record(c: &mut Criterion) {
     group.finish();
 
     // Criterion runs each case once under `cargo test --benches`; skip the table there.
-    if std::env::args().any(|a| a == "--bench") {
+    if common::is_bench_run() {
         summary(&records, &path);
     }
     let _ = std::fs::remove_file(&path);
@@ -366,7 +368,7 @@ fn summary(records: &[(SimTime, Record)], path: &Path) {
 // `--warm-up-time` and `--measurement-time` on the command line override them.
 criterion_group! {
     name = benches;
-    config = Criterion::default()
+    config = common::short_criterion()
         .sample_size(20)
         .measurement_time(Duration::from_secs(4))
         .warm_up_time(Duration::from_secs(1));

@@ -16,10 +16,19 @@ use criterion::Criterion;
 /// Criterion with short defaults (1 s warm-up, 2 s measurement); `--warm-up-time`,
 /// `--measurement-time`, `--sample-size` etc. on the command line still override them,
 /// because `criterion_group!` applies the arguments after this configuration.
+///
+/// Plots are off unless `HILBENCH_BENCH_PLOTS=1` is set: with the plotters backend they
+/// cost about 5 s per routine on the 2-core machine, more than the measurement itself.
+/// Criterion's estimates still go to `target/criterion/`.
 pub fn short_criterion() -> Criterion {
-    Criterion::default()
+    let c = Criterion::default()
         .warm_up_time(Duration::from_secs(1))
-        .measurement_time(Duration::from_secs(2))
+        .measurement_time(Duration::from_secs(2));
+    if std::env::var_os("HILBENCH_BENCH_PLOTS").is_some_and(|v| v == "1") {
+        c
+    } else {
+        c.without_plots()
+    }
 }
 
 /// True under `cargo bench` (which passes `--bench`), false under `cargo test --benches`,
