@@ -22,6 +22,8 @@
 //! Besides criterion's own report it prints, per case, messages/s, output MB/s, JSON MB/s
 //! and the producer's share (time until the last push returned), from a few extra runs.
 
+mod common;
+
 use std::hint::black_box;
 use std::io::Cursor;
 use std::path::Path;
@@ -310,9 +312,6 @@ fn bench_record(c: &mut Criterion) {
         std::env::temp_dir().join(format!("hilbench-bench-record-{}.mcap", std::process::id()));
     let mut group = c.benchmark_group(format!("record_{TICKS}_ticks"));
     group.throughput(Throughput::Elements(n));
-    group.sample_size(20);
-    group.measurement_time(Duration::from_secs(4));
-    group.warm_up_time(Duration::from_secs(1));
     for case in &CASES {
         group.bench_function(case.name, |b| {
             b.iter_custom(|iters| {
@@ -325,7 +324,7 @@ fn bench_record(c: &mut Criterion) {
     group.finish();
 
     // Criterion runs each case once under `cargo test --benches`; skip the table there.
-    if std::env::args().any(|a| a == "--bench") {
+    if common::is_bench_run() {
         summary(&records, &path);
     }
     let _ = std::fs::remove_file(&path);
@@ -365,5 +364,14 @@ fn summary(records: &[(SimTime, Record)], path: &Path) {
     }
 }
 
-criterion_group!(benches, bench_record);
+// Sample size and times are set here rather than on the group so that `--sample-size`,
+// `--warm-up-time` and `--measurement-time` on the command line override them.
+criterion_group! {
+    name = benches;
+    config = common::short_criterion()
+        .sample_size(20)
+        .measurement_time(Duration::from_secs(4))
+        .warm_up_time(Duration::from_secs(1));
+    targets = bench_record
+}
 criterion_main!(benches);
