@@ -1382,7 +1382,11 @@ mod tests {
 
     #[test]
     fn batcher_flushes_on_timeout() {
-        let mut b = CannelloniBatcher::new(&CannelloniConfig::default()).unwrap();
+        let cfg = CannelloniConfig {
+            flush_timeout_us: 1000,
+            ..CannelloniConfig::default()
+        };
+        let mut b = CannelloniBatcher::new(&cfg).unwrap();
         let f = classic_pair()[0];
         assert_eq!(b.poll(ms(0)), CannelloniFlush::Later);
         assert_eq!(b.deadline(), None);
