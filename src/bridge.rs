@@ -514,6 +514,20 @@ fn cvt(rc: libc::c_int) -> io::Result<libc::c_int> {
     }
 }
 
+/// A non-blocking eventfd and a second descriptor of it: one end signals, the other (on an I/O
+/// thread's reactor, see [`FdSignal::from_fd`]) waits.
+pub(crate) fn eventfd_pair() -> io::Result<(OwnedFd, OwnedFd)> {
+    let fd = new_eventfd()?;
+    let dup = dup_fd(&fd)?;
+    Ok((fd, dup))
+}
+
+/// Signals an eventfd: one non-blocking `write(2)`. A full counter still leaves it readable,
+/// so the wake-up is not lost.
+pub(crate) fn signal_eventfd(fd: &OwnedFd) {
+    let _ = write_u64(fd.as_raw_fd(), 1);
+}
+
 fn new_eventfd() -> io::Result<OwnedFd> {
     // SAFETY: eventfd takes two integers; on success it returns a new descriptor we own.
     let fd = cvt(unsafe { libc::eventfd(0, libc::EFD_NONBLOCK | libc::EFD_CLOEXEC) })?;
@@ -584,6 +598,11 @@ pub(crate) struct FdSignal {
 }
 
 impl FdSignal {
+    /// Registers `fd` (an eventfd or timerfd) with the current tokio reactor.
+    pub(crate) fn from_fd(fd: OwnedFd) -> io::Result<Self> {
+        Self::new(fd)
+    }
+
     fn new(fd: OwnedFd) -> io::Result<Self> {
         // SAFETY: `fd` is an open descriptor owned by the OwnedFd the AsyncFd takes; it stays
         // open and unchanged until the AsyncFd is dropped.

@@ -4,8 +4,9 @@
 //! Two implementations:
 //! - [`SerialLink`]: a serial port (or a pseudo-terminal it creates) served by a tokio
 //!   current-thread runtime on an I/O thread of its own, bridged to the real-time side by two
-//!   wait-free SPSC byte rings (`rtrb`). The I/O thread writes what the real-time side queued
-//!   within [`SERIAL_TX_POLL_US`] and pushes received bytes as soon as they arrive.
+//!   wait-free SPSC byte rings (`rtrb`). A write from the real-time side wakes the I/O thread
+//!   through an eventfd (one non-blocking `write(2)`, skipped while a wake-up is pending), which
+//!   writes the bytes to the port at once; received bytes are pushed as soon as they arrive.
 //! - [`BytePipe`]: an in-process pair of byte queues, for the simulated clock and tests.
 //!
 //! Errors of the port after it opened (a USB adapter unplugged, the other end of a pty gone)
@@ -28,7 +29,8 @@ use tokio_serial::{SerialPort, SerialPortBuilderExt};
 
 use crate::bridge::TransportError;
 
-/// How often the I/O thread looks for bytes the real-time side queued (µs).
+/// How often [`SerialLink::flush`] looks whether the I/O thread has taken every queued byte
+/// (µs).
 pub const SERIAL_TX_POLL_US: u64 = 500;
 
 /// Capacity of each byte ring (bytes): about a second of an FT 300 stream at 19 200 baud.
@@ -86,6 +88,8 @@ pub struct SerialLinkCounters {
 
 #[derive(Debug, Default)]
 struct Shared {
+    /// A wake-up of the I/O thread is pending (set by the writer, cleared by the I/O thread).
+    wake_pending: AtomicBool,
     down: AtomicBool,
     stop: AtomicBool,
     rx_bytes: AtomicU64,
@@ -112,6 +116,7 @@ pub struct SerialLink {
     tx: Producer<u8>,
     rx: Consumer<u8>,
     shared: Arc<Shared>,
+    wake: std::os::fd::OwnedFd,
     tx_overflow: u64,
     thread: Option<JoinHandle<()>>,
 }
@@ -140,6 +145,7 @@ impl SerialLink {
         };
         let thread_shared = Arc::clone(&shared);
         let target = target.clone();
+        let (wake, wake_io) = crate::bridge::eventfd_pair().map_err(TransportError::IoThread)?;
         let thread = std::thread::Builder::new()
             .name(format!("serial-io {name}"))
             .spawn(move || {
@@ -153,7 +159,14 @@ impl SerialLink {
                         return;
                     }
                 };
-                rt.block_on(serve(target, tx_cons, rx_prod, thread_shared, ready_tx));
+                rt.block_on(serve(
+                    target,
+                    tx_cons,
+                    rx_prod,
+                    thread_shared,
+                    wake_io,
+                    ready_tx,
+                ));
             })
             .map_err(TransportError::IoThread)?;
         let pty_path = match ready_rx.recv() {
@@ -175,6 +188,7 @@ impl SerialLink {
             tx: tx_prod,
             rx: rx_cons,
             shared,
+            wake,
             tx_overflow: 0,
             thread: Some(thread),
         })
@@ -245,19 +259,25 @@ impl ByteIo for SerialLink {
     }
 
     fn write(&mut self, bytes: &[u8]) -> usize {
+        let mut taken = bytes.len();
         for (i, &b) in bytes.iter().enumerate() {
             if self.tx.push(b).is_err() {
                 self.tx_overflow += (bytes.len() - i) as u64;
-                return i;
+                taken = i;
+                break;
             }
         }
-        bytes.len()
+        if taken > 0 && !self.shared.wake_pending.swap(true, Ordering::AcqRel) {
+            crate::bridge::signal_eventfd(&self.wake);
+        }
+        taken
     }
 }
 
 impl Drop for SerialLink {
     fn drop(&mut self) {
         self.shared.stop.store(true, Ordering::Release);
+        crate::bridge::signal_eventfd(&self.wake);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
@@ -270,8 +290,16 @@ async fn serve(
     mut tx: Consumer<u8>,
     mut rx: Producer<u8>,
     shared: Arc<Shared>,
+    wake: std::os::fd::OwnedFd,
     ready: mpsc::SyncSender<Result<Option<PathBuf>, TransportError>>,
 ) {
+    let wake = match crate::bridge::FdSignal::from_fd(wake) {
+        Ok(w) => w,
+        Err(e) => {
+            let _ = ready.send(Err(TransportError::IoThread(e)));
+            return;
+        }
+    };
     // `_slave` keeps a pty's slave side open so the master never sees a hang-up while the
     // other program reopens it.
     let (mut port, _slave, path) = match &target {
@@ -313,8 +341,6 @@ async fn serve(
     if ready.send(Ok(path)).is_err() {
         return;
     }
-    let mut tick = tokio::time::interval(Duration::from_micros(SERIAL_TX_POLL_US));
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut rbuf = [0u8; 512];
     let mut wbuf: VecDeque<u8> = VecDeque::with_capacity(SERIAL_RING_BYTES);
     while !shared.stop.load(Ordering::Acquire) {
@@ -341,7 +367,12 @@ async fn serve(
                     return;
                 }
             },
-            _ = tick.tick() => {
+            r = wake.wait() => {
+                if r.is_err() {
+                    shared.fail("wake-up descriptor failed".into());
+                    return;
+                }
+                shared.wake_pending.store(false, Ordering::Release);
                 while let Ok(b) = tx.pop() {
                     wbuf.push_back(b);
                 }

@@ -570,7 +570,7 @@ fn transport_latency() {
                 &round_trips(&mut host, &mut server, n),
             );
         }
-        for flush_timeout_us in [0u32, 1000] {
+        for flush_timeout_us in [0u32, 200, 1000] {
             let cfg = CannelloniBusConfig {
                 batch: hilbench::CannelloniConfig {
                     flush_timeout_us,
