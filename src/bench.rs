@@ -136,6 +136,14 @@ pub struct RunReport {
     pub final_joint_speed_radps: f64,
     /// The supervisor's latched fault, if any: its cause and when.
     pub fault: Option<crate::Fault>,
+    /// The real bus backend's state and counters at the end (`hilbench control` only): what
+    /// the transport moved, and what it refused (garbage bytes, bad lines or packets, error
+    /// frames).
+    pub link: Option<crate::LinkStatus>,
+    /// The FT 300 client's counters, when the sensor is an FT 300.
+    pub ft300: Option<crate::Ft300ClientCounters>,
+    /// The FT 300 serial link's byte counters (`hilbench control --ft` only).
+    pub serial: Option<crate::SerialLinkCounters>,
     /// How the run ended.
     pub ended_by: &'static str,
 }
@@ -888,6 +896,9 @@ impl<C: Clock> Bench<C> {
             record_stats,
             final_joint_speed_radps: final_joint_speed,
             fault,
+            link: None,
+            ft300: sys.ctrl.ft300().map(|c| c.counters()),
+            serial: None,
             ended_by,
         })
     }

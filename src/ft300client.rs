@@ -173,7 +173,7 @@ impl Ft300ClientConfig {
 }
 
 /// Counters of the FT 300 client; they survive `restart`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 pub struct Ft300ClientCounters {
     /// Bytes received.
     pub rx_bytes: u64,

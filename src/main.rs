@@ -220,6 +220,28 @@ fn print_report(origin: &str, r: &RunReport, wall_s: f64, json: bool) {
         "  overruns {}, faults {}, arm speed after stop {:.2e} rad/s\n",
         c.overruns, c.faults, r.final_joint_speed_radps
     ));
+    if let Some(l) = &r.link {
+        let k = &l.counters;
+        out.push_str(&format!(
+            "  link {}: {:?}, bus {:?}; frames out/in {}/{}, garbage bytes {}, bad lines {}, bad packets {}, error frames {}, I/O errors {}\n",
+            l.name,
+            l.state,
+            l.bus_state,
+            k.frames_sent,
+            k.frames_received,
+            k.garbage_bytes,
+            k.bad_lines,
+            k.bad_packets,
+            k.error_frames,
+            k.io_errors
+        ));
+    }
+    if let Some(c) = &r.ft300 {
+        out.push_str(&format!(
+            "  FT 300: {} stream frames, {} bad CRC, {} garbage bytes, {} stream losses\n",
+            c.stream_frames, c.bad_crc_frames, c.stream_garbage_bytes, c.losses
+        ));
+    }
     if let Some(f) = &r.fault {
         out.push_str(&format!(
             "  fault                    {} at {:.3} s\n",

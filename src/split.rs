@@ -948,6 +948,9 @@ pub fn control(
         record_stats,
         final_joint_speed_radps: sys.ctrl.arm().state().qdot_radps.amax(),
         fault: sys.ctrl.fault(),
+        ft300: sys.ctrl.ft300().map(|c| c.counters()),
+        serial: sys.serial.as_ref().map(|l| l.counters()),
+        link: Some(link),
         ended_by: if sys.bus_failed && ended_by == "end of scenario" {
             "bus failure (zero velocity sent where the bus allowed)"
         } else {

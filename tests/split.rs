@@ -210,6 +210,9 @@ impl RunningEmulator {
     }
 
     fn finish(self) -> EmulateReport {
+        // The controller is done: give the transport time to deliver what is still in flight
+        // (under a loaded machine an I/O thread can lag by milliseconds) before stopping.
+        std::thread::sleep(Duration::from_millis(300));
         self.stop.store(true, Ordering::Relaxed);
         self.thread.join().expect("the emulator thread")
     }
