@@ -485,18 +485,23 @@ impl Loop {
     }
 
     fn record_timing(&mut self, t: &TickTiming) {
-        if let Some(sink) = self.sink.as_mut() {
-            let c = &t.clock;
-            sink.push(
-                c.deadline,
-                Record::Timing(TimingRecord::new(
-                    c.tick,
-                    i64::try_from(c.wake_latency_ns).unwrap_or(i64::MAX),
-                    &c.exec_ns[..2],
-                    c.overrun,
-                )),
-            );
-        }
+        record_timing(self.sink.as_mut(), t, 2);
+    }
+}
+
+/// Records one tick's timing (wake-up latency, the first `tasks` tasks' times, overrun).
+pub(crate) fn record_timing(sink: Option<&mut RecordSink>, t: &TickTiming, tasks: usize) {
+    if let Some(sink) = sink {
+        let c = &t.clock;
+        sink.push(
+            c.deadline,
+            Record::Timing(TimingRecord::new(
+                c.tick,
+                i64::try_from(c.wake_latency_ns).unwrap_or(i64::MAX),
+                &c.exec_ns[..tasks.min(c.exec_ns.len())],
+                c.overrun,
+            )),
+        );
     }
 }
 

@@ -38,11 +38,9 @@ enum Command {
     Jitter(JitterArgs),
 }
 
+/// What `run` and `control` share: the recording, the seed, the duration.
 #[derive(Debug, clap::Args)]
-struct RunArgs {
-    /// A built-in scenario name (see `hilbench scenarios`) or a path to a scenario .toml file.
-    #[arg(default_value = DEFAULT_SCENARIO)]
-    scenario: String,
+struct RunCommon {
     /// Recording path (default: `<scenario>.mcap` in the current directory).
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
@@ -55,6 +53,57 @@ struct RunArgs {
     /// Override the scenario's duration (seconds).
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
+}
+
+impl RunCommon {
+    /// The run options these ask for (no real-time set-up), after checking the duration.
+    fn options(&self, loaded: &hilbench::LoadedScenario) -> anyhow::Result<RunOptions<'static>> {
+        if let Some(d) = self.duration {
+            anyhow::ensure!(
+                d.is_finite() && d > 0.0 && d <= 3600.0,
+                "--duration {d}: expected seconds in (0, 3600]"
+            );
+        }
+        let out = (!self.no_record).then(|| {
+            self.out
+                .clone()
+                .unwrap_or_else(|| hilbench::default_recording_path(&loaded.scenario.name))
+        });
+        Ok(RunOptions {
+            out,
+            seed: self.seed,
+            duration_s: self.duration,
+            realtime: None,
+            stop: Some(&STOP),
+            recorder: None,
+        })
+    }
+}
+
+/// Prints the summary (and the JSON object with `--json`); true when every criterion passed.
+fn report_and_verdict(
+    loaded: &hilbench::LoadedScenario,
+    report: &RunReport,
+    wall: Instant,
+    json: bool,
+) -> anyhow::Result<bool> {
+    print_report(&loaded.origin, report, wall.elapsed().as_secs_f64(), json);
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(report).context("serialising the summary")?
+        );
+    }
+    Ok(report.summary.passed)
+}
+
+#[derive(Debug, clap::Args)]
+struct RunArgs {
+    /// A built-in scenario name (see `hilbench scenarios`) or a path to a scenario .toml file.
+    #[arg(default_value = DEFAULT_SCENARIO)]
+    scenario: String,
+    #[command(flatten)]
+    common: RunCommon,
     /// Run on the real-time clock (CPU 1, SCHED_FIFO 80, mlockall, cpu_dma_latency held)
     /// instead of the simulated lockstep clock.
     #[arg(long)]
@@ -131,44 +180,15 @@ fn main() -> ExitCode {
 
 fn run(args: &RunArgs) -> anyhow::Result<bool> {
     let loaded = Scenario::resolve(&args.scenario)?;
-    if let Some(d) = args.duration {
-        anyhow::ensure!(
-            d.is_finite() && d > 0.0 && d <= 3600.0,
-            "--duration {d}: expected seconds in (0, 3600]"
-        );
-    }
-    let out = if args.no_record {
-        None
-    } else {
-        Some(
-            args.out
-                .clone()
-                .unwrap_or_else(|| hilbench::default_recording_path(&loaded.scenario.name)),
-        )
-    };
+    let mut opts = args.common.options(&loaded)?;
+    opts.realtime = args
+        .realtime
+        .then(|| (RtSetup::recommended(), RealClockConfig::default()));
     install_signal_handlers();
-    let opts = RunOptions {
-        out: out.clone(),
-        seed: args.seed,
-        duration_s: args.duration,
-        realtime: args
-            .realtime
-            .then(|| (RtSetup::recommended(), RealClockConfig::default())),
-        stop: Some(&STOP),
-        recorder: None,
-    };
     let wall = Instant::now();
     let report =
         hilbench::run(&loaded, &opts).with_context(|| format!("running {}", loaded.origin))?;
-    let wall_s = wall.elapsed().as_secs_f64();
-    print_report(&loaded.origin, &report, wall_s, args.json);
-    if args.json {
-        println!(
-            "{}",
-            serde_json::to_string(&report).context("serialising the summary")?
-        );
-    }
-    Ok(report.summary.passed)
+    report_and_verdict(&loaded, &report, wall, args.json)
 }
 
 fn print_report(origin: &str, r: &RunReport, wall_s: f64, json: bool) {
@@ -361,18 +381,8 @@ struct ControlArgs {
     /// cannelloni: longest time a frame waits to share a UDP packet (microseconds).
     #[arg(long, value_name = "US", default_value_t = hilbench::CannelloniConfig::default().flush_timeout_us)]
     cannelloni_flush_us: u32,
-    /// Recording path (default: `<scenario>.mcap` in the current directory).
-    #[arg(long, value_name = "FILE")]
-    out: Option<PathBuf>,
-    /// Do not record.
-    #[arg(long, conflicts_with = "out")]
-    no_record: bool,
-    /// Override the scenario's seed.
-    #[arg(long, value_name = "N")]
-    seed: Option<u64>,
-    /// Override the scenario's duration (seconds).
-    #[arg(long, value_name = "S")]
-    duration: Option<f64>,
+    #[command(flatten)]
+    common: RunCommon,
     #[command(flatten)]
     rt: RtArgs,
     /// Print the summary as one JSON object on stdout (human text goes to stderr).
@@ -488,21 +498,8 @@ fn control(args: &ControlArgs) -> anyhow::Result<bool> {
         },
     };
     let loaded = Scenario::resolve(&args.scenario)?;
-    if let Some(d) = args.duration {
-        anyhow::ensure!(
-            d.is_finite() && d > 0.0 && d <= 3600.0,
-            "--duration {d}: expected seconds in (0, 3600]"
-        );
-    }
-    let out = if args.no_record {
-        None
-    } else {
-        Some(
-            args.out
-                .clone()
-                .unwrap_or_else(|| hilbench::default_recording_path(&loaded.scenario.name)),
-        )
-    };
+    let mut run = args.common.options(&loaded)?;
+    run.realtime = Some((args.rt.setup(), RealClockConfig::default()));
     let mut bus = hilbench::BusOptions::default();
     bus.cannelloni.allow_remote = args.allow_remote;
     bus.cannelloni.batch.flush_timeout_us = args.cannelloni_flush_us;
@@ -511,26 +508,11 @@ fn control(args: &ControlArgs) -> anyhow::Result<bool> {
         can: Some(spec),
         ft300_port,
         bus,
-        run: RunOptions {
-            out,
-            seed: args.seed,
-            duration_s: args.duration,
-            realtime: Some((args.rt.setup(), RealClockConfig::default())),
-            stop: Some(&STOP),
-            recorder: None,
-        },
+        run,
     };
     let wall = Instant::now();
     let report = hilbench::control(&loaded, &opts)?;
-    let wall_s = wall.elapsed().as_secs_f64();
-    print_report(&loaded.origin, &report, wall_s, args.json);
-    if args.json {
-        println!(
-            "{}",
-            serde_json::to_string(&report).context("serialising the summary")?
-        );
-    }
-    Ok(report.summary.passed)
+    report_and_verdict(&loaded, &report, wall, args.json)
 }
 
 // --- `hilbench jitter` ---

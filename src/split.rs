@@ -42,7 +42,7 @@ use crate::{
     LoadedScenario, OverrunPolicy, RealBus, RealClock, RealClockConfig, Received, Record,
     RecordSink, RtReport, RtSetup, RunCounts, RunOptions, RunReport, Schedule, SerialLink,
     SerialLinkCounters, SerialTarget, SlcanAdapterConfig, SlcanServer, SummaryBuilder, System,
-    TaskId, TickTiming, TimingRecord, TimingReport, monotonic_ns, open_bus,
+    TaskId, TickTiming, TimingReport, monotonic_ns, open_bus,
 };
 
 /// Measured contact force (N, pressing) above which the controller process counts the tool
@@ -667,18 +667,7 @@ impl ControlLoop {
     }
 
     fn record_timing(&mut self, t: &TickTiming) {
-        if let Some(sink) = self.sink.as_mut() {
-            let c = &t.clock;
-            sink.push(
-                c.deadline,
-                Record::Timing(TimingRecord::new(
-                    c.tick,
-                    i64::try_from(c.wake_latency_ns).unwrap_or(i64::MAX),
-                    &c.exec_ns[..1],
-                    c.overrun,
-                )),
-            );
-        }
+        crate::bench::record_timing(self.sink.as_mut(), t, 1);
     }
 }
 
