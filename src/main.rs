@@ -155,7 +155,8 @@ fn main() -> ExitCode {
         Command::Emulate(args) => match emulate(&args) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
-                eprintln!("hilbench emulate: {e:#}");
+                // The errors of these two commands already carry their causes in their text.
+                eprintln!("hilbench emulate: {e}");
                 ExitCode::from(2)
             }
         },
@@ -163,7 +164,7 @@ fn main() -> ExitCode {
             Ok(true) => ExitCode::SUCCESS,
             Ok(false) => ExitCode::from(1),
             Err(e) => {
-                eprintln!("hilbench control: {e:#}");
+                eprintln!("hilbench control: {e}");
                 ExitCode::from(2)
             }
         },
