@@ -651,6 +651,13 @@ fn garbage_on_the_slcan_link_is_survived_and_a_bad_frame_is_counted() {
     // injection may land after it stopped reading).
     let rejected = ctrl.summary.counts.frames_rejected;
     assert!(rejected >= 1 && rejected <= n, "rejected {rejected} of {n}");
+    // The non-SLCAN bytes and the bad line are counted by the client's link.
+    let link = ctrl.link.as_ref().expect("control reports its link");
+    assert!(
+        link.counters.garbage_bytes + link.counters.bad_lines >= 1,
+        "{:?}",
+        link.counters
+    );
     let rec = Recording::read(&out);
     if ctrl
         .record_stats
@@ -774,6 +781,9 @@ fn garbage_on_the_ft300_line_is_survived_and_corrupt_frames_are_counted() {
         "{:?}",
         ctrl.summary.counts
     );
+    let ft = ctrl.ft300.expect("an FT 300 run reports its client");
+    assert!(ft.bad_crc_frames >= 1, "{ft:?}");
+    assert!(ctrl.serial.is_some_and(|s| s.rx_bytes > 0));
     Recording::read(&out);
     assert!(emu.serial.is_some_and(|s| s.tx_bytes > 0));
 }
@@ -821,6 +831,9 @@ fn a_truncated_cannelloni_packet_mid_run_is_dropped_and_the_run_passes() {
         ctrl.summary.counts.frames_rejected, 1,
         "the well-formed stray frame is refused, the truncated one never decoded"
     );
+    // The truncated packet and the short header are counted by the link.
+    let link = ctrl.link.as_ref().expect("control reports its link");
+    assert!(link.counters.bad_packets >= 1, "{:?}", link.counters);
     let rec = Recording::read(&out);
     if ctrl
         .record_stats
