@@ -356,6 +356,11 @@ fn cannelloni_endpoints_exchange_frames_over_loopback_udp() {
     let origin = monotonic_ns();
     let (mut a, mut b) = cannelloni_pair(&CannelloniBusConfig::default(), origin);
     exchange(&mut a, &mut b, origin);
+    // The sender's I/O thread counts a packet after `send` returns, which can be after the
+    // receiver already delivered it: let the counters settle.
+    assert!(eventually(|| a.status().counters.frames_sent == 21
+        && a.status().counters.packets_sent
+            == b.status().counters.packets_received));
     let (sa, sb) = (a.status(), b.status());
     assert_eq!(sa.counters.frames_sent, 21);
     assert_eq!(sb.counters.frames_received, 21);
