@@ -261,16 +261,14 @@ fn open_device_bus(
                 origin_ns,
             )
             .map_err(open_err)?;
-            let addr = match server.endpoint() {
-                crate::SlcanEndpoint::Tcp { addr } => *addr,
-                crate::SlcanEndpoint::Pty { .. } => unreachable!("a TCP server has an address"),
-            };
+            let spec = server.endpoint().client_spec();
+            let addr = spec.strip_prefix("slcan-tcp:").unwrap_or(&spec).to_string();
             Ok((
                 DeviceBus::Slcan(server),
                 EmulatorEndpoint {
                     what: "CAN",
                     address: format!("SLCAN adapter on tcp {addr} (python-can: socket://{addr})"),
-                    connect_with: format!("--can slcan-tcp:{addr}"),
+                    connect_with: format!("--can {spec}"),
                 },
             ))
         }
