@@ -741,6 +741,24 @@ impl Bench<SimClock> {
     }
 }
 
+/// Applies the real-time set-up to the calling thread and builds an executor on the real-time
+/// clock: what `Bench::realtime`, the emulator and `control` all start with. The session
+/// holds the guards (cpu_dma_latency) and must live as long as the executor runs.
+pub(crate) fn realtime_executor(
+    setup: &RtSetup,
+    clock: &RealClockConfig,
+    schedule: Schedule,
+    config: crate::ExecConfig,
+) -> Result<(Executor<RealClock>, crate::RtSession), BenchError> {
+    let session = setup
+        .apply()
+        .map_err(|e| BenchError::Realtime(e.to_string()))?;
+    let clock = RealClock::new(clock).map_err(|e| BenchError::Realtime(e.to_string()))?;
+    let exec =
+        Executor::new(clock, schedule, config).map_err(|e| BenchError::Exec(e.to_string()))?;
+    Ok((exec, session))
+}
+
 impl Bench<RealClock> {
     /// The scenario on the real-time clock with the given set-up (affinity, SCHED_FIFO,
     /// mlockall, cpu_dma_latency); what it actually got is in the report.
@@ -751,13 +769,9 @@ impl Bench<RealClock> {
         clock: &RealClockConfig,
     ) -> Result<Self, BenchError> {
         let p = build(loaded, opts, true)?;
-        let session = setup
-            .apply()
-            .map_err(|e| BenchError::Realtime(e.to_string()))?;
+        let (exec, session) =
+            realtime_executor(setup, clock, p.schedule, loaded.scenario.executor)?;
         let report = session.report().clone();
-        let clock = RealClock::new(clock).map_err(|e| BenchError::Realtime(e.to_string()))?;
-        let exec = Executor::new(clock, p.schedule, loaded.scenario.executor)
-            .map_err(|e| BenchError::Exec(e.to_string()))?;
         Ok(Bench {
             exec,
             sys: p.sys,

@@ -34,7 +34,7 @@ use serde::Serialize;
 
 use crate::bench::{
     EventState, RecordingBus, TickView, controller_for, finish_recording, ft300_receive,
-    ft300_transmit, observe_tick, recording_for,
+    ft300_transmit, observe_tick, realtime_executor, recording_for,
 };
 use crate::{
     BenchError, BusError, BusOptions, BusSpec, CanBus, CanBusState, Controller, EventKind,
@@ -481,14 +481,8 @@ impl Emulator {
             overrun: OverrunPolicy::LogOnly,
             ..sc.executor
         };
-        let session = opts
-            .setup
-            .apply()
-            .map_err(|e| BenchError::Realtime(e.to_string()))?;
+        let (exec, session) = realtime_executor(&opts.setup, &opts.clock, schedule, exec_cfg)?;
         let realtime = session.report().clone();
-        let clock = RealClock::new(&opts.clock).map_err(|e| BenchError::Realtime(e.to_string()))?;
-        let exec = Executor::new(clock, schedule, exec_cfg)
-            .map_err(|e| BenchError::Exec(e.to_string()))?;
         Ok(Emulator {
             exec,
             sys: EmuLoop {
@@ -843,13 +837,8 @@ pub fn control(
         bus_passive: false,
         bus_error_ticks: 0,
     };
-    let session = setup
-        .apply()
-        .map_err(|e| BenchError::Realtime(e.to_string()))?;
+    let (mut exec, session) = realtime_executor(&setup, &clock, schedule, sc.executor)?;
     let realtime = session.report().clone();
-    let clock = RealClock::new(&clock).map_err(|e| BenchError::Realtime(e.to_string()))?;
-    let mut exec =
-        Executor::new(clock, schedule, sc.executor).map_err(|e| BenchError::Exec(e.to_string()))?;
     let end = SimTime::from_nanos((duration_s * 1e9).round() as u64);
     let mut when = crate::StopWhen::before(end);
     if let Some(flag) = opts.run.stop {
