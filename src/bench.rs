@@ -77,6 +77,19 @@ pub struct RunOptions<'a> {
     /// Recorder options; `None` picks `Block` on the simulated clock and `Drop` on the
     /// real-time one.
     pub recorder: Option<RecorderOptions>,
+    /// Override the scenario's `[executor] overrun` policy (recorded in the metadata as
+    /// `overrun_override`).
+    pub overrun: Option<crate::OverrunPolicy>,
+}
+
+impl RunOptions<'_> {
+    /// The scenario's executor configuration with this run's overrides applied.
+    pub fn exec_config(&self, sc: &crate::Scenario) -> crate::ExecConfig {
+        crate::ExecConfig {
+            overrun: self.overrun.unwrap_or(sc.executor.overrun),
+            ..sc.executor
+        }
+    }
 }
 
 /// A run that could not be set up or went wrong.
@@ -146,6 +159,8 @@ pub struct RunReport {
     pub serial: Option<crate::SerialLinkCounters>,
     /// How the run ended.
     pub ended_by: &'static str,
+    /// The overrun policy the executor ran with (the scenario's, or `--overrun`'s).
+    pub overrun_policy: crate::OverrunPolicy,
 }
 
 /// The state of one run: everything the two tasks touch.
@@ -587,6 +602,9 @@ pub(crate) fn recording_for(
         "clock".into(),
         if realtime { "realtime" } else { "simulated" }.into(),
     );
+    if let Some(p) = opts.overrun {
+        meta.extra.insert("overrun_override".into(), p.to_string());
+    }
     for (k, v) in extra {
         meta.extra.insert((*k).to_string(), v.clone());
     }
@@ -727,7 +745,7 @@ impl Bench<SimClock> {
     pub fn simulated(loaded: &LoadedScenario, opts: &RunOptions<'_>) -> Result<Self, BenchError> {
         let p = build(loaded, opts, false)?;
         let (clock, _handle) = SimClock::mock();
-        let exec = Executor::new(clock, p.schedule, loaded.scenario.executor)
+        let exec = Executor::new(clock, p.schedule, opts.exec_config(&loaded.scenario))
             .map_err(|e| BenchError::Exec(e.to_string()))?;
         Ok(Bench {
             exec,
@@ -770,7 +788,7 @@ impl Bench<RealClock> {
     ) -> Result<Self, BenchError> {
         let p = build(loaded, opts, true)?;
         let (exec, session) =
-            realtime_executor(setup, clock, p.schedule, loaded.scenario.executor)?;
+            realtime_executor(setup, clock, p.schedule, opts.exec_config(&loaded.scenario))?;
         let report = session.report().clone();
         Ok(Bench {
             exec,
@@ -919,6 +937,7 @@ impl<C: Clock> Bench<C> {
             ft300: sys.ctrl.ft300().map(|c| c.counters()),
             serial: None,
             ended_by,
+            overrun_policy: self.exec.config().overrun,
         })
     }
 

@@ -106,6 +106,45 @@ impl Default for OverrunPolicy {
     }
 }
 
+impl core::fmt::Display for OverrunPolicy {
+    /// The command-line form [`OverrunPolicy::from_str`](core::str::FromStr) reads back.
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            OverrunPolicy::HaltOnFirst => f.write_str("halt_on_first"),
+            OverrunPolicy::TolerateConsecutive(n) => write!(f, "tolerate:{n}"),
+            OverrunPolicy::LogOnly => f.write_str("log_only"),
+        }
+    }
+}
+
+impl core::str::FromStr for OverrunPolicy {
+    type Err = String;
+
+    /// `halt_on_first`, `log_only` or `tolerate:N` (N consecutive overruns tolerated,
+    /// 1..=1000000), as `--overrun` takes them.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "halt_on_first" => Ok(OverrunPolicy::HaltOnFirst),
+            "log_only" => Ok(OverrunPolicy::LogOnly),
+            _ => {
+                let bad = || {
+                    format!("`{s}`: expected halt_on_first, log_only or tolerate:N (N 1..=1000000)")
+                };
+                let n: u32 = s
+                    .strip_prefix("tolerate:")
+                    .ok_or_else(bad)?
+                    .parse()
+                    .map_err(|_| bad())?;
+                if (1..=1_000_000).contains(&n) {
+                    Ok(OverrunPolicy::TolerateConsecutive(n))
+                } else {
+                    Err(bad())
+                }
+            }
+        }
+    }
+}
+
 /// Executor configuration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -1412,5 +1451,28 @@ mod tests {
         assert_eq!(wall, runs);
         assert_eq!(sys.trace.len(), 92);
         assert_eq!(exec.wake_latency_histogram().len(), 50);
+    }
+
+    #[test]
+    fn overrun_policies_read_back_what_they_print() {
+        for p in [
+            OverrunPolicy::HaltOnFirst,
+            OverrunPolicy::LogOnly,
+            OverrunPolicy::TolerateConsecutive(1),
+            OverrunPolicy::TolerateConsecutive(1_000_000),
+        ] {
+            assert_eq!(p.to_string().parse::<OverrunPolicy>(), Ok(p));
+        }
+        for bad in [
+            "",
+            "tolerate:0",
+            "tolerate:1000001",
+            "tolerate:",
+            "tolerate:x",
+            "halt",
+        ] {
+            let e = bad.parse::<OverrunPolicy>().unwrap_err();
+            assert!(e.contains("log_only") && e.contains(bad), "{bad}: {e}");
+        }
     }
 }

@@ -53,6 +53,10 @@ struct RunCommon {
     /// Override the scenario's duration (seconds).
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
+    /// Override the scenario's overrun policy: halt_on_first, tolerate:N (halt after more
+    /// than N late ticks in a row) or log_only (count and report, never halt).
+    #[arg(long, value_name = "POLICY")]
+    overrun: Option<hilbench::OverrunPolicy>,
 }
 
 impl RunCommon {
@@ -76,6 +80,7 @@ impl RunCommon {
             realtime: None,
             stop: Some(&STOP),
             recorder: None,
+            overrun: self.overrun,
         })
     }
 }
@@ -238,8 +243,8 @@ fn print_report(origin: &str, r: &RunReport, wall_s: f64, json: bool) {
         c.frames_sent, c.frames_received, c.frames_rejected, c.frames_dropped
     ));
     out.push_str(&format!(
-        "  overruns {}, faults {}, arm speed after stop {:.2e} rad/s\n",
-        c.overruns, c.faults, r.final_joint_speed_radps
+        "  overruns {} (policy {}), faults {}, arm speed after stop {:.2e} rad/s\n",
+        c.overruns, r.overrun_policy, c.faults, r.final_joint_speed_radps
     ));
     if let Some(l) = &r.link {
         let k = &l.counters;
@@ -312,18 +317,20 @@ fn print_report(origin: &str, r: &RunReport, wall_s: f64, json: bool) {
 /// The real-time options both split-process commands share.
 #[derive(Debug, clap::Args)]
 struct RtArgs {
-    /// CPU core for the real-time thread, or `any`; the bus I/O threads go to another core.
-    #[arg(long, default_value = "1", value_parser = parse_cpu, value_name = "N|any")]
-    cpu: CpuArg,
+    /// CPU core for the real-time thread, or `any`; the bus I/O and recorder threads stay
+    /// unpinned on SCHED_OTHER, so the real-time thread preempts them on its core. Default 1 for `control` and 0 for `emulate`, so the two loops of a two-terminal session
+    /// on one machine do not queue behind each other on one core.
+    #[arg(long, value_parser = parse_cpu, value_name = "N|any")]
+    cpu: Option<CpuArg>,
     /// SCHED_FIFO priority, 1..=99; 0 stays on SCHED_OTHER.
     #[arg(long, default_value_t = 80)]
     priority: u8,
 }
 
 impl RtArgs {
-    fn setup(&self) -> RtSetup {
+    fn setup(&self, default_cpu: usize) -> RtSetup {
         let mut s = RtSetup::recommended();
-        s.cpu = self.cpu.0;
+        s.cpu = self.cpu.map_or(Some(default_cpu), |c| c.0);
         s.fifo_priority = (self.priority > 0).then_some(self.priority);
         s
     }
@@ -417,7 +424,7 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
         bus,
         seed: args.seed,
         duration_s: args.duration,
-        setup: args.rt.setup(),
+        setup: args.rt.setup(0),
         clock: RealClockConfig::default(),
     };
     install_signal_handlers();
@@ -500,7 +507,7 @@ fn control(args: &ControlArgs) -> anyhow::Result<bool> {
     };
     let loaded = Scenario::resolve(&args.scenario)?;
     let mut run = args.common.options(&loaded)?;
-    run.realtime = Some((args.rt.setup(), RealClockConfig::default()));
+    run.realtime = Some((args.rt.setup(1), RealClockConfig::default()));
     let mut bus = hilbench::BusOptions::default();
     bus.cannelloni.allow_remote = args.allow_remote;
     bus.cannelloni.batch.flush_timeout_us = args.cannelloni_flush_us;

@@ -11,12 +11,15 @@
 //!   the bus (the emulator or real hardware), recorded as `hilbench run` records, judged by
 //!   the same acceptance criteria.
 //!
-//! The controller process has no ground truth. What it reports as contact is the measured
-//! force (`-F_z` above [`CONTACT_FORCE_N`]); the tool pose and joint state are the arm's own
-//! status report; the misalignment angle and depth come from the scenario's surface and
-//! contact model evaluated at that pose (the same model the emulator runs, so the estimate
-//! matches the emulator's truth to the pose report's resolution; against real hardware it is
-//! as good as the scenario's description of the object).
+//! The controller process has no ground truth. The tool pose and joint state are the arm's
+//! own status report; the misalignment angle, depth and contact come from the scenario's
+//! surface and contact model evaluated at that pose (the same model the emulator runs, so the
+//! estimate matches the emulator's truth to the pose report's resolution, about one 10 ms
+//! status period; against real hardware it is as good as the scenario's description of the
+//! object). The tool also counts as in contact whenever the measured force presses harder
+//! than [`CONTACT_FORCE_N`], so an object the model places wrongly is still seen when it is
+//! touched. (The force alone would be late: on `bottle` the plate's edge touches first and
+//! the force takes 160 ms to pass 0.5 N.)
 //!
 //! Every exit path of the controller (end of the scenario, Ctrl-C, SIGTERM, a fault, a bus
 //! failure) commands zero velocity first and keeps the loop running for
@@ -691,7 +694,7 @@ impl System for ControlLoop {
                 let force = t.measurement.map_or(0.0, |m| -m.wrench_tool.force_n.z);
                 let est = self.model.evaluate(&self.surface, &pose, &Twist::zero());
                 let view = TickView {
-                    in_contact: force > CONTACT_FORCE_N,
+                    in_contact: est.in_contact || force > CONTACT_FORCE_N,
                     depth_m: est.depth_m,
                     misalignment_rad: est.misalignment_rad,
                     pose_base: pose,
@@ -756,6 +759,7 @@ pub fn control(
             realtime: Some((setup, clock)),
             stop: opts.run.stop,
             recorder: opts.run.recorder,
+            overrun: opts.run.overrun,
         };
         return Ok(crate::run(loaded, &run)?);
     }
@@ -837,7 +841,8 @@ pub fn control(
         bus_passive: false,
         bus_error_ticks: 0,
     };
-    let (mut exec, session) = realtime_executor(&setup, &clock, schedule, sc.executor)?;
+    let (mut exec, session) =
+        realtime_executor(&setup, &clock, schedule, opts.run.exec_config(sc))?;
     let realtime = session.report().clone();
     let end = SimTime::from_nanos((duration_s * 1e9).round() as u64);
     let mut when = crate::StopWhen::before(end);
@@ -932,5 +937,6 @@ pub fn control(
         } else {
             ended_by
         },
+        overrun_policy: exec.config().overrun,
     })
 }

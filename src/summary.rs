@@ -18,8 +18,9 @@ const TAIL_CAPACITY: usize = 4096;
 pub struct Observation {
     /// Time (s).
     pub t_s: f64,
-    /// Contact as the ground truth sees it (simulation), or as the measured force says it
-    /// (`|F_z|` above a threshold) on real hardware.
+    /// Contact as the ground truth sees it (simulation), or as the controller process
+    /// estimates it (`hilbench control`: the scenario's model at the reported pose, or a
+    /// measured pressing force above a threshold).
     pub in_contact: bool,
     /// True misalignment angle (rad), when a ground truth exists.
     pub misalignment_rad: Option<f64>,

@@ -171,3 +171,45 @@ fn a_sensor_that_goes_silent_faults_the_supervisor_and_stops_the_arm() {
     assert!(report.final_joint_speed_radps < 1e-3);
     assert!(!report.summary.passed, "a fault fails no_faults");
 }
+
+/// The run's `"hilbench"` metadata record (scenario, seed, overrides).
+fn run_metadata(path: &std::path::Path) -> std::collections::BTreeMap<String, String> {
+    let bytes = std::fs::read(path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
+    let index = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == "hilbench")
+        .expect("the run metadata record");
+    mcap::read::metadata(&bytes, index).unwrap().metadata
+}
+
+#[test]
+fn an_overrun_override_is_what_the_executor_runs_with_and_is_recorded() {
+    let loaded = Scenario::resolve("bottle").unwrap();
+    let path = tmp("overrun-default.mcap");
+    let opts = RunOptions {
+        out: Some(path.clone()),
+        duration_s: Some(0.2),
+        ..RunOptions::default()
+    };
+    let report = run(&loaded, &opts).unwrap();
+    assert_eq!(report.overrun_policy, loaded.scenario.executor.overrun);
+    assert!(!run_metadata(&path).contains_key("overrun_override"));
+
+    let path = tmp("overrun-override.mcap");
+    let opts = RunOptions {
+        out: Some(path.clone()),
+        duration_s: Some(0.2),
+        overrun: Some(hilbench::OverrunPolicy::LogOnly),
+        ..RunOptions::default()
+    };
+    let report = run(&loaded, &opts).unwrap();
+    assert_eq!(report.overrun_policy, hilbench::OverrunPolicy::LogOnly);
+    assert_eq!(
+        run_metadata(&path)
+            .get("overrun_override")
+            .map(String::as_str),
+        Some("log_only")
+    );
+}

@@ -243,6 +243,7 @@ fn run_controller(
                 realtime: Some((RtSetup::new(), RealClockConfig::default())),
                 stop: None,
                 recorder: None,
+                overrun: None,
             },
         },
     )

@@ -36,7 +36,8 @@ pub enum Topic {
     /// `/stats`: one message at the end with the recorder's own counters.
     Stats,
     /// `/estimate/contact`: the contact state a controller without ground truth estimates
-    /// (`hilbench control`: measured force, the arm's reported pose, the scenario's model).
+    /// (`hilbench control`: the scenario's model at the arm's reported pose, or the measured
+    /// force above [`CONTACT_FORCE_N`](crate::CONTACT_FORCE_N)).
     ContactEstimate,
 }
 
