@@ -21,6 +21,12 @@
 //!
 //! Besides criterion's own report it prints, per case, messages/s, output MB/s, JSON MB/s
 //! and the producer's share (time until the last push returned), from a few extra runs.
+//!
+//! The peer is the `mcap` crate's writer alone (`mcap-floor/*`): the same number of messages
+//! on 13 channels, each a fixed 64-byte payload (no encoding at all), written with the same
+//! chunk size and compression settings. No recorder built on that writer can be faster, so
+//! the table also prints the real-time-factor ceiling each case implies for a run of
+//! `TICKS` ms (run length / time to record it).
 
 mod common;
 
@@ -260,6 +266,53 @@ fn run_file(records: &[(SimTime, Record)], c: RecordCompression, path: &Path) ->
     }
 }
 
+/// The `mcap` crate's writer alone: `n` messages of a fixed 64-byte payload round-robin on
+/// 13 channels, with the recorder's chunking and compression settings, to memory.
+fn mcap_floor(n: usize, compression: RecordCompression) -> RunCost {
+    let start = Instant::now();
+    let o = opts(compression);
+    let mut w = mcap::WriteOptions::new()
+        .compression(match compression {
+            RecordCompression::Zstd => Some(mcap::Compression::Zstd),
+            RecordCompression::None => None,
+        })
+        .compression_level(o.zstd_level)
+        .compression_threads(0)
+        .chunk_size(Some(o.chunk_size_bytes))
+        .create(Cursor::new(Vec::with_capacity(32 << 20)))
+        .unwrap_or_else(|e| panic!("mcap writer: {e}"));
+    let none = std::collections::BTreeMap::new();
+    let channels: Vec<u16> = (0..13)
+        .map(|i| {
+            let schema = w
+                .add_schema(&format!("s{i}"), "jsonschema", b"{}")
+                .unwrap_or_else(|e| panic!("schema: {e}"));
+            w.add_channel(schema, &format!("/t{i}"), "json", &none)
+                .unwrap_or_else(|e| panic!("channel: {e}"))
+        })
+        .collect();
+    let mut payload = [0u8; 64];
+    for k in 0..n {
+        payload[..8].copy_from_slice(&(k as u64).to_le_bytes());
+        let header = mcap::records::MessageHeader {
+            channel_id: channels[k % channels.len()],
+            sequence: k as u32,
+            log_time: k as u64 * 90_000,
+            publish_time: k as u64 * 90_000,
+        };
+        w.write_to_known_channel(&header, black_box(&payload))
+            .unwrap_or_else(|e| panic!("write: {e}"));
+    }
+    w.finish().unwrap_or_else(|e| panic!("finish: {e}"));
+    let out_bytes = w.into_inner().get_ref().len() as u64;
+    let total = start.elapsed();
+    RunCost {
+        total,
+        producer: total,
+        out_bytes,
+    }
+}
+
 /// Uncompressed size of the messages' JSON, from one uncompressed run's file minus a run of
 /// no messages (the MCAP framing and index are a few % on top; good enough for MB/s).
 fn json_bytes(records: &[(SimTime, Record)]) -> u64 {
@@ -297,6 +350,12 @@ const CASES: [Case; 4] = [
     },
 ];
 
+/// The peer cases: the `mcap` writer alone (see the module docs).
+const FLOORS: [(&str, RecordCompression); 2] = [
+    ("mcap-floor/zstd", RecordCompression::Zstd),
+    ("mcap-floor/none", RecordCompression::None),
+];
+
 fn run_case(case: &Case, records: &[(SimTime, Record)], path: &Path) -> RunCost {
     if case.to_file {
         run_file(records, case.compression, path)
@@ -317,6 +376,15 @@ fn bench_record(c: &mut Criterion) {
             b.iter_custom(|iters| {
                 (0..iters)
                     .map(|_| run_case(case, &records, &path).total)
+                    .sum()
+            })
+        });
+    }
+    for (name, compression) in FLOORS {
+        group.bench_function(name, |b| {
+            b.iter_custom(|iters| {
+                (0..iters)
+                    .map(|_| mcap_floor(records.len(), compression).total)
                     .sum()
             })
         });
@@ -342,26 +410,62 @@ fn summary(records: &[(SimTime, Record)], path: &Path) {
         json / n
     );
     println!(
-        "{:<10} {:>10} {:>12} {:>9} {:>9} {:>9} {:>10}",
-        "case", "run ms", "messages/s", "JSON MB/s", "out MB/s", "out MB", "push ms"
+        "{:<16} {:>8} {:>12} {:>9} {:>9} {:>8} {:>8} {:>9}",
+        "case", "run ms", "messages/s", "JSON MB/s", "out MB/s", "out MB", "push ms", "RT ceil"
     );
-    for case in &CASES {
-        let mut costs: Vec<RunCost> = (0..RUNS).map(|_| run_case(case, records, path)).collect();
+    let run_s = TICKS as f64 * 1e-3;
+    let mut medians = Vec::new();
+    let mut row = |name: &str, mut costs: Vec<RunCost>, json_mbps: bool| {
         costs.sort_by_key(|c| c.total);
         // The median run: the machine is shared, so the best run flatters and the mean drifts.
         let m = costs[RUNS / 2];
         let secs = m.total.as_secs_f64();
         println!(
-            "{:<10} {:>10.2} {:>12.0} {:>9.0} {:>9.0} {:>9.2} {:>10.2}",
-            case.name,
+            "{:<16} {:>8.2} {:>12.0} {:>9} {:>9.0} {:>8.2} {:>8.2} {:>8.0}x",
+            name,
             secs * 1e3,
             n / secs,
-            json / secs / 1e6,
+            if json_mbps {
+                format!("{:.0}", json / secs / 1e6)
+            } else {
+                "-".to_string()
+            },
             m.out_bytes as f64 / secs / 1e6,
             m.out_bytes as f64 / 1e6,
             m.producer.as_secs_f64() * 1e3,
+            run_s / secs,
+        );
+        medians.push((name.to_string(), secs));
+    };
+    for case in &CASES {
+        row(
+            case.name,
+            (0..RUNS).map(|_| run_case(case, records, path)).collect(),
+            true,
         );
     }
+    for (name, compression) in FLOORS {
+        row(
+            name,
+            (0..RUNS)
+                .map(|_| mcap_floor(records.len(), compression))
+                .collect(),
+            false,
+        );
+    }
+    let get = |k: &str| {
+        medians
+            .iter()
+            .find(|(n, _)| n == k)
+            .map_or(f64::NAN, |m| m.1)
+    };
+    println!(
+        "recorder / mcap writer alone, same run: zstd {:.2}, none {:.2}. RT ceil = {:.0} ms \
+         simulated / run ms: the fastest real-time factor a recorded run could reach",
+        get("zstd/mem") / get("mcap-floor/zstd"),
+        get("none/mem") / get("mcap-floor/none"),
+        run_s * 1e3,
+    );
 }
 
 // Sample size and times are set here rather than on the group so that `--sample-size`,

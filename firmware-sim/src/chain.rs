@@ -587,14 +587,20 @@ impl Chain {
     /// The Kinova Mico 6-DOF (m1n6s300) from [`MICO_URDF`], base link [`MICO_BASE_LINK`] to tip
     /// link [`MICO_TIP_LINK`].
     ///
-    /// This parses the embedded URDF (and allocates): build the chain once at start-up and keep
-    /// it, not once per tick.
+    /// The first call in a process parses the embedded URDF (a bench run used to parse it three
+    /// times, a sixth of a simulated `bottle` run's instructions); later calls clone that
+    /// chain (a few small allocations).
+    /// Build the chain at start-up and keep it, not once per tick.
     pub fn mico() -> Chain {
-        match Chain::from_urdf_str(MICO_URDF, MICO_BASE_LINK, MICO_TIP_LINK) {
-            Ok(chain) => chain,
-            // The embedded text is fixed at compile time and covered by the tests.
-            Err(e) => unreachable!("the embedded Mico URDF does not load: {e}"),
-        }
+        static MICO: std::sync::OnceLock<Chain> = std::sync::OnceLock::new();
+        MICO.get_or_init(
+            || match Chain::from_urdf_str(MICO_URDF, MICO_BASE_LINK, MICO_TIP_LINK) {
+                Ok(chain) => chain,
+                // The embedded text is fixed at compile time and covered by the tests.
+                Err(e) => unreachable!("the embedded Mico URDF does not load: {e}"),
+            },
+        )
+        .clone()
     }
 
     /// Position and velocity limits of the six joints, in chain order.
