@@ -587,9 +587,8 @@ impl Chain {
     /// The Kinova Mico 6-DOF (m1n6s300) from [`MICO_URDF`], base link [`MICO_BASE_LINK`] to tip
     /// link [`MICO_TIP_LINK`].
     ///
-    /// The first call in a process parses the embedded URDF (a bench run used to parse it three
-    /// times, a sixth of a simulated `bottle` run's instructions); later calls clone that
-    /// chain (a few small allocations).
+    /// The first call in a process parses the embedded URDF; later calls clone that chain (a
+    /// few small allocations), so loading a scenario and building its rig parse it once.
     /// Build the chain at start-up and keep it, not once per tick.
     pub fn mico() -> Chain {
         static MICO: std::sync::OnceLock<Chain> = std::sync::OnceLock::new();
