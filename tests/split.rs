@@ -324,6 +324,21 @@ impl Recording {
     }
 }
 
+/// Time of first contact (truth) of the test scenario on the simulated clock, in-process,
+/// with the NETCANOEM or the FT 300 as the sensor.
+fn reference_contact_s(ft300: bool) -> f64 {
+    let mut text = scenario().text;
+    if ft300 {
+        text.push_str("\n[controller]\nsensor = \"ft300\"\n");
+    }
+    let loaded = Scenario::from_toml_str(&text, "split-test-reference.toml").unwrap();
+    let report = hilbench::run(&loaded, &RunOptions::default()).unwrap();
+    report
+        .summary
+        .time_to_contact_s
+        .expect("the reference run touches")
+}
+
 fn criteria(r: &RunReport) -> String {
     format!("ended by {}; {:#?}", r.ended_by, r.summary.criteria)
 }
@@ -344,6 +359,16 @@ fn assert_clean_run(ctrl: &RunReport, emu: &EmulateReport, out: &Path, bus: &Bus
     );
     assert!(ctrl.summary.passed, "bottle fails: {}", criteria(ctrl));
     assert_eq!(ctrl.ended_by, "end of scenario");
+    // Contact as the controller process estimates it (the model at the reported pose, or the
+    // measured force) lands where the simulation's truth puts it for the same scenario and
+    // sensor, give or take one 10 ms status report, transport and a stall; the force alone
+    // comes 90 ms (with this scenario's FT 300) to 160 ms late.
+    let truth = reference_contact_s(ctrl.ft300.is_some());
+    let seen = s.time_to_contact_s.expect("contact");
+    assert!(
+        (seen - truth).abs() < 0.06,
+        "{bus}: contact at {seen} s, the simulation's truth says {truth} s"
+    );
     let c = &ctrl.summary.counts;
     assert_eq!(c.faults, 0);
     assert_eq!(c.frames_rejected, 0, "nothing on a clean link is refused");
