@@ -505,6 +505,22 @@ impl Loop {
 }
 
 /// Records one tick's timing (wake-up latency, the first `tasks` tasks' times, overrun).
+/// Marks the end of the run on `/events` (`run_end`, `value` the time in s, `detail` what
+/// ended it), before the stop window runs.
+pub(crate) fn record_run_end(sink: Option<&mut RecordSink>, now: SimTime, ended_by: &'static str) {
+    if let Some(sink) = sink {
+        sink.push(
+            now,
+            Record::Event(EventRecord {
+                kind: EventKind::RunEnd,
+                code: 0,
+                value: now.as_secs_f64(),
+                detail: ended_by,
+            }),
+        );
+    }
+}
+
 pub(crate) fn record_timing(sink: Option<&mut RecordSink>, t: &TickTiming, tasks: usize) {
     if let Some(sink) = sink {
         let c = &t.clock;
@@ -867,6 +883,11 @@ impl<C: Clock> Bench<C> {
     /// [`TASK_WALL_HISTOGRAM_KEY`].
     pub fn finish(mut self, ended_by: &'static str) -> Result<RunReport, BenchError> {
         self.sys.stopping = true;
+        record_run_end(
+            self.sys.sink.as_mut(),
+            self.exec.deadline(self.exec.next_tick()),
+            ended_by,
+        );
         let period_ns = self.exec.config().period_ns();
         let stop_ticks = (STOP_WINDOW_S * 1e9 / period_ns as f64).ceil() as u64;
         if self.exec.halted_at().is_none() {
@@ -948,7 +969,12 @@ impl<C: Clock> Bench<C> {
             Ok(_) => "end of scenario",
             Err(e) => {
                 // Stop the arm and finish the file before reporting the error.
-                let _ = self.finish("error");
+                let why = if self.exec.halted_at().is_some() {
+                    "overrun policy halted the executor"
+                } else {
+                    "error"
+                };
+                let _ = self.finish(why);
                 return Err(e);
             }
         };

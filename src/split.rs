@@ -862,13 +862,22 @@ pub fn control(
     });
     let ended_by = match &ran {
         _ if startup_failure.is_some() => "start-up failed",
+        _ if exec.halted_at().is_some() => "overrun policy halted the executor",
         Ok(crate::StopReason::Flag) => "stop requested (signal)",
-        Ok(_) if exec.halted_at().is_some() => "overrun policy halted the executor",
         Ok(_) => "end of scenario",
         Err(_) => "error",
     };
     // Zero velocity first, whatever ended the run; keep ticking so it is delivered.
     sys.stopping = true;
+    crate::bench::record_run_end(
+        sys.sink.as_mut(),
+        exec.deadline(exec.next_tick()),
+        if sys.bus_failed && ended_by == "end of scenario" {
+            "bus failure"
+        } else {
+            ended_by
+        },
+    );
     let period_ns = exec.config().period_ns();
     let stop_ticks = (crate::STOP_WINDOW_S * 1e9 / period_ns as f64).ceil() as u64;
     if exec.halted_at().is_none() {

@@ -213,3 +213,59 @@ fn an_overrun_override_is_what_the_executor_runs_with_and_is_recorded() {
         Some("log_only")
     );
 }
+
+/// The `/events` messages of a recording: (log time ns, kind, detail).
+fn events(path: &std::path::Path) -> Vec<(u64, String, String)> {
+    let bytes = std::fs::read(path).unwrap();
+    mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == "/events")
+        .map(|m| {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            (
+                m.log_time,
+                v["kind"].as_str().unwrap().to_string(),
+                v["detail"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn the_recording_marks_the_end_of_the_run_and_what_ended_it() {
+    let loaded = Scenario::resolve("bottle").unwrap();
+    let path = tmp("run-end.mcap");
+    let opts = RunOptions {
+        out: Some(path.clone()),
+        duration_s: Some(0.5),
+        ..RunOptions::default()
+    };
+    run(&loaded, &opts).unwrap();
+    let ends: Vec<_> = events(&path)
+        .into_iter()
+        .filter(|(_, kind, _)| kind == "run_end")
+        .collect();
+    assert_eq!(ends.len(), 1, "{ends:?}");
+    let (t, _, detail) = &ends[0];
+    assert_eq!(detail, "end of scenario");
+    // At the end of the 0.5 s, before the 0.3 s stop window.
+    assert_eq!(*t, 500_000_000);
+
+    // Stopped by the flag (as Ctrl-C does): the event says so.
+    let stop = AtomicBool::new(true);
+    let path = tmp("run-end-stopped.mcap");
+    let opts = RunOptions {
+        out: Some(path.clone()),
+        duration_s: Some(0.5),
+        stop: Some(&stop),
+        ..RunOptions::default()
+    };
+    run(&loaded, &opts).unwrap();
+    let ends: Vec<_> = events(&path)
+        .into_iter()
+        .filter(|(_, kind, _)| kind == "run_end")
+        .map(|(_, _, d)| d)
+        .collect();
+    assert_eq!(ends, ["stop requested (signal)"]);
+}

@@ -1087,6 +1087,14 @@ fn sigterm_stops_hilbench_control_which_finishes_its_recording() {
         "the file is finished"
     );
     assert!(rec.count("/can/tx") > 0);
+    // The recording says what ended the run, once, before the stop window.
+    let ends: Vec<_> = rec
+        .events()
+        .filter(|(_, v)| v["kind"] == "run_end")
+        .map(|(t, v)| (t, v["detail"].as_str().unwrap_or("").to_string()))
+        .collect();
+    assert_eq!(ends.len(), 1, "{ends:?}");
+    assert_eq!(ends[0].1, "stop requested (signal)");
     // It stopped early, and the last thing it commanded is zero velocity.
     let last_tick = rec
         .messages

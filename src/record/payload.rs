@@ -302,7 +302,9 @@ pub struct CanRecord {
 pub enum EventKind {
     /// `"run_start"`: the run started.
     RunStart,
-    /// `"run_end"`: the run ended.
+    /// `"run_end"`: the run ended, before the zero-velocity stop window (`value`: the time in
+    /// s; `detail`: what ended it, e.g. `end of scenario`, `stop requested (signal)`,
+    /// `overrun policy halted the executor`, `bus failure`, `start-up failed`).
     RunEnd,
     /// `"contact"`: the tool touched the surface.
     Contact,
