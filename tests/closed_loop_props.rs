@@ -4,8 +4,12 @@
 //!    sensor noise and gains inside the documented stable region, |tau_x| and |tau_y| fall
 //!    below a tolerance within a bounded time and stay there, the misalignment ends below
 //!    1 deg and F_z settles within 10 % of F_dz;
-//! 2. motion is gated: on random inclines with a lateral drive, the tool's travel along y
-//!    while the gate is closed stays bounded;
+//! 2. motion is gated: on random inclines (12-20 deg, friction 0-0.08) with a lateral drive
+//!    F_dy of 1.5-2 N and the `slide` scenario's gate scale F_s = F_dy / 3, the gate closes
+//!    and the tool's travel along y while it is closed stays below 1 mm. Above 2 N the gate
+//!    need not close on a 12 deg incline: the lateral force, about F_dz sin(12 deg) = 1.04 N,
+//!    stays below the 1.47 F_s at which the gate passes 0.1 (at 3 N it never closed, found by
+//!    the corner sweep);
 //! 3. determinism: a random scenario run twice gives byte-identical recordings.
 //!
 //! Every case is a real scenario, run by the same code as `hilbench run`. When a case fails,
@@ -191,6 +195,24 @@ fn grasp_scenario(
     sc
 }
 
+/// The gated-slide scenario of a property-2 case, with its acceptance criteria.
+fn slide_scenario(incline_deg: f64, friction: f64, f_dy: f64, seed: u64) -> Scenario {
+    let mut sc = Scenario::resolve("slide").unwrap().scenario;
+    sc.name = "prop-slide".into();
+    sc.seed = seed;
+    sc.surface.pose.rpy_rad = [-incline_deg.to_radians(), 0.0, 0.0];
+    sc.contact.friction_coefficient = friction;
+    sc.policy.f_dy_n = f_dy;
+    sc.policy.f_s_n = f_dy / 3.0;
+    sc.acceptance = Acceptance {
+        contact_within_s: Some(2.0),
+        max_y_travel_while_gated_m: Some(0.001),
+        max_vy_while_gated_mps: Some(0.01 * sc.policy.free_motion_speed_mps().abs() + 0.003),
+        ..Acceptance::default()
+    };
+    sc
+}
+
 /// Runs `sc` exactly as `hilbench run FILE` would (through its TOML) and turns a failed
 /// verdict into a test failure that carries the reproduction.
 fn run_case(sc: &Scenario) -> Result<hilbench::RunReport, TestCaseError> {
@@ -245,22 +267,10 @@ proptest! {
     fn travel_along_y_while_gated_is_bounded(
         incline_deg in 12.0..20.0f64,
         friction in 0.0..0.08f64,
-        f_dy in 1.5..3.0f64,
+        f_dy in 1.5..2.0f64,
         seed in 1..1000u64,
     ) {
-        let mut sc = Scenario::resolve("slide").unwrap().scenario;
-        sc.name = "prop-slide".into();
-        sc.seed = seed;
-        sc.surface.pose.rpy_rad = [-incline_deg.to_radians(), 0.0, 0.0];
-        sc.contact.friction_coefficient = friction;
-        sc.policy.f_dy_n = f_dy;
-        sc.policy.f_s_n = f_dy / 3.0;
-        sc.acceptance = Acceptance {
-            contact_within_s: Some(2.0),
-            max_y_travel_while_gated_m: Some(0.001),
-            max_vy_while_gated_mps: Some(0.01 * sc.policy.free_motion_speed_mps().abs() + 0.003),
-            ..Acceptance::default()
-        };
+        let sc = slide_scenario(incline_deg, friction, f_dy, seed);
         let r = run_case(&sc)?;
         prop_assert!(r.summary.gated_s > 0.0, "the incline must close the gate at some point");
     }
@@ -344,6 +354,36 @@ fn the_envelope_corners_meet_property_1() {
                 );
                 if !r.summary.passed {
                     failures.push(format!("{s:?} tilt {tilt:?} noise {noise}"));
+                }
+            }
+        }
+    }
+    assert!(failures.is_empty(), "corners that fail: {failures:#?}");
+}
+
+/// The corners of property 2's envelope: steepest and shallowest incline, no and most
+/// friction, weakest and strongest lateral drive, two seeds.
+#[test]
+fn the_envelope_corners_meet_property_2() {
+    let mut failures = Vec::new();
+    for incline in [12.0, 20.0] {
+        for friction in [0.0, 0.08] {
+            for f_dy in [1.5, 2.0] {
+                for seed in [1, 2] {
+                    let sc = slide_scenario(incline, friction, f_dy, seed);
+                    let loaded = Scenario::from_toml_str(&sc.to_toml(), "corner").unwrap();
+                    let r = run(&loaded, &RunOptions::default()).unwrap();
+                    let s = &r.summary;
+                    eprintln!(
+                        "incline {incline} friction {friction} f_dy {f_dy} seed {seed}: \
+                         gated {:.2} s, y travel while gated {:.5} m, passed {}",
+                        s.gated_s, s.y_travel_while_gated_m, s.passed
+                    );
+                    if !s.passed || s.gated_s <= 0.0 {
+                        failures.push(format!(
+                            "incline {incline} friction {friction} f_dy {f_dy} seed {seed}"
+                        ));
+                    }
                 }
             }
         }
