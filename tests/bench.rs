@@ -121,16 +121,9 @@ fn the_recording_ends_with_the_wake_latency_histogram_of_every_tick() {
     let report = run(&loaded, &opts).unwrap();
     let ticks = report.timing.clock.ticks;
     assert!(ticks > 500, "the run and its stop window ({ticks} ticks)");
-    let bytes = std::fs::read(&path).unwrap();
-    let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
-    let index = summary
-        .metadata_indexes
-        .iter()
-        .find(|m| m.name == hilbench::TRAILER_METADATA)
-        .expect("the end-of-run metadata record");
-    let end = mcap::read::metadata(&bytes, index).unwrap();
+    let end = metadata_record(&path, hilbench::TRAILER_METADATA);
     let buckets: Vec<[u64; 2]> =
-        serde_json::from_str(&end.metadata[hilbench::WAKE_LATENCY_HISTOGRAM_KEY]).unwrap();
+        serde_json::from_str(&end[hilbench::WAKE_LATENCY_HISTOGRAM_KEY]).unwrap();
     assert!(!buckets.is_empty());
     assert!(
         buckets.iter().all(|[_, count]| *count > 0),
@@ -145,8 +138,8 @@ fn the_recording_ends_with_the_wake_latency_histogram_of_every_tick() {
     // The simulated clock wakes exactly on the deadline.
     assert_eq!(buckets, vec![[0, ticks]]);
     // Wall-clock figures stay out of a simulated run's file, so it stays reproducible.
-    assert!(!end.metadata.contains_key(hilbench::TASK_WALL_HISTOGRAM_KEY));
-    assert!(!end.metadata.contains_key("timing_wall"));
+    assert!(!end.contains_key(hilbench::TASK_WALL_HISTOGRAM_KEY));
+    assert!(!end.contains_key("timing_wall"));
 }
 
 #[test]
@@ -172,16 +165,24 @@ fn a_sensor_that_goes_silent_faults_the_supervisor_and_stops_the_arm() {
     assert!(!report.summary.passed, "a fault fails no_faults");
 }
 
-/// The run's `"hilbench"` metadata record (scenario, seed, overrides).
-fn run_metadata(path: &std::path::Path) -> std::collections::BTreeMap<String, String> {
+/// The recording's metadata record `name` (`"hilbench"`: scenario, seed, overrides;
+/// [`hilbench::TRAILER_METADATA`]: the end-of-run timing report).
+fn metadata_record(
+    path: &std::path::Path,
+    name: &str,
+) -> std::collections::BTreeMap<String, String> {
     let bytes = std::fs::read(path).unwrap();
     let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
     let index = summary
         .metadata_indexes
         .iter()
-        .find(|m| m.name == "hilbench")
-        .expect("the run metadata record");
+        .find(|m| m.name == name)
+        .unwrap_or_else(|| panic!("no metadata record {name}"));
     mcap::read::metadata(&bytes, index).unwrap().metadata
+}
+
+fn run_metadata(path: &std::path::Path) -> std::collections::BTreeMap<String, String> {
+    metadata_record(path, "hilbench")
 }
 
 #[test]
