@@ -504,7 +504,6 @@ impl Loop {
     }
 }
 
-/// Records one tick's timing (wake-up latency, the first `tasks` tasks' times, overrun).
 /// Marks the end of the run on `/events` (`run_end`, `value` the time in s, `detail` what
 /// ended it), before the stop window runs.
 pub(crate) fn record_run_end(sink: Option<&mut RecordSink>, now: SimTime, ended_by: &'static str) {
@@ -521,6 +520,7 @@ pub(crate) fn record_run_end(sink: Option<&mut RecordSink>, now: SimTime, ended_
     }
 }
 
+/// Records one tick's timing (wake-up latency, the first `tasks` tasks' times, overrun).
 pub(crate) fn record_timing(sink: Option<&mut RecordSink>, t: &TickTiming, tasks: usize) {
     if let Some(sink) = sink {
         let c = &t.clock;

@@ -318,8 +318,9 @@ fn print_report(origin: &str, r: &RunReport, wall_s: f64, json: bool) {
 #[derive(Debug, clap::Args)]
 struct RtArgs {
     /// CPU core for the real-time thread, or `any`; the bus I/O and recorder threads stay
-    /// unpinned on SCHED_OTHER, so the real-time thread preempts them on its core. Default 1 for `control` and 0 for `emulate`, so the two loops of a two-terminal session
-    /// on one machine do not queue behind each other on one core.
+    /// unpinned on SCHED_OTHER, so the real-time thread preempts them on its core. Default 1
+    /// for `control` and 0 for `emulate`, so the two loops of a two-terminal session on one
+    /// machine do not queue behind each other on one core.
     #[arg(long, value_parser = parse_cpu, value_name = "N|any")]
     cpu: Option<CpuArg>,
     /// SCHED_FIFO priority, 1..=99; 0 stays on SCHED_OTHER.
