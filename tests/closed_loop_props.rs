@@ -343,17 +343,15 @@ fn the_envelope_corners_meet_property_1() {
         for tilt in [[30.0, 30.0], [30.0, -30.0], [-15.0, 30.0], [-15.0, -30.0]] {
             for noise in [0.0, 1.0] {
                 let sc = grasp_scenario(tilt, s, 0.030, noise, 0.75, 1);
-                let text = sc.to_toml();
-                let loaded = Scenario::from_toml_str(&text, "corner").unwrap();
-                let r = run(&loaded, &RunOptions::default()).unwrap();
-                eprintln!(
-                    "{s:?} tilt {tilt:?} noise {noise}: contact {:?} aligned {:?} final {:?} deg",
-                    r.summary.time_to_contact_s,
-                    r.summary.time_to_alignment_s,
-                    r.summary.final_misalignment_deg
-                );
-                if !r.summary.passed {
-                    failures.push(format!("{s:?} tilt {tilt:?} noise {noise}"));
+                match run_case(&sc) {
+                    Ok(r) => eprintln!(
+                        "{s:?} tilt {tilt:?} noise {noise}: contact {:?} aligned {:?} final {:?} deg",
+                        r.summary.time_to_contact_s,
+                        r.summary.time_to_alignment_s,
+                        r.summary.final_misalignment_deg
+                    ),
+                    // The message names the criteria and the file that reproduces the case.
+                    Err(e) => failures.push(format!("{s:?} tilt {tilt:?} noise {noise}: {e}")),
                 }
             }
         }
@@ -371,17 +369,25 @@ fn the_envelope_corners_meet_property_2() {
             for f_dy in [1.5, 2.0] {
                 for seed in [1, 2] {
                     let sc = slide_scenario(incline, friction, f_dy, seed);
-                    let loaded = Scenario::from_toml_str(&sc.to_toml(), "corner").unwrap();
-                    let r = run(&loaded, &RunOptions::default()).unwrap();
+                    let r = match run_case(&sc) {
+                        Ok(r) => r,
+                        Err(e) => {
+                            failures.push(format!(
+                                "incline {incline} friction {friction} f_dy {f_dy} seed {seed}: {e}"
+                            ));
+                            continue;
+                        }
+                    };
                     let s = &r.summary;
                     eprintln!(
                         "incline {incline} friction {friction} f_dy {f_dy} seed {seed}: \
                          gated {:.2} s, y travel while gated {:.5} m, passed {}",
                         s.gated_s, s.y_travel_while_gated_m, s.passed
                     );
-                    if !s.passed || s.gated_s <= 0.0 {
+                    if s.gated_s <= 0.0 {
                         failures.push(format!(
-                            "incline {incline} friction {friction} f_dy {f_dy} seed {seed}"
+                            "incline {incline} friction {friction} f_dy {f_dy} seed {seed}: \
+                             the gate never closed"
                         ));
                     }
                 }
