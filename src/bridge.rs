@@ -868,6 +868,28 @@ impl RingBus {
         self.rx.slots()
     }
 
+    /// Frames in the transmit ring the I/O thread has not taken yet.
+    pub fn tx_pending(&self) -> usize {
+        self.tx.buffer().capacity() - self.tx.slots()
+    }
+
+    /// Waits, sleeping, until the I/O thread has taken every queued frame (plus a few
+    /// milliseconds for its last write) or `timeout` passed; true when the ring emptied. For
+    /// the end of a run, off the tick: dropping the bus stops the I/O thread, and frames
+    /// still queued then (the last zero-velocity commands, on a loaded machine) would never
+    /// leave.
+    pub fn drain_tx(&self, timeout: std::time::Duration) -> bool {
+        let start = std::time::Instant::now();
+        while self.tx_pending() > 0 && !self.down() {
+            if start.elapsed() >= timeout {
+                return false;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+        true
+    }
+
     fn stop(&mut self) {
         self.shared.stop.store(true, Ordering::Release);
         if let Some(fd) = &self.shared.notify_fd {
@@ -959,6 +981,47 @@ mod tests {
             std::thread::sleep(std::time::Duration::from_micros(100));
         }
         out
+    }
+
+    #[test]
+    fn drain_waits_until_the_io_thread_took_every_queued_frame() {
+        // An I/O thread that takes a frame only every 2 ms: 50 frames take about 100 ms.
+        let (bus, ()) = spawn_bridge(
+            "slow".into(),
+            &IoConfig::default(),
+            0,
+            true,
+            |mut io, ready| async move {
+                io.shared.set_state(LinkState::Up);
+                ready.send(Ok(()));
+                while !io.stopping() {
+                    match io.pop_tx() {
+                        Some(_) => add(&io.counters().frames_sent, 1),
+                        None => {
+                            if io.kicked().await.is_err() {
+                                break;
+                            }
+                            continue;
+                        }
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(2));
+                }
+            },
+        )
+        .unwrap();
+        let mut bus = bus;
+        for id in 0x100..0x132 {
+            bus.transmit(&frame(id)).unwrap();
+        }
+        assert!(
+            bus.tx_pending() > 0,
+            "the slow thread cannot have taken 50 frames yet"
+        );
+        assert!(bus.drain_tx(std::time::Duration::from_secs(10)));
+        assert_eq!(bus.tx_pending(), 0);
+        assert_eq!(bus.status().counters.frames_sent, 50);
+        // With nothing queued it returns at once, whatever the timeout.
+        assert!(bus.drain_tx(std::time::Duration::ZERO));
     }
 
     #[test]

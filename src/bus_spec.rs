@@ -370,6 +370,16 @@ impl RealBus {
         }
     }
 
+    /// At the end of a run: waits up to `timeout` for a bridged backend's I/O thread to take
+    /// every queued frame (see [`RingBus::drain_tx`]); SocketCAN writes on the calling thread
+    /// and has nothing queued. True when nothing is left.
+    pub fn drain_tx(&self, timeout: std::time::Duration) -> bool {
+        match self {
+            RealBus::SocketCan(_) => true,
+            RealBus::Bridged(b) => b.drain_tx(timeout),
+        }
+    }
+
     /// A handle a supervisor thread can read the status through.
     pub fn status_handle(&self) -> LinkStatusHandle {
         match self {

@@ -249,12 +249,15 @@ fn print_report(origin: &str, r: &RunReport, wall_s: f64, json: bool) {
     if let Some(l) = &r.link {
         let k = &l.counters;
         out.push_str(&format!(
-            "  link {}: {:?}, bus {:?}; frames out/in {}/{}, garbage bytes {}, bad lines {}, bad packets {}, error frames {}, I/O errors {}\n",
+            "  link {}: {:?}, bus {:?}; frames out/in {}/{}, receive ring overflows {}, transmit ring full {}, not sent {}, garbage bytes {}, bad lines {}, bad packets {}, error frames {}, I/O errors {}\n",
             l.name,
             l.state,
             l.bus_state,
             k.frames_sent,
             k.frames_received,
+            k.rx_ring_overflows,
+            k.tx_ring_full,
+            k.tx_dropped,
             k.garbage_bytes,
             k.bad_lines,
             k.bad_packets,
@@ -484,6 +487,23 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
         report.timing.clock.wake_latency.p50_ns / 1000,
         report.timing.clock.wake_latency.p99_ns / 1000,
         report.timing.clock.wake_latency.max_ns / 1000,
+    ));
+    let l = &report.link;
+    let k = &l.counters;
+    say(format!(
+        "  link {}: {:?}; frames out/in {}/{}, receive ring overflows {}, transmit ring full {}, \
+         not sent {}, garbage bytes {}, bad lines {}, bad packets {}, I/O errors {}",
+        l.name,
+        l.state,
+        k.frames_sent,
+        k.frames_received,
+        k.rx_ring_overflows,
+        k.tx_ring_full,
+        k.tx_dropped,
+        k.garbage_bytes,
+        k.bad_lines,
+        k.bad_packets,
+        k.io_errors
     ));
     if let Some(s) = &report.serial {
         say(format!(

@@ -160,6 +160,14 @@ enum DeviceBus {
 }
 
 impl DeviceBus {
+    /// The link's state and counters (ring overflows, I/O errors, frames each way).
+    fn status(&mut self) -> crate::LinkStatus {
+        match self {
+            DeviceBus::Real(b) => b.status(),
+            DeviceBus::Slcan(s) => s.bus().status(),
+        }
+    }
+
     fn align_to(&mut self, now: SimTime) {
         match self {
             DeviceBus::Real(b) => b.align_to(now),
@@ -383,6 +391,9 @@ pub struct EmulateReport {
     pub counters: EmulateCounters,
     /// The FT 300 link's byte counters, when served.
     pub serial: Option<SerialLinkCounters>,
+    /// The CAN link's state and counters: among them frames the real-time loop did not take
+    /// in time (`rx_ring_overflows`) and frames it could not queue (`tx_ring_full`).
+    pub link: crate::LinkStatus,
     /// Frames the arm firmware refused (CRC, alive counter, format).
     pub arm_rejected: u64,
     /// Frames the NETCANOEM firmware refused.
@@ -549,6 +560,7 @@ impl Emulator {
             duration_s: crate::Clock::now(self.exec.clock()).as_secs_f64(),
             counters: self.sys.counters,
             serial: self.sys.serial.as_ref().map(|l| l.counters()),
+            link: self.sys.bus.status(),
             arm_rejected: self.sys.rig.arm_counters().rejected_total(),
             netcanoem_rejected: self.sys.rig.netcanoem_status().invalid_frames(),
             final_in_contact: c.in_contact,
@@ -901,6 +913,17 @@ pub fn control(
     if let Some(link) = sys.serial.as_mut() {
         sys.ctrl.stop_sensor(link);
         link.flush(Duration::from_millis(200));
+    }
+    // The stop window's last commands may still be queued for the I/O thread (a loaded
+    // machine); let them leave before the bus is dropped.
+    if !sys.bus.drain_tx(Duration::from_millis(500)) {
+        let now = exec.deadline(exec.next_tick());
+        sys.event(
+            now,
+            EventKind::Note,
+            0,
+            "frames still queued for the CAN link at exit (not sent)",
+        );
     }
     let timing = exec.report();
     let record_stats = finish_recording(handle, sys.sink.take(), &timing, &exec, &[task])?;

@@ -216,6 +216,19 @@ impl RunningEmulator {
         self.stop.store(true, Ordering::Relaxed);
         self.thread.join().expect("the emulator thread")
     }
+
+    /// Like [`RunningEmulator::finish`], but first waits (at most 3 s) until the emulator's
+    /// once-a-second progress report shows `sent` frames received: on a loaded machine the
+    /// emulator can lag the controller's last frames by more than the fixed 300 ms.
+    fn finish_after(self, sent: u64) -> EmulateReport {
+        let start = Instant::now();
+        while self.frames_received.load(Ordering::Relaxed) < sent
+            && start.elapsed() < Duration::from_secs(3)
+        {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        self.finish()
+    }
 }
 
 /// Runs the scenario's controller on `can` (and the FT 300 on `ft300_port`) on this thread.
@@ -452,7 +465,7 @@ fn bottle_passes_over_slcan_tcp() {
     );
     let out = tmp("slcan-tcp.mcap");
     let ctrl = run_controller(&loaded, can.clone(), None, &out, None).unwrap();
-    let emu = emu.finish();
+    let emu = emu.finish_after(ctrl.summary.counts.frames_sent);
     assert_clean_run(&ctrl, &emu, &out, &can);
     assert!(emu.serial.is_none());
 }
@@ -469,7 +482,7 @@ fn bottle_passes_over_slcan_on_a_pty() {
     );
     let out = tmp("slcan-pty.mcap");
     let ctrl = run_controller(&loaded, can.clone(), None, &out, None).unwrap();
-    let emu = emu.finish();
+    let emu = emu.finish_after(ctrl.summary.counts.frames_sent);
     assert_clean_run(&ctrl, &emu, &out, &can);
 }
 
@@ -480,7 +493,7 @@ fn bottle_passes_over_cannelloni_on_loopback_udp() {
     let emu = RunningEmulator::start(&loaded, emu_spec, None, None);
     let out = tmp("cannelloni.mcap");
     let ctrl = run_controller(&loaded, ctrl_spec.clone(), None, &out, None).unwrap();
-    let emu = emu.finish();
+    let emu = emu.finish_after(ctrl.summary.counts.frames_sent);
     assert_clean_run(&ctrl, &emu, &out, &ctrl_spec);
 }
 
@@ -493,7 +506,7 @@ fn bottle_passes_with_the_ft300_on_a_pty() {
     assert!(port.starts_with("/dev/"), "{port}");
     let out = tmp("ft300.mcap");
     let ctrl = run_controller(&loaded, can.clone(), Some(port.clone()), &out, None).unwrap();
-    let emu = emu.finish();
+    let emu = emu.finish_after(ctrl.summary.counts.frames_sent);
     assert_clean_run(&ctrl, &emu, &out, &can);
     let rec = Recording::read(&out);
     assert_eq!(
