@@ -874,14 +874,15 @@ impl RingBus {
     }
 
     /// Waits, sleeping, until the I/O thread has taken every queued frame (plus a few
-    /// milliseconds for its last write) or `timeout` passed; true when the ring emptied. For
-    /// the end of a run, off the tick: dropping the bus stops the I/O thread, and frames
-    /// still queued then (the last zero-velocity commands, on a loaded machine) would never
-    /// leave.
+    /// milliseconds for its last write), `timeout` passed or the link went down; true when the
+    /// ring emptied. For the end of a run, off the tick: dropping the bus stops the I/O
+    /// thread, and frames still queued then (the last zero-velocity commands, on a loaded
+    /// machine) would never leave.
     pub fn drain_tx(&self, timeout: std::time::Duration) -> bool {
         let start = std::time::Instant::now();
-        while self.tx_pending() > 0 && !self.down() {
-            if start.elapsed() >= timeout {
+        while self.tx_pending() > 0 {
+            // A link that went down sends nothing more: what is queued stays there.
+            if self.down() || start.elapsed() >= timeout {
                 return false;
             }
             std::thread::sleep(std::time::Duration::from_millis(1));
