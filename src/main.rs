@@ -247,23 +247,7 @@ fn print_report(origin: &str, r: &RunReport, wall_s: f64, json: bool) {
         c.overruns, r.overrun_policy, c.faults, r.final_joint_speed_radps
     ));
     if let Some(l) = &r.link {
-        let k = &l.counters;
-        out.push_str(&format!(
-            "  link {}: {:?}, bus {:?}; frames out/in {}/{}, receive ring overflows {}, transmit ring full {}, not sent {}, garbage bytes {}, bad lines {}, bad packets {}, error frames {}, I/O errors {}\n",
-            l.name,
-            l.state,
-            l.bus_state,
-            k.frames_sent,
-            k.frames_received,
-            k.rx_ring_overflows,
-            k.tx_ring_full,
-            k.tx_dropped,
-            k.garbage_bytes,
-            k.bad_lines,
-            k.bad_packets,
-            k.error_frames,
-            k.io_errors
-        ));
+        out.push_str(&format!("  {}\n", link_line(l)));
     }
     if let Some(c) = &r.ft300 {
         out.push_str(&format!(
@@ -316,6 +300,29 @@ fn print_report(origin: &str, r: &RunReport, wall_s: f64, json: bool) {
 }
 
 // --- `hilbench emulate` and `hilbench control` ---
+
+/// One summary line of a CAN link's state and counters, for `control` and `emulate` alike.
+fn link_line(l: &hilbench::LinkStatus) -> String {
+    let k = &l.counters;
+    format!(
+        "link {}: {:?}, bus {:?}; frames out/in {}/{}, receive ring overflows {}, transmit ring \
+         full {}, not sent {}, garbage bytes {}, bad lines {}, bad packets {}, error frames {}, \
+         I/O errors {}",
+        l.name,
+        l.state,
+        l.bus_state,
+        k.frames_sent,
+        k.frames_received,
+        k.rx_ring_overflows,
+        k.tx_ring_full,
+        k.tx_dropped,
+        k.garbage_bytes,
+        k.bad_lines,
+        k.bad_packets,
+        k.error_frames,
+        k.io_errors
+    )
+}
 
 /// The real-time options both split-process commands share.
 #[derive(Debug, clap::Args)]
@@ -488,23 +495,7 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
         report.timing.clock.wake_latency.p99_ns / 1000,
         report.timing.clock.wake_latency.max_ns / 1000,
     ));
-    let l = &report.link;
-    let k = &l.counters;
-    say(format!(
-        "  link {}: {:?}; frames out/in {}/{}, receive ring overflows {}, transmit ring full {}, \
-         not sent {}, garbage bytes {}, bad lines {}, bad packets {}, I/O errors {}",
-        l.name,
-        l.state,
-        k.frames_sent,
-        k.frames_received,
-        k.rx_ring_overflows,
-        k.tx_ring_full,
-        k.tx_dropped,
-        k.garbage_bytes,
-        k.bad_lines,
-        k.bad_packets,
-        k.io_errors
-    ));
+    say(format!("  {}", link_line(&report.link)));
     if let Some(s) = &report.serial {
         say(format!(
             "  FT 300 link: {} bytes out, {} in",

@@ -98,13 +98,8 @@ fn a_stop_request_commands_zero_and_leaves_a_readable_recording() {
     let total: u64 = summary.stats.as_ref().map_or(0, |s| s.message_count);
     assert_eq!(total, stats.records_written + 1, "every record plus /stats");
     // The end-of-run timing report is in the file too.
-    let index = summary
-        .metadata_indexes
-        .iter()
-        .find(|m| m.name == hilbench::TRAILER_METADATA)
-        .expect("the end-of-run metadata record");
-    let end = mcap::read::metadata(&bytes, index).unwrap();
-    let clock: serde_json::Value = serde_json::from_str(&end.metadata["timing_clock"]).unwrap();
+    let end = metadata_record(&path, hilbench::TRAILER_METADATA);
+    let clock: serde_json::Value = serde_json::from_str(&end["timing_clock"]).unwrap();
     assert_eq!(clock["ticks"].as_u64(), Some(report.timing.clock.ticks));
     assert!(clock["ticks"].as_u64().unwrap() > 1500);
 }
