@@ -41,38 +41,36 @@
 
 pub use firmware_sim;
 
+pub mod can;
+pub mod control;
+pub mod jitter;
+pub mod record;
+pub mod runtime;
+pub mod session;
+
 // --- executor and clocks ---
-mod clock;
-mod exec;
-pub use clock::{
-    Clock, ClockError, DmaLatencyGuard, RealClock, RealClockConfig, RtReport, RtSession, RtSetup,
-    SchedPolicy, SimClock, SimClockHandle, WaitMode, monotonic_ns,
-};
-pub use exec::{
-    ClockReport, ClockTick, ExecConfig, ExecConfigError, ExecError, Executor, MAX_TASKS,
-    OverrunPolicy, Percentiles, Schedule, StopReason, StopWhen, System, TaskClockReport, TaskId,
-    TaskSpec, TaskWallReport, TickTiming, TimingReport, WallReport, WallTick,
-};
-mod jitter;
 #[cfg(feature = "plot")]
-mod jitterplot;
+pub use jitter::plot::write_jitter_plot;
 pub use jitter::{
     EmptyLoad, HistogramBucket, Hog, HogReport, JitterError, JitterLoad, JitterOptions,
     JitterProgress, JitterReport, JitterTasks, LateTick, Load, format_duration, parse_duration,
     run_jitter, run_jitter_with,
 };
-#[cfg(feature = "plot")]
-pub use jitterplot::write_jitter_plot;
+pub use runtime::clock::{
+    Clock, ClockError, DmaLatencyGuard, RealClock, RealClockConfig, RtReport, RtSession, RtSetup,
+    SchedPolicy, SimClock, SimClockHandle, WaitMode, monotonic_ns,
+};
+pub use runtime::exec::{
+    ClockReport, ClockTick, ExecConfig, ExecConfigError, ExecError, Executor, MAX_TASKS,
+    OverrunPolicy, Percentiles, Schedule, StopReason, StopWhen, System, TaskClockReport, TaskId,
+    TaskSpec, TaskWallReport, TickTiming, TimingReport, WallReport, WallTick,
+};
 
 // --- bus ---
-mod bus;
-mod vbus;
-pub use bus::{BusError, CanBus, Received};
-pub use vbus::{Endpoint, EndpointCounters, EndpointId, VirtualBus, VirtualBusConfig};
+pub use can::virtual_bus::{Endpoint, EndpointCounters, EndpointId, VirtualBus, VirtualBusConfig};
+pub use can::{BusError, CanBus, Received};
 // wire codecs for SLCAN and cannelloni
-mod cannelloni;
-mod slcan;
-pub use cannelloni::{
+pub use can::cannelloni::{
     CANNELLONI_DEFAULT_PORT, CANNELLONI_EFF_FLAG, CANNELLONI_ERR_FLAG, CANNELLONI_FD_FLAG,
     CANNELLONI_FD_MAX_LEN, CANNELLONI_HEADER_LEN, CANNELLONI_MAX_CLASSIC_FRAME_LEN,
     CANNELLONI_MAX_UDP_PAYLOAD, CANNELLONI_OP_DATA, CANNELLONI_RTR_FLAG, CANNELLONI_TCP_HANDSHAKE,
@@ -82,7 +80,7 @@ pub use cannelloni::{
     cannelloni_can_id, cannelloni_encode_frame, cannelloni_encode_packet, cannelloni_frame_len,
     cannelloni_udp_payload_len,
 };
-pub use slcan::{
+pub use can::slcan::{
     SLCAN_ADAPTER_REPLY_QUEUE, SLCAN_ADAPTER_TX_QUEUE, SLCAN_CLIENT_RX_QUEUE,
     SLCAN_CLIENT_TX_QUEUE, SLCAN_LINE_CAPACITY, SLCAN_MAX_FRAME_LEN, SLCAN_TIMESTAMP_WRAP_MS,
     SlcanAckStyle, SlcanAdapter, SlcanAdapterConfig, SlcanAdapterState, SlcanAdapterStatus,
@@ -92,59 +90,48 @@ pub use slcan::{
     slcan_encoded_len, slcan_timestamp_ms,
 };
 // real backends
-mod bridge;
-mod bus_spec;
-mod cannelloni_bus;
-mod serial_link;
-mod slcan_bus;
-mod socketcan_bus;
-pub use bridge::{
+pub use can::bridge::{
     CanBusState, IoConfig, LinkCounters, LinkState, LinkStatus, LinkStatusHandle, RingBus,
     TransportError, TxWake,
 };
-pub use bus_spec::{
-    BusOptions, BusSpec, BusSpecError, IFACE_NAME_MAX, RealBus, SLCAN_DEFAULT_TTY_BAUD,
-    SLCAN_MAX_TTY_BAUD, SLCAN_MIN_TTY_BAUD, open_bus,
-};
-pub use cannelloni_bus::{CannelloniBusConfig, open_cannelloni};
-pub use serial_link::{
+pub use can::cannelloni::transport::{CannelloniBusConfig, open_cannelloni};
+pub use can::serial::{
     ByteIo, BytePipe, SERIAL_RING_BYTES, SERIAL_TX_POLL_US, SerialLink, SerialLinkCounters,
     SerialLinkState, SerialTarget,
 };
-pub use slcan_bus::{
+pub use can::slcan::transport::{
     SlcanBusConfig, SlcanEndpoint, SlcanServer, open_slcan_serial, open_slcan_tcp,
 };
-pub use socketcan_bus::{CanIdFilter, SocketCanBus, SocketCanConfig};
+pub use can::socketcan::{CanIdFilter, SocketCanBus, SocketCanConfig};
+pub use can::spec::{
+    BusOptions, BusSpec, BusSpecError, IFACE_NAME_MAX, RealBus, SLCAN_DEFAULT_TTY_BAUD,
+    SLCAN_MAX_TTY_BAUD, SLCAN_MIN_TTY_BAUD, open_bus,
+};
 
 // --- policy and controller ---
-mod gains;
-mod policy;
-pub use gains::{GainCheck, GainError, GainReport};
-pub use policy::{
+pub use control::gains::{GainCheck, GainError, GainReport};
+pub use control::policy::{
     GATE_LEAK_TARGET, GraspPolicy, PolicyAxis, PolicyError, PolicyFault, PolicyOutput,
     PolicyParams, WRENCH_CLAMP,
 };
 
 // F/T clients
-mod ft300client;
-mod ftclient;
-pub use ft300client::{Ft300Client, Ft300ClientConfig, Ft300ClientCounters};
-pub use ftclient::{
+pub use control::clients::ft300::{Ft300Client, Ft300ClientConfig, Ft300ClientCounters};
+pub use control::clients::netcanoem::{
     FtClientCounters, FtClientError, FtClientState, FtMeasurement, FtStartupStep, FtToolTransform,
     NetCanOemClient, NetCanOemClientConfig, NetCanOemIdentity, NetCanOemStatusNames,
 };
 
 // arm client and supervisor
-mod armclient;
-mod supervisor;
-pub use armclient::{ArmClient, ArmClientConfig, ArmClientCounters, ArmClientError, ArmState};
-pub use supervisor::{
+pub use control::clients::arm::{
+    ArmClient, ArmClientConfig, ArmClientCounters, ArmClientError, ArmState,
+};
+pub use control::supervisor::{
     ArmInput, Fault, FaultCause, FtInput, Supervisor, SupervisorConfig, SupervisorError, Verdict,
     ZeroReason,
 };
 
 // --- recording ---
-mod record;
 pub use record::{
     Backpressure, CanRecord, ContactRecord, EventKind, EventRecord, FrameId, JointStateRecord,
     PolicyTermsRecord, PoseRecord, RECORDED_TASKS_MAX, Record, RecordCompression, RecordError,
@@ -153,28 +140,22 @@ pub use record::{
 };
 
 // --- scenarios ---
-mod bench;
-mod controller;
-mod split;
-pub use bench::{
+pub use control::controller::{
+    Controller, ControllerConfig, ControllerCounters, ControllerError, ControllerTick, FtSensorKind,
+};
+pub use session::bench::{
     Bench, BenchError, ControlLoad, RunOptions, RunReport, STOP_WINDOW_S, TASK_WALL_HISTOGRAM_KEY,
     WAKE_LATENCY_HISTOGRAM_KEY, control_load, default_recording_path, run,
 };
-pub use controller::{
-    Controller, ControllerConfig, ControllerCounters, ControllerError, ControllerTick, FtSensorKind,
-};
-pub use split::{
-    CONTACT_FORCE_N, ControlOptions, EmulateCounters, EmulateOptions, EmulateReport, Emulator,
-    EmulatorEndpoint, FT300_BAUD, STARTUP_TIMEOUT_S, SplitError, control,
-};
-mod scenario;
-mod summary;
-mod tomlpos;
-pub use scenario::{
+pub use session::scenario::{
     Acceptance, BusParams, DEFAULT_SCENARIO, LoadedScenario, Scenario, ScenarioError, StartConfig,
     builtin_names,
 };
-pub use summary::{
+pub use session::split::{
+    CONTACT_FORCE_N, ControlOptions, EmulateCounters, EmulateOptions, EmulateReport, Emulator,
+    EmulatorEndpoint, FT300_BAUD, STARTUP_TIMEOUT_S, SplitError, control,
+};
+pub use session::summary::{
     CriterionResult, FINAL_WINDOW_S, GATED_BELOW, Observation, RunCounts, Summary, SummaryBuilder,
 };
 

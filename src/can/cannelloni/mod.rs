@@ -29,6 +29,8 @@
 //! Only classic frames map onto [`CanFrame`]: FD and error frames are recognised, skipped and
 //! reported as errors so a receiver can count them.
 
+pub mod transport;
+
 use core::time::Duration;
 
 use firmware_sim::{CanFrame, ExtendedId, SimTime, StandardId};

@@ -27,7 +27,7 @@ use serde::Serialize;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio_serial::{SerialPort, SerialPortBuilderExt};
 
-use crate::bridge::TransportError;
+use crate::can::bridge::TransportError;
 
 /// How often [`SerialLink::flush`] looks whether the I/O thread has taken every queued byte
 /// (µs).
@@ -145,7 +145,8 @@ impl SerialLink {
         };
         let thread_shared = Arc::clone(&shared);
         let target = target.clone();
-        let (wake, wake_io) = crate::bridge::eventfd_pair().map_err(TransportError::IoThread)?;
+        let (wake, wake_io) =
+            crate::can::bridge::eventfd_pair().map_err(TransportError::IoThread)?;
         let thread = std::thread::Builder::new()
             .name(format!("serial-io {name}"))
             .spawn(move || {
@@ -268,7 +269,7 @@ impl ByteIo for SerialLink {
             }
         }
         if taken > 0 && !self.shared.wake_pending.swap(true, Ordering::AcqRel) {
-            crate::bridge::signal_eventfd(&self.wake);
+            crate::can::bridge::signal_eventfd(&self.wake);
         }
         taken
     }
@@ -277,7 +278,7 @@ impl ByteIo for SerialLink {
 impl Drop for SerialLink {
     fn drop(&mut self) {
         self.shared.stop.store(true, Ordering::Release);
-        crate::bridge::signal_eventfd(&self.wake);
+        crate::can::bridge::signal_eventfd(&self.wake);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
@@ -293,7 +294,7 @@ async fn serve(
     wake: std::os::fd::OwnedFd,
     ready: mpsc::SyncSender<Result<Option<PathBuf>, TransportError>>,
 ) {
-    let wake = match crate::bridge::FdSignal::from_fd(wake) {
+    let wake = match crate::can::bridge::FdSignal::from_fd(wake) {
         Ok(w) => w,
         Err(e) => {
             let _ = ready.send(Err(TransportError::IoThread(e)));

@@ -46,7 +46,7 @@ use firmware_sim::{
 use nalgebra::{Isometry3, Translation3, Vector6};
 use serde::{Deserialize, Serialize};
 
-use crate::supervisor::ArmInput;
+use crate::control::supervisor::ArmInput;
 
 /// Largest linear twist component the wire can carry (m/s): 32767 x 0.1 mm/s.
 const LINEAR_WIRE_MAX_MPS: f64 = 3.2767;

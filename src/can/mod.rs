@@ -1,5 +1,14 @@
 //! The CAN bus interface the controller talks through, whatever the backend.
 
+pub mod bridge;
+pub mod cannelloni;
+pub mod serial;
+pub mod slcan;
+#[cfg(target_os = "linux")]
+pub mod socketcan;
+pub mod spec;
+pub mod virtual_bus;
+
 use firmware_sim::{CanFrame, SimTime};
 
 /// A frame taken off the bus, with the time it arrived.

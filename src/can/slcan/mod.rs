@@ -46,6 +46,8 @@
 //! Everything here works on caller-provided byte slices and fixed-size internal queues: nothing
 //! allocates per byte, per line or per frame.
 
+pub mod transport;
+
 use core::time::Duration;
 
 use firmware_sim::{CanFrame, ExtendedId, SimTime, StandardId};

@@ -38,8 +38,8 @@ use rtrb::{Consumer, Producer, RingBuffer};
 use serde::{Deserialize, Serialize};
 use tokio::io::unix::AsyncFd;
 
-use crate::bus::{BusError, CanBus, Received};
-use crate::clock::{RtSetup, monotonic_ns};
+use crate::can::{BusError, CanBus, Received};
+use crate::runtime::clock::{RtSetup, monotonic_ns};
 
 /// How the I/O thread learns that the real-time side queued frames to send.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -129,10 +129,10 @@ pub enum TransportError {
     },
     /// The SLCAN configuration does not validate.
     #[error("invalid SLCAN configuration: {0}")]
-    Slcan(#[from] crate::slcan::SlcanConfigError),
+    Slcan(#[from] crate::can::slcan::SlcanConfigError),
     /// The cannelloni configuration does not validate.
     #[error("invalid cannelloni configuration: {0}")]
-    Cannelloni(#[from] crate::cannelloni::CannelloniConfigError),
+    Cannelloni(#[from] crate::can::cannelloni::CannelloniConfigError),
     /// A SocketCAN interface could not be opened or configured.
     #[error("cannot open SocketCAN interface `{iface}`: {source}; {hint}")]
     SocketCan {

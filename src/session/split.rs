@@ -35,7 +35,7 @@ use std::time::Duration;
 use firmware_sim::{ContactModel, Device, Rig, SimTime, Surface, Twist};
 use serde::Serialize;
 
-use crate::bench::{
+use crate::session::bench::{
     EventState, RecordingBus, TickView, controller_for, finish_recording, ft300_receive,
     ft300_transmit, observe_tick, realtime_executor, recording_for,
 };
@@ -674,7 +674,7 @@ impl ControlLoop {
     }
 
     fn record_timing(&mut self, t: &TickTiming) {
-        crate::bench::record_timing(self.sink.as_mut(), t, 1);
+        crate::session::bench::record_timing(self.sink.as_mut(), t, 1);
     }
 }
 
@@ -881,7 +881,7 @@ pub fn control(
     };
     // Zero velocity first, whatever ended the run; keep ticking so it is delivered.
     sys.stopping = true;
-    crate::bench::record_run_end(
+    crate::session::bench::record_run_end(
         sys.sink.as_mut(),
         exec.deadline(exec.next_tick()),
         if sys.bus_failed && ended_by == "end of scenario" {

@@ -33,11 +33,11 @@ use socketcan::{
     CanFilter, CanSocket, EmbeddedFrame, Frame as SocketCanFrameExt, Socket, SocketOptions,
 };
 
-use crate::bridge::{
+use crate::can::bridge::{
     CanBusState, LinkState, LinkStatus, LinkStatusHandle, Shared, TransportError, add,
 };
-use crate::bus::{BusError, CanBus, Received};
-use crate::clock::monotonic_ns;
+use crate::can::{BusError, CanBus, Received};
+use crate::runtime::clock::monotonic_ns;
 
 /// `can_id` flag of an extended (29-bit) frame.
 const CAN_EFF_FLAG: u32 = 0x8000_0000;

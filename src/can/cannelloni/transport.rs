@@ -24,14 +24,14 @@ use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 use firmware_sim::SimTime;
 use serde::{Deserialize, Serialize};
 
-use crate::bridge::{
+use crate::can::bridge::{
     FdSignal, IoConfig, IoSide, LinkState, Mirror, RingBus, TransportError, add, spawn_bridge,
 };
-use crate::cannelloni::{
+use crate::can::cannelloni::{
     CANNELLONI_MAX_UDP_PAYLOAD, CannelloniBatcher, CannelloniConfig, CannelloniFlush,
     CannelloniReceiver,
 };
-use crate::clock::monotonic_ns;
+use crate::runtime::clock::monotonic_ns;
 
 /// Configuration of a cannelloni backend.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

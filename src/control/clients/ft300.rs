@@ -62,7 +62,7 @@ use firmware_sim::{
 };
 use serde::{Deserialize, Serialize};
 
-use crate::ftclient::{Tare, ToolMap, check_u32, invalid, ms};
+use crate::control::clients::netcanoem::{Tare, ToolMap, check_u32, invalid, ms};
 use crate::{FtClientError, FtClientState, FtMeasurement, FtStartupStep, FtToolTransform};
 
 /// Capacity of the transmit buffer (bytes): the longest jam.

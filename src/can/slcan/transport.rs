@@ -30,16 +30,16 @@ use serde::{Deserialize, Serialize};
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio_serial::{SerialPort, SerialPortBuilderExt};
 
-use crate::bridge::{
+use crate::can::bridge::{
     CanBusState, IoConfig, IoSide, LinkState, Mirror, Ready, RingBus, TransportError, add,
     spawn_bridge,
 };
-use crate::bus::{BusError, CanBus, Received};
-use crate::clock::monotonic_ns;
-use crate::slcan::{
+use crate::can::slcan::{
     SLCAN_CLIENT_TX_QUEUE, SLCAN_MAX_FRAME_LEN, SlcanAdapter, SlcanAdapterConfig, SlcanClient,
     SlcanClientConfig, SlcanClientState, SlcanError, SlcanStatusFlags,
 };
+use crate::can::{BusError, CanBus, Received};
+use crate::runtime::clock::monotonic_ns;
 
 /// Longest time one write to the port may take before the link is declared down.
 const WRITE_TIMEOUT: Duration = Duration::from_secs(1);

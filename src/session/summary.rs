@@ -4,7 +4,7 @@
 use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 
-use crate::scenario::Acceptance;
+use crate::session::scenario::Acceptance;
 
 /// Gate values below this count as "gated".
 pub const GATED_BELOW: f64 = 0.1;

@@ -7,7 +7,7 @@ use firmware_sim::SimTime;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
-use crate::clock::{Clock, monotonic_ns};
+use crate::runtime::clock::{Clock, monotonic_ns};
 
 /// Most tasks a [`Schedule`] can hold (size of the per-tick arrays).
 pub const MAX_TASKS: usize = 16;
@@ -965,7 +965,7 @@ impl<C: Clock> Executor<C> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::clock::{RealClock, RealClockConfig, SimClock, SimClockHandle};
+    use crate::runtime::clock::{RealClock, RealClockConfig, SimClock, SimClockHandle};
     use std::convert::Infallible;
     use std::time::Duration;
 

@@ -20,11 +20,11 @@ use std::str::FromStr;
 use firmware_sim::{CanFrame, SimTime};
 use serde::{Deserialize, Serialize};
 
-use crate::bridge::{IoConfig, LinkStatus, LinkStatusHandle, RingBus, TransportError};
-use crate::bus::{BusError, CanBus, Received};
-use crate::cannelloni_bus::{CannelloniBusConfig, open_cannelloni};
-use crate::slcan_bus::{SlcanBusConfig, open_slcan_serial, open_slcan_tcp};
-use crate::socketcan_bus::{SocketCanBus, SocketCanConfig};
+use crate::can::bridge::{IoConfig, LinkStatus, LinkStatusHandle, RingBus, TransportError};
+use crate::can::cannelloni::transport::{CannelloniBusConfig, open_cannelloni};
+use crate::can::slcan::transport::{SlcanBusConfig, open_slcan_serial, open_slcan_tcp};
+use crate::can::socketcan::{SocketCanBus, SocketCanConfig};
+use crate::can::{BusError, CanBus, Received};
 
 /// Default serial line rate of `slcan:PORT` without `@BAUD`, in baud.
 pub const SLCAN_DEFAULT_TTY_BAUD: u32 = 115_200;

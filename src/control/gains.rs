@@ -5,7 +5,7 @@ use core::fmt;
 use nalgebra::{Matrix6, Schur, Vector6};
 use serde::{Deserialize, Serialize};
 
-use crate::policy::{PolicyAxis, PolicyError, PolicyParams, filter_gain};
+use crate::control::policy::{PolicyAxis, PolicyError, PolicyParams, filter_gain};
 
 /// Linear model of the loop the policy closes, used to check gains before a run.
 ///

@@ -3,7 +3,7 @@
 use firmware_sim::{CanFrame, SimTime};
 use serde::{Deserialize, Serialize};
 
-use crate::bus::{BusError, CanBus, Received};
+use crate::can::{BusError, CanBus, Received};
 
 /// Configuration of a [`VirtualBus`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -25,6 +25,9 @@
 //! several milliseconds from outside the guest. Compare medians, p99 and overrun counts; treat
 //! p99.9 and the maximum as data, never as a pass/fail limit.
 
+#[cfg(feature = "plot")]
+pub mod plot;
+
 use std::fmt;
 use std::ops::ControlFlow;
 use std::path::Path;
@@ -38,10 +41,10 @@ use firmware_sim::SimTime;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
-use crate::clock::{
+use crate::runtime::clock::{
     ClockError, RealClock, RealClockConfig, RtReport, RtSetup, SchedPolicy, WaitMode, monotonic_ns,
 };
-use crate::exec::{
+use crate::runtime::exec::{
     ExecConfig, ExecConfigError, Executor, OverrunPolicy, Percentiles, Schedule, StopReason,
     StopWhen, System, TaskId, TaskWallReport,
 };

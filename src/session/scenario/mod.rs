@@ -7,6 +7,8 @@
 //! scenario writes only what it changes. Unknown keys and out-of-bounds values are errors
 //! that name the file, the line and the key.
 
+mod span;
+
 use std::path::Path;
 
 use firmware_sim::{
@@ -15,13 +17,12 @@ use firmware_sim::{
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
-use crate::tomlpos;
 use crate::{ControllerConfig, ExecConfig, PolicyParams, SupervisorConfig};
 
 /// The built-in scenarios, by name.
 const BUILTINS: &[(&str, &str)] = &[
-    ("bottle", include_str!("../hil/scenarios/bottle.toml")),
-    ("slide", include_str!("../hil/scenarios/slide.toml")),
+    ("bottle", include_str!("../../../hil/scenarios/bottle.toml")),
+    ("slide", include_str!("../../../hil/scenarios/slide.toml")),
 ];
 
 /// The name of the scenario `hilbench run` uses when none is given.
@@ -285,7 +286,7 @@ impl Scenario {
                 .collect();
             ScenarioError::Invalid {
                 origin: origin.to_string(),
-                line: tomlpos::locate(text, &path).unwrap_or(0),
+                line: span::locate(text, &path).unwrap_or(0),
                 key,
                 message,
             }

@@ -1,0 +1,11 @@
+//! The session layer: what a run is. The in-process bench (rig and controller on one
+//! virtual bus), the split-process emulator and controller on a real bus, scenario files,
+//! and the summary with its acceptance criteria.
+//!
+//! It may use every layer below it: [`runtime`](crate::runtime), [`can`](crate::can),
+//! [`control`](crate::control) and [`record`](crate::record).
+
+pub mod bench;
+pub mod scenario;
+pub mod split;
+pub mod summary;
