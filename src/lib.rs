@@ -147,14 +147,15 @@ pub use session::bench::{
     Bench, BenchError, ControlLoad, RunOptions, RunReport, STOP_WINDOW_S, TASK_WALL_HISTOGRAM_KEY,
     WAKE_LATENCY_HISTOGRAM_KEY, control_load, default_recording_path, run,
 };
+pub use session::control::{ControlOptions, control};
+pub use session::emulate::{
+    EmulateCounters, EmulateOptions, EmulateReport, Emulator, EmulatorEndpoint,
+};
 pub use session::scenario::{
     Acceptance, BusParams, DEFAULT_SCENARIO, LoadedScenario, Scenario, ScenarioError, StartConfig,
     builtin_names,
 };
-pub use session::split::{
-    CONTACT_FORCE_N, ControlOptions, EmulateCounters, EmulateOptions, EmulateReport, Emulator,
-    EmulatorEndpoint, FT300_BAUD, STARTUP_TIMEOUT_S, SplitError, control,
-};
+pub use session::split::{CONTACT_FORCE_N, FT300_BAUD, STARTUP_TIMEOUT_S, SplitError};
 pub use session::summary::{
     CriterionResult, FINAL_WINDOW_S, GATED_BELOW, Observation, RunCounts, Summary, SummaryBuilder,
 };

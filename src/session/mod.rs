@@ -6,6 +6,8 @@
 //! [`control`](crate::control) and [`record`](crate::record).
 
 pub mod bench;
+pub mod control;
+pub mod emulate;
 pub mod scenario;
 pub mod split;
 pub mod summary;

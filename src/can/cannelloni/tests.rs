@@ -1,7 +1,6 @@
 //! Tests of the cannelloni codecs, batcher, receiver and stream decoder.
 
 use super::*;
-use core::time::Duration;
 use firmware_sim::{CanFrame, ExtendedId, SimTime, StandardId};
 use proptest::prelude::*;
 

@@ -1,0 +1,417 @@
+//! `hilbench control`: the scenario's controller against whatever answers on a real bus (the
+//! emulator or real hardware), recorded and judged as `hilbench run` is.
+
+use super::split::{
+    CONTACT_FORCE_N, FT300_BAUD, STARTUP_TIMEOUT_S, SplitError, io_off_rt_core, spec_err,
+};
+use crate::session::bench::{
+    EventState, RecordingBus, TickView, controller_for, finish_recording, observe_tick,
+    realtime_executor, recording_for,
+};
+use crate::{
+    BenchError, BusError, BusOptions, BusSpec, CanBusState, Controller, EventKind, EventRecord,
+    FtClientState, FtSensorKind, LinkState, LinkStatusHandle, LoadedScenario, RealBus,
+    RealClockConfig, Record, RecordSink, RtSetup, RunCounts, RunOptions, RunReport, Schedule,
+    SerialLink, SerialTarget, SummaryBuilder, System, TaskId, TickTiming, monotonic_ns, open_bus,
+};
+use firmware_sim::{ContactModel, SimTime, Surface, Twist};
+use std::ops::ControlFlow;
+use std::time::Duration;
+
+/// How to run the controller against a real bus.
+#[derive(Debug, Default)]
+pub struct ControlOptions<'a> {
+    /// The bus (`virtual` runs the in-process rig on the real-time clock, as `hilbench run
+    /// --realtime` does).
+    pub can: Option<BusSpec>,
+    /// Read a Robotiq FT 300 on this serial port (19 200 baud 8N1) instead of the NETCANOEM.
+    pub ft300_port: Option<String>,
+    /// Backend settings.
+    pub bus: BusOptions,
+    /// Recording, seed, duration, stop flag, real-time set-up (`realtime` `None` means the
+    /// recommended set-up).
+    pub run: RunOptions<'a>,
+}
+
+struct ControlLoop {
+    bus: RealBus,
+    status: LinkStatusHandle,
+    serial: Option<SerialLink>,
+    ctrl: Controller,
+    sink: Option<RecordSink>,
+    summary: SummaryBuilder,
+    events: EventState,
+    surface: Surface,
+    model: ContactModel,
+    stopping: bool,
+    aligned: bool,
+    bus_failed: bool,
+    bus_passive: bool,
+    bus_error_ticks: u64,
+}
+
+impl ControlLoop {
+    fn event(&mut self, now: SimTime, kind: EventKind, code: u32, detail: &'static str) {
+        if let Some(s) = self.sink.as_mut() {
+            s.push(
+                now,
+                Record::Event(EventRecord {
+                    kind,
+                    code,
+                    value: 0.0,
+                    detail,
+                }),
+            );
+        }
+    }
+
+    fn watch_link(&mut self, now: SimTime) {
+        let link = self.status.link_state();
+        let state = self.status.bus_state();
+        if !self.bus_failed && (link == LinkState::Down || state == CanBusState::BusOff) {
+            self.fail_bus(now);
+        }
+        let passive = state == CanBusState::ErrorPassive;
+        if passive != self.bus_passive {
+            self.bus_passive = passive;
+            self.event(
+                now,
+                EventKind::Note,
+                0,
+                if passive {
+                    "CAN error passive"
+                } else {
+                    "CAN error active again"
+                },
+            );
+        }
+    }
+
+    fn fail_bus(&mut self, now: SimTime) {
+        self.bus_failed = true;
+        self.ctrl.latch_bus_fault(now);
+        self.events.faulted = true;
+        let f = crate::FaultCause::BusFault;
+        self.event(now, EventKind::Fault, f.code(), f.name());
+    }
+
+    /// Why the run cannot get going, if it cannot: the F/T client gave up starting, or no
+    /// arm status arrived within [`STARTUP_TIMEOUT_S`].
+    fn startup_failure(&self, now: SimTime) -> Option<&'static str> {
+        if self.ctrl.ft_state() == FtClientState::Failed {
+            return Some(
+                "the F/T sensor did not start (no answer, or it refused the start-up sequence): \
+                 check that the emulator or the sensor is on this bus",
+            );
+        }
+        let waited = now.as_secs_f64() > STARTUP_TIMEOUT_S;
+        if waited && !self.ctrl.arm().state().complete {
+            return Some(
+                "no status from the arm: check that the emulator or the arm is on this bus",
+            );
+        }
+        if waited && self.ctrl.ft_state() != FtClientState::Running && self.ctrl.fault().is_none() {
+            return Some("the F/T sensor did not start streaming in time");
+        }
+        None
+    }
+
+    fn record_timing(&mut self, t: &TickTiming) {
+        crate::session::bench::record_timing(self.sink.as_mut(), t, 1);
+    }
+}
+
+impl System for ControlLoop {
+    type Error = BusError;
+
+    fn run_task(&mut self, _task: TaskId, now: SimTime, _tick: u64) -> Result<(), BusError> {
+        if !self.aligned {
+            self.bus.align_to(now);
+            self.aligned = true;
+        }
+        self.watch_link(now);
+        let mut bus = RecordingBus {
+            inner: &mut self.bus,
+            sink: self.sink.as_mut(),
+            now,
+        };
+        if self.stopping || self.bus_failed {
+            let _ = self.ctrl.shutdown(now, &mut bus);
+        }
+        let r = match self.serial.as_mut() {
+            Some(link) => self.ctrl.step_with_serial(now, &mut bus, link).copied(),
+            None => self.ctrl.step(now, &mut bus).copied(),
+        };
+        match r {
+            Ok(t) => {
+                let arm = &t.arm;
+                let pose = arm.tool_pose_base;
+                let force = t.measurement.map_or(0.0, |m| -m.wrench_tool.force_n.z);
+                let est = self.model.evaluate(&self.surface, &pose, &Twist::zero());
+                let view = TickView {
+                    in_contact: est.in_contact || force > CONTACT_FORCE_N,
+                    depth_m: est.depth_m,
+                    misalignment_rad: est.misalignment_rad,
+                    pose_base: pose,
+                    q_rad: arm.q_rad,
+                    qdot_radps: arm.qdot_radps,
+                    true_wrench: None,
+                    estimated: true,
+                };
+                observe_tick(
+                    now,
+                    &t,
+                    &view,
+                    self.ctrl.fault(),
+                    &mut self.summary,
+                    &mut self.events,
+                    self.sink.as_mut(),
+                );
+            }
+            Err(_) => {
+                self.bus_error_ticks += 1;
+                if !self.bus_failed {
+                    self.fail_bus(now);
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Runs the scenario's controller against whatever answers on `opts.can`, on the real-time
+/// clock, and reports as `hilbench run` does. See the module docs.
+pub fn control(
+    loaded: &LoadedScenario,
+    opts: &ControlOptions<'_>,
+) -> Result<RunReport, SplitError> {
+    let sc = &loaded.scenario;
+    let Some(spec) = &opts.can else {
+        return Err(SplitError::Spec {
+            spec: String::new(),
+            problem: "the controller needs a bus: --can virtual | socketcan:IFACE | \
+                      slcan:PORT[@BAUD] | slcan-tcp:HOST:PORT | cannelloni:LOCALPORT@HOST:PORT"
+                .into(),
+        });
+    };
+    let (setup, clock) = opts
+        .run
+        .realtime
+        .clone()
+        .unwrap_or_else(|| (RtSetup::recommended(), RealClockConfig::default()));
+    if spec.is_virtual() {
+        if opts.ft300_port.is_some() {
+            return Err(spec_err(
+                spec,
+                "`virtual` runs the rig in-process, with its sensor in-process too; --ft \
+                 needs a real bus and a running emulator",
+            ));
+        }
+        let run = RunOptions {
+            out: opts.run.out.clone(),
+            seed: opts.run.seed,
+            duration_s: opts.run.duration_s,
+            realtime: Some((setup, clock)),
+            stop: opts.run.stop,
+            recorder: opts.run.recorder,
+            overrun: opts.run.overrun,
+        };
+        return Ok(crate::run(loaded, &run)?);
+    }
+    let seed = opts.run.seed.unwrap_or(sc.seed);
+    let duration_s = opts.run.duration_s.unwrap_or(sc.duration_s);
+    let sensor = if opts.ft300_port.is_some() {
+        FtSensorKind::Ft300
+    } else {
+        FtSensorKind::Netcanoem
+    };
+    if sc.controller.sensor == FtSensorKind::Ft300 && opts.ft300_port.is_none() {
+        return Err(SplitError::Bench(BenchError::Scenario {
+            origin: loaded.origin.clone(),
+            message: "the scenario reads an FT 300 (controller.sensor = \"ft300\"): pass \
+                      --ft ft300:PORT"
+                .into(),
+        }));
+    }
+    let ctrl = controller_for(loaded, Some(sensor))?;
+    let surface = Surface::from_config(&sc.surface).map_err(|e| {
+        SplitError::Bench(BenchError::Scenario {
+            origin: loaded.origin.clone(),
+            message: format!("surface: {e}"),
+        })
+    })?;
+    let model = ContactModel::new(sc.contact).map_err(|e| {
+        SplitError::Bench(BenchError::Scenario {
+            origin: loaded.origin.clone(),
+            message: format!("contact: {e}"),
+        })
+    })?;
+    let bus_opts = io_off_rt_core(&opts.bus, &setup);
+    let bus = open_bus(spec, &bus_opts, monotonic_ns()).map_err(|source| SplitError::Open {
+        what: format!("--can {spec}"),
+        source,
+    })?;
+    let status = bus.status_handle();
+    let serial = match &opts.ft300_port {
+        Some(port) => Some(
+            SerialLink::open(&SerialTarget::Port {
+                path: port.clone(),
+                baud: FT300_BAUD,
+            })
+            .map_err(|source| SplitError::Open {
+                what: format!("--ft ft300:{port}"),
+                source,
+            })?,
+        ),
+        None => None,
+    };
+    let extra = [
+        ("bus", spec.to_string()),
+        (
+            "ft_sensor",
+            match &opts.ft300_port {
+                Some(p) => format!("ft300:{p}"),
+                None => "netcanoem".to_string(),
+            },
+        ),
+    ];
+    let (sink, handle) = recording_for(loaded, &opts.run, true, seed, duration_s, &extra)?;
+    let mut schedule = Schedule::new();
+    let task = schedule
+        .add("controller", 1, 0)
+        .map_err(|e| BenchError::Exec(e.to_string()))?;
+    let mut sys = ControlLoop {
+        bus,
+        status,
+        serial,
+        ctrl,
+        sink,
+        summary: SummaryBuilder::new(duration_s, sc.acceptance.aligned_below_deg),
+        events: EventState::default(),
+        surface,
+        model,
+        stopping: false,
+        aligned: false,
+        bus_failed: false,
+        bus_passive: false,
+        bus_error_ticks: 0,
+    };
+    let (mut exec, session) =
+        realtime_executor(&setup, &clock, schedule, opts.run.exec_config(sc))?;
+    let realtime = session.report().clone();
+    let end = SimTime::from_nanos((duration_s * 1e9).round() as u64);
+    let mut when = crate::StopWhen::before(end);
+    if let Some(flag) = opts.run.stop {
+        when = when.or_flag(flag);
+    }
+    let mut startup_failure = None;
+    let ran = exec.run_until(&mut sys, when, |s, t| {
+        s.record_timing(t);
+        match s.startup_failure(t.clock.deadline) {
+            Some(why) => {
+                startup_failure = Some(why);
+                ControlFlow::Break(())
+            }
+            None => ControlFlow::Continue(()),
+        }
+    });
+    let ended_by = match &ran {
+        _ if startup_failure.is_some() => "start-up failed",
+        _ if exec.halted_at().is_some() => "overrun policy halted the executor",
+        Ok(crate::StopReason::Flag) => "stop requested (signal)",
+        Ok(_) => "end of scenario",
+        Err(_) => "error",
+    };
+    // Zero velocity first, whatever ended the run; keep ticking so it is delivered.
+    sys.stopping = true;
+    crate::session::bench::record_run_end(
+        sys.sink.as_mut(),
+        exec.deadline(exec.next_tick()),
+        if sys.bus_failed && ended_by == "end of scenario" {
+            "bus failure"
+        } else {
+            ended_by
+        },
+    );
+    let period_ns = exec.config().period_ns();
+    let stop_ticks = (crate::STOP_WINDOW_S * 1e9 / period_ns as f64).ceil() as u64;
+    if exec.halted_at().is_none() {
+        let _ = exec.run_until(&mut sys, crate::StopWhen::ticks(stop_ticks), |s, t| {
+            s.record_timing(t);
+            ControlFlow::Continue(())
+        });
+    } else {
+        // The executor refuses ticks after a halt: deliver the stop by hand, once a period.
+        let t0 = std::time::Instant::now();
+        for k in 0..stop_ticks {
+            let now =
+                SimTime::from_nanos(exec.deadline(exec.next_tick()).as_nanos() + k * period_ns);
+            let _ = sys.run_task(task, now, 0);
+            let due = Duration::from_nanos((k + 1) * period_ns);
+            if let Some(wait) = due.checked_sub(t0.elapsed()) {
+                std::thread::sleep(wait);
+            }
+        }
+    }
+    if let Some(link) = sys.serial.as_mut() {
+        sys.ctrl.stop_sensor(link);
+        link.flush(Duration::from_millis(200));
+    }
+    // The stop window's last commands may still be queued for the I/O thread (a loaded
+    // machine); let them leave before the bus is dropped.
+    if !sys.bus.drain_tx(Duration::from_millis(500)) {
+        let now = exec.deadline(exec.next_tick());
+        sys.event(
+            now,
+            EventKind::Note,
+            0,
+            "frames still queued for the CAN link at exit (not sent)",
+        );
+    }
+    let timing = exec.report();
+    let record_stats = finish_recording(handle, sys.sink.take(), &timing, &exec, &[task])?;
+    ran.map_err(|e| BenchError::Exec(e.to_string()))?;
+    if let Some(why) = startup_failure {
+        return Err(SplitError::NoAnswer {
+            bus: spec.to_string(),
+            why,
+        });
+    }
+    let cc = *sys.ctrl.counters();
+    let a = sys.ctrl.arm().counters();
+    let link = sys.status.snapshot();
+    let counts = RunCounts {
+        frames_sent: cc.frames_sent,
+        frames_received: cc.frames_received,
+        frames_rejected: sys.ctrl.ft_rejected() + a.bad_crc + a.bad_format,
+        frames_dropped: link.counters.tx_ring_full
+            + link.counters.rx_ring_overflows
+            + link.counters.tx_dropped
+            + cc.transmit_errors,
+        overruns: timing.clock.overruns,
+        faults: u64::from(sys.ctrl.fault().is_some()),
+        dropped_records: record_stats.as_ref().map_or(0, |s| s.dropped_records),
+    };
+    let mut summary = sys.summary.finish(sc.policy.f_dz_n, counts);
+    summary.judge(&sc.acceptance);
+    Ok(RunReport {
+        scenario: sc.name.clone(),
+        seed,
+        summary,
+        timing,
+        realtime: Some(realtime),
+        recording: opts.run.out.clone(),
+        record_stats,
+        final_joint_speed_radps: sys.ctrl.arm().state().qdot_radps.amax(),
+        fault: sys.ctrl.fault(),
+        ft300: sys.ctrl.ft300().map(|c| c.counters()),
+        serial: sys.serial.as_ref().map(|l| l.counters()),
+        link: Some(link),
+        ended_by: if sys.bus_failed && ended_by == "end of scenario" {
+            "bus failure (zero velocity sent where the bus allowed)"
+        } else {
+            ended_by
+        },
+        overrun_policy: exec.config().overrun,
+    })
+}

@@ -1,0 +1,471 @@
+//! `hilbench emulate`: the scenario's rig (arm, NETCANOEM, optionally the FT 300) ticking in
+//! real time on a real bus, as the device side of a two-process session.
+
+use super::split::{SplitError, io_off_rt_core, spec_err};
+use crate::session::bench::{ft300_receive, ft300_transmit, realtime_executor};
+use crate::{
+    BenchError, BusError, BusOptions, BusSpec, CanBus, ExecConfig, Executor, LoadedScenario,
+    OverrunPolicy, RealBus, RealClock, RealClockConfig, Received, RtReport, RtSetup, Schedule,
+    SerialLink, SerialLinkCounters, SerialTarget, SlcanAdapterConfig, SlcanServer, System, TaskId,
+    TickTiming, TimingReport, monotonic_ns, open_bus,
+};
+use firmware_sim::{Device, Rig, SimTime};
+use serde::Serialize;
+use std::ops::ControlFlow;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+/// One way to reach the emulator, printed when it starts.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct EmulatorEndpoint {
+    /// What it carries (`CAN`, `FT 300`).
+    pub what: &'static str,
+    /// Where: an interface, a pty path, an address.
+    pub address: String,
+    /// The `hilbench control` argument that connects to it.
+    pub connect_with: String,
+}
+
+/// How to run the emulator.
+#[derive(Debug, Clone, Default)]
+pub struct EmulateOptions {
+    /// The CAN side: `socketcan:IFACE`, `slcan:pty`, `slcan-tcp:HOST:PORT`,
+    /// `cannelloni:LOCALPORT@HOST:PORT`.
+    pub can: Option<BusSpec>,
+    /// Serve the FT 300's stream here (a new pty, or an existing port at 19 200 baud).
+    pub ft300: Option<SerialTarget>,
+    /// Accept hosts from other machines (SLCAN over TCP on every interface, cannelloni
+    /// peers that are not on this machine).
+    pub allow_remote: bool,
+    /// Backend settings.
+    pub bus: BusOptions,
+    /// Override the scenario's seed.
+    pub seed: Option<u64>,
+    /// Stop after this long (s); `None` runs until stopped.
+    pub duration_s: Option<f64>,
+    /// Real-time set-up of the device thread.
+    pub setup: RtSetup,
+    /// The clock.
+    pub clock: RealClockConfig,
+}
+
+/// The device side's bus.
+#[derive(Debug)]
+enum DeviceBus {
+    Real(RealBus),
+    Slcan(SlcanServer),
+}
+
+impl DeviceBus {
+    /// The link's state and counters (ring overflows, I/O errors, frames each way).
+    fn status(&mut self) -> crate::LinkStatus {
+        match self {
+            DeviceBus::Real(b) => b.status(),
+            DeviceBus::Slcan(s) => s.bus().status(),
+        }
+    }
+
+    fn align_to(&mut self, now: SimTime) {
+        match self {
+            DeviceBus::Real(b) => b.align_to(now),
+            DeviceBus::Slcan(s) => s.bus().align_to(now),
+        }
+    }
+}
+
+impl CanBus for DeviceBus {
+    fn transmit(&mut self, frame: &firmware_sim::CanFrame) -> Result<(), BusError> {
+        match self {
+            DeviceBus::Real(b) => b.transmit(frame),
+            DeviceBus::Slcan(s) => s.transmit(frame),
+        }
+    }
+
+    fn receive(&mut self) -> Result<Option<Received>, BusError> {
+        match self {
+            DeviceBus::Real(b) => b.receive(),
+            DeviceBus::Slcan(s) => s.receive(),
+        }
+    }
+}
+
+fn is_loopback(host: &str) -> bool {
+    matches!(host, "127.0.0.1" | "localhost" | "::1")
+}
+
+fn open_device_bus(
+    spec: &BusSpec,
+    allow_remote: bool,
+    options: &BusOptions,
+    origin_ns: u64,
+) -> Result<(DeviceBus, EmulatorEndpoint), SplitError> {
+    let open_err = |source| SplitError::Open {
+        what: format!("--can {spec}"),
+        source,
+    };
+    match spec {
+        BusSpec::Virtual => Err(spec_err(
+            spec,
+            "`virtual` is the in-process bus, which `hilbench run` uses with the emulator and \
+             the controller in one process; give the emulator a real bus, e.g. \
+             `socketcan:vcan0`, `slcan:pty`, `slcan-tcp:127.0.0.1:5000`",
+        )),
+        BusSpec::SocketCan { iface } => {
+            let bus = open_bus(spec, options, origin_ns).map_err(open_err)?;
+            Ok((
+                DeviceBus::Real(bus),
+                EmulatorEndpoint {
+                    what: "CAN",
+                    address: format!("SocketCAN interface {iface}"),
+                    connect_with: format!("--can socketcan:{iface}"),
+                },
+            ))
+        }
+        BusSpec::Slcan { port, .. } if port == "pty" => {
+            let server = SlcanServer::pty(&SlcanAdapterConfig::default(), &options.io, origin_ns)
+                .map_err(open_err)?;
+            let path = server
+                .pty_path()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default();
+            Ok((
+                DeviceBus::Slcan(server),
+                EmulatorEndpoint {
+                    what: "CAN",
+                    address: format!("SLCAN adapter on pty {path}"),
+                    connect_with: format!("--can slcan:{path}"),
+                },
+            ))
+        }
+        BusSpec::Slcan { port, .. } => Err(spec_err(
+            spec,
+            format!(
+                "the emulator is the SLCAN adapter: it serves `slcan:pty` (a new \
+                 pseudo-terminal, path printed) or `slcan-tcp:HOST:PORT`, not an existing port \
+                 `{port}`"
+            ),
+        )),
+        BusSpec::SlcanTcp { host, port } => {
+            let any = matches!(host.as_str(), "0.0.0.0" | "::");
+            if !is_loopback(host) && !any {
+                return Err(spec_err(
+                    spec,
+                    "the emulator listens on this machine: give 127.0.0.1 (or 0.0.0.0 with \
+                     --allow-remote)",
+                ));
+            }
+            if any && !allow_remote {
+                return Err(spec_err(
+                    spec,
+                    "listening on every interface exposes the emulator to the network: pass \
+                     --allow-remote, or use 127.0.0.1",
+                ));
+            }
+            let server = SlcanServer::tcp(
+                *port,
+                any,
+                &SlcanAdapterConfig::default(),
+                &options.io,
+                origin_ns,
+            )
+            .map_err(open_err)?;
+            let spec = server.endpoint().client_spec();
+            let addr = spec.strip_prefix("slcan-tcp:").unwrap_or(&spec).to_string();
+            Ok((
+                DeviceBus::Slcan(server),
+                EmulatorEndpoint {
+                    what: "CAN",
+                    address: format!("SLCAN adapter on tcp {addr} (python-can: socket://{addr})"),
+                    connect_with: format!("--can {spec}"),
+                },
+            ))
+        }
+        BusSpec::Cannelloni {
+            local_port,
+            remote_host,
+            remote_port,
+        } => {
+            let mut options = options.clone();
+            options.cannelloni.allow_remote |= allow_remote;
+            let bus = open_bus(spec, &options, origin_ns).map_err(open_err)?;
+            Ok((
+                DeviceBus::Real(bus),
+                EmulatorEndpoint {
+                    what: "CAN",
+                    address: format!("cannelloni peer {remote_host}:{remote_port}"),
+                    connect_with: format!("--can cannelloni:{remote_port}@THIS_HOST:{local_port}"),
+                },
+            ))
+        }
+    }
+}
+
+/// Counters of the emulator's device task.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct EmulateCounters {
+    /// Frames taken off the bus and handed to the rig.
+    pub frames_received: u64,
+    /// Frames the rig sent.
+    pub frames_sent: u64,
+    /// Frames the bus refused (queue full, no host).
+    pub transmit_errors: u64,
+    /// Ticks in which receiving failed (bus-off, link down).
+    pub bus_errors: u64,
+    /// FT 300 bytes the serial link refused.
+    pub serial_bytes_lost: u64,
+}
+
+struct EmuLoop {
+    bus: DeviceBus,
+    serial: Option<SerialLink>,
+    rig: Rig,
+    aligned: bool,
+    counters: EmulateCounters,
+}
+
+impl EmuLoop {
+    /// Puts what the rig has to send on the bus.
+    fn transmit_pending(&mut self) {
+        while let Some(f) = self.rig.poll_transmit() {
+            match self.bus.transmit(&f) {
+                Ok(()) => self.counters.frames_sent += 1,
+                Err(_) => self.counters.transmit_errors += 1,
+            }
+        }
+    }
+}
+
+impl System for EmuLoop {
+    type Error = BusError;
+
+    fn run_task(&mut self, _task: TaskId, now: SimTime, _tick: u64) -> Result<(), BusError> {
+        if !self.aligned {
+            self.bus.align_to(now);
+            self.aligned = true;
+        }
+        loop {
+            match self.bus.receive() {
+                Ok(Some(rx)) => {
+                    self.counters.frames_received += 1;
+                    self.rig.handle_frame(rx.timestamp.min(now), &rx.frame);
+                    // A board puts each reply on the bus before the next request arrives;
+                    // after a stall many requests arrive in one tick, and holding all their
+                    // replies until the end of it would overflow the firmware's reply queue
+                    // (the NETCANOEM's holds 8 READ_SG replies) and latch its CAN-error bit.
+                    self.transmit_pending();
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    self.counters.bus_errors += 1;
+                    break;
+                }
+            }
+        }
+        if let Some(link) = self.serial.as_mut() {
+            ft300_receive(&mut self.rig, link, now);
+        }
+        self.rig.handle_tick(now);
+        self.transmit_pending();
+        if let Some(link) = self.serial.as_mut() {
+            self.counters.serial_bytes_lost += ft300_transmit(&mut self.rig, link);
+        }
+        Ok(())
+    }
+}
+
+/// What an emulator run did.
+#[derive(Debug, Serialize)]
+pub struct EmulateReport {
+    /// Scenario name.
+    pub scenario: String,
+    /// Seed used.
+    pub seed: u64,
+    /// How the run ended.
+    pub ended_by: &'static str,
+    /// How long it ran (s).
+    pub duration_s: f64,
+    /// Frame counters.
+    pub counters: EmulateCounters,
+    /// The FT 300 link's byte counters, when served.
+    pub serial: Option<SerialLinkCounters>,
+    /// The CAN link's state and counters: among them frames the real-time loop did not take
+    /// in time (`rx_ring_overflows`) and frames it could not queue (`tx_ring_full`).
+    pub link: crate::LinkStatus,
+    /// Frames the arm firmware refused (CRC, alive counter, format).
+    pub arm_rejected: u64,
+    /// Frames the NETCANOEM firmware refused.
+    pub netcanoem_rejected: u64,
+    /// Ground truth at the end: in contact.
+    pub final_in_contact: bool,
+    /// Ground truth at the end: misalignment (deg).
+    pub final_misalignment_deg: f64,
+    /// Ground truth at the end: the true normal force on the tool (N, pressing).
+    pub final_contact_force_n: f64,
+    /// Ground truth at the end: the largest joint speed (rad/s).
+    pub final_joint_speed_radps: f64,
+    /// Executor timing.
+    pub timing: TimingReport,
+    /// The real-time set-up it got.
+    pub realtime: RtReport,
+}
+
+/// The virtual device on a real bus, in real time. See the module docs.
+pub struct Emulator {
+    exec: Executor<RealClock>,
+    sys: EmuLoop,
+    endpoints: Vec<EmulatorEndpoint>,
+    scenario: String,
+    seed: u64,
+    end: Option<SimTime>,
+    realtime: RtReport,
+    _session: crate::RtSession,
+}
+
+impl std::fmt::Debug for Emulator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Emulator")
+            .field("scenario", &self.scenario)
+            .field("endpoints", &self.endpoints)
+            .finish()
+    }
+}
+
+impl Emulator {
+    /// Builds the rig, opens the bus (and the FT 300 link) and applies the real-time set-up
+    /// to the calling thread. The endpoints are ready when this returns.
+    pub fn open(loaded: &LoadedScenario, opts: &EmulateOptions) -> Result<Emulator, SplitError> {
+        let sc = &loaded.scenario;
+        let Some(spec) = &opts.can else {
+            return Err(SplitError::Spec {
+                spec: String::new(),
+                problem: "the emulator needs a bus: --can socketcan:IFACE | slcan:pty | \
+                          slcan-tcp:HOST:PORT | cannelloni:LOCALPORT@HOST:PORT"
+                    .into(),
+            });
+        };
+        let scenario_err = |message: String| {
+            SplitError::Bench(BenchError::Scenario {
+                origin: loaded.origin.clone(),
+                message,
+            })
+        };
+        if let Some(d) = opts.duration_s {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(scenario_err(format!(
+                    "--duration {d}: expected a positive number of seconds"
+                )));
+            }
+        }
+        let seed = opts.seed.unwrap_or(sc.seed);
+        let mut rig_cfg = sc.rig_config().map_err(scenario_err)?;
+        rig_cfg.ft300_enabled = opts.ft300.is_some();
+        let rig = Rig::new(&rig_cfg, seed).map_err(|e| scenario_err(e.to_string()))?;
+        let bus_opts = io_off_rt_core(&opts.bus, &opts.setup);
+        let (bus, can_ep) = open_device_bus(spec, opts.allow_remote, &bus_opts, monotonic_ns())?;
+        let mut endpoints = vec![can_ep];
+        let serial = match &opts.ft300 {
+            Some(t) => {
+                let link = SerialLink::open(t).map_err(|source| SplitError::Open {
+                    what: "--ft300".into(),
+                    source,
+                })?;
+                let (address, connect) = match (t, link.pty_path()) {
+                    (_, Some(p)) => (format!("pty {}", p.display()), p.display().to_string()),
+                    (SerialTarget::Port { path, .. }, None) => (path.clone(), path.clone()),
+                    (SerialTarget::Pty, None) => (String::new(), String::new()),
+                };
+                endpoints.push(EmulatorEndpoint {
+                    what: "FT 300",
+                    address,
+                    connect_with: format!("--ft ft300:{connect}"),
+                });
+                Some(link)
+            }
+            None => None,
+        };
+        let mut schedule = Schedule::new();
+        schedule
+            .add("device", 1, 0)
+            .map_err(|e| BenchError::Exec(e.to_string()))?;
+        // A device does not stop for a late tick: log overruns, never halt.
+        let exec_cfg = ExecConfig {
+            overrun: OverrunPolicy::LogOnly,
+            ..sc.executor
+        };
+        let (exec, session) = realtime_executor(&opts.setup, &opts.clock, schedule, exec_cfg)?;
+        let realtime = session.report().clone();
+        Ok(Emulator {
+            exec,
+            sys: EmuLoop {
+                bus,
+                serial,
+                rig,
+                aligned: false,
+                counters: EmulateCounters::default(),
+            },
+            endpoints,
+            scenario: sc.name.clone(),
+            seed,
+            end: opts
+                .duration_s
+                .map(|d| SimTime::from_nanos((d * 1e9).round() as u64)),
+            realtime,
+            _session: session,
+        })
+    }
+
+    /// Where hosts reach the emulator.
+    pub fn endpoints(&self) -> &[EmulatorEndpoint] {
+        &self.endpoints
+    }
+
+    /// Runs until `stop` is set or the duration is over; `progress` is called about once a
+    /// second (off the tick's critical path: it runs between ticks) with the counters.
+    pub fn run(
+        mut self,
+        stop: Option<&AtomicBool>,
+        mut progress: impl FnMut(SimTime, &EmulateCounters),
+    ) -> Result<EmulateReport, SplitError> {
+        let mut when = match self.end {
+            Some(t) => crate::StopWhen::before(t),
+            None => crate::StopWhen::never(),
+        };
+        if let Some(flag) = stop {
+            when = when.or_flag(flag);
+        }
+        let mut next_progress = SimTime::from_millis(1000);
+        let reason = self
+            .exec
+            .run_until(&mut self.sys, when, |s, t: &TickTiming| {
+                if t.clock.deadline >= next_progress {
+                    progress(t.clock.deadline, &s.counters);
+                    next_progress = t.clock.deadline + Duration::from_secs(1);
+                }
+                ControlFlow::Continue(())
+            })
+            .map_err(|e| BenchError::Exec(e.to_string()))?;
+        let timing = self.exec.report();
+        let truth = *self.sys.rig.truth();
+        let c = truth.contact;
+        Ok(EmulateReport {
+            scenario: self.scenario,
+            seed: self.seed,
+            ended_by: match reason {
+                crate::StopReason::Flag => "stop requested (signal)",
+                _ => "end of duration",
+            },
+            duration_s: crate::Clock::now(self.exec.clock()).as_secs_f64(),
+            counters: self.sys.counters,
+            serial: self.sys.serial.as_ref().map(|l| l.counters()),
+            link: self.sys.bus.status(),
+            arm_rejected: self.sys.rig.arm_counters().rejected_total(),
+            netcanoem_rejected: self.sys.rig.netcanoem_status().invalid_frames(),
+            final_in_contact: c.in_contact,
+            final_misalignment_deg: c.misalignment_rad.to_degrees(),
+            final_contact_force_n: -c.wrench_sensor.force_n.z,
+            final_joint_speed_radps: truth.qdot_radps.amax(),
+            timing,
+            realtime: self.realtime,
+        })
+    }
+}
