@@ -21,8 +21,12 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use hilbench::firmware_sim::{CanFrame, SimTime};
-use hilbench::{CanBus, EndpointId, VirtualBus, VirtualBusConfig};
+use hilbench::CanBus;
+use hilbench::VirtualBus;
+use hilbench::can::virtual_bus::EndpointId;
+use hilbench::can::virtual_bus::VirtualBusConfig;
+use hilbench::firmware_sim::CanFrame;
+use hilbench::firmware_sim::SimTime;
 
 fn frame(id: u16, data: &[u8]) -> CanFrame {
     CanFrame::standard(id, data).unwrap_or_else(|| unreachable!("11-bit id, at most 8 bytes"))

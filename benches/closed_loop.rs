@@ -33,8 +33,12 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use hilbench::Bench;
+use hilbench::LoadedScenario;
+use hilbench::RunOptions;
+use hilbench::Scenario;
+use hilbench::SimClock;
 use hilbench::firmware_sim::SimTime;
-use hilbench::{Bench, LoadedScenario, RunOptions, Scenario, SimClock};
 
 /// Simulated time each instance runs before it is measured (ms).
 const SETTLE_MS: u64 = 3000;

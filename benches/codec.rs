@@ -29,18 +29,40 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use hilbench::firmware_sim::{
-    AliveCounter, ArmFaults, ArmFlags, ArmFrame, ArmMessage, ArmMode, ArmStatus, CanFrame, Device,
-    FT300_STREAM_FRAME_LEN, Ft300, Ft300Config, Ft300StreamDecoder, NetCanOem,
-    NetCanOemCalibration, NetCanOemConfig, NetCanOemRequest, NetCanOemSgReading, Rng, SensorConfig,
-    SimTime, Twist, TwistFrame, Wrench, encode_twist, ft300_counts_from_wrench,
-    ft300_decode_stream_frame, ft300_encode_stream_frame, netcanoem_wrench_from_gauges,
-};
-use hilbench::{
-    CannelloniReceiver, Ft300Client, Ft300ClientConfig, FtClientState, NetCanOemClient,
-    NetCanOemClientConfig, SlcanLineEnd, SlcanLineReader, cannelloni_encode_packet,
-    slcan_decode_frame, slcan_encode_frame,
-};
+use hilbench::can::cannelloni;
+use hilbench::can::slcan;
+use hilbench::control::clients::ft300;
+use hilbench::control::clients::netcanoem;
+use hilbench::control::clients::netcanoem::FtClientState;
+use hilbench::firmware_sim::AliveCounter;
+use hilbench::firmware_sim::ArmFaults;
+use hilbench::firmware_sim::ArmFlags;
+use hilbench::firmware_sim::ArmFrame;
+use hilbench::firmware_sim::ArmMessage;
+use hilbench::firmware_sim::ArmMode;
+use hilbench::firmware_sim::ArmStatus;
+use hilbench::firmware_sim::CanFrame;
+use hilbench::firmware_sim::Device;
+use hilbench::firmware_sim::FT300_STREAM_FRAME_LEN;
+use hilbench::firmware_sim::Ft300;
+use hilbench::firmware_sim::Ft300Config;
+use hilbench::firmware_sim::Ft300StreamDecoder;
+use hilbench::firmware_sim::NetCanOem;
+use hilbench::firmware_sim::NetCanOemCalibration;
+use hilbench::firmware_sim::NetCanOemConfig;
+use hilbench::firmware_sim::NetCanOemRequest;
+use hilbench::firmware_sim::NetCanOemSgReading;
+use hilbench::firmware_sim::Rng;
+use hilbench::firmware_sim::SensorConfig;
+use hilbench::firmware_sim::SimTime;
+use hilbench::firmware_sim::Twist;
+use hilbench::firmware_sim::TwistFrame;
+use hilbench::firmware_sim::Wrench;
+use hilbench::firmware_sim::encode_twist;
+use hilbench::firmware_sim::ft300_counts_from_wrench;
+use hilbench::firmware_sim::ft300_decode_stream_frame;
+use hilbench::firmware_sim::ft300_encode_stream_frame;
+use hilbench::firmware_sim::netcanoem_wrench_from_gauges;
 use nalgebra::Vector3;
 
 const BASE: u8 = 0x20;
@@ -127,7 +149,7 @@ fn bench_arm(c: &mut Criterion) {
 /// A NETCANOEM client that finished start-up against the emulated board (no tare), the
 /// board loaded with the contact wrench, and the board's two READ_SG reply frames.
 struct NetCanOemLink {
-    client: NetCanOemClient,
+    client: netcanoem::Client,
     now: SimTime,
     reply: [CanFrame; 2],
     reading: NetCanOemSgReading,
@@ -135,11 +157,11 @@ struct NetCanOemLink {
 }
 
 fn netcanoem_link() -> NetCanOemLink {
-    let cfg = NetCanOemClientConfig {
+    let cfg = netcanoem::ClientConfig {
         tare_at_start: false,
-        ..NetCanOemClientConfig::default()
+        ..netcanoem::ClientConfig::default()
     };
-    let mut client = NetCanOemClient::new(&cfg).unwrap_or_else(|e| panic!("client: {e}"));
+    let mut client = netcanoem::Client::new(&cfg).unwrap_or_else(|e| panic!("client: {e}"));
     let board_cfg = NetCanOemConfig {
         sensor: SensorConfig::ideal(),
         ..NetCanOemConfig::default()
@@ -228,12 +250,12 @@ fn bench_netcanoem(c: &mut Criterion) {
 // ----------------------------------------------------------------------------------------
 
 /// An FT 300 client that has reached streaming against the emulated sensor (no tare).
-fn ft300_streaming() -> (Ft300Client, SimTime) {
-    let cfg = Ft300ClientConfig {
+fn ft300_streaming() -> (ft300::Client, SimTime) {
+    let cfg = ft300::ClientConfig {
         tare_at_start: false,
-        ..Ft300ClientConfig::default()
+        ..ft300::ClientConfig::default()
     };
-    let mut client = Ft300Client::new(&cfg).unwrap_or_else(|e| panic!("client: {e}"));
+    let mut client = ft300::Client::new(&cfg).unwrap_or_else(|e| panic!("client: {e}"));
     let sensor_cfg = Ft300Config {
         sensor: SensorConfig {
             sample_rate_hz: 100.0,
@@ -307,11 +329,11 @@ fn bench_ft300(c: &mut Criterion) {
 // SLCAN
 // ----------------------------------------------------------------------------------------
 
-fn slcan_line_decode(reader: &mut SlcanLineReader, line: &[u8]) -> Option<CanFrame> {
+fn slcan_line_decode(reader: &mut slcan::LineReader, line: &[u8]) -> Option<CanFrame> {
     let mut out = None;
     for &byte in line {
-        if let Some(SlcanLineEnd::Cr) = reader.push(byte) {
-            out = slcan_decode_frame(reader.line()).ok().map(|f| f.frame);
+        if let Some(slcan::LineEnd::Cr) = reader.push(byte) {
+            out = slcan::decode_frame(reader.line()).ok().map(|f| f.frame);
         }
     }
     out
@@ -321,34 +343,34 @@ fn bench_slcan(c: &mut Criterion) {
     // The first READ_SG reply: status word and three gauges, 8 bytes.
     let f = frame(0x200, &[0x00, 0x00, 0x01, 0x2C, 0xFE, 0x71, 0x0B, 0x0D]);
     let mut line = [0u8; 32];
-    let n = slcan_encode_frame(&f, None, &mut line).unwrap_or_else(|e| panic!("encode: {e}"));
+    let n = slcan::encode_frame(&f, None, &mut line).unwrap_or_else(|e| panic!("encode: {e}"));
     let line = line[..n].to_vec();
     assert_eq!(&line[..], b"t20080000012CFE710B0D\r");
     let mut line_ts = [0u8; 32];
-    let n = slcan_encode_frame(&f, Some(12_345), &mut line_ts)
+    let n = slcan::encode_frame(&f, Some(12_345), &mut line_ts)
         .unwrap_or_else(|e| panic!("encode: {e}"));
     let line_ts = line_ts[..n].to_vec();
-    assert_eq!(slcan_decode_frame(&line).map(|d| d.frame).ok(), Some(f));
+    assert_eq!(slcan::decode_frame(&line).map(|d| d.frame).ok(), Some(f));
     assert_eq!(
-        slcan_decode_frame(&line_ts).map(|d| d.timestamp_ms).ok(),
+        slcan::decode_frame(&line_ts).map(|d| d.timestamp_ms).ok(),
         Some(Some(12_345))
     );
-    let mut reader = SlcanLineReader::new();
+    let mut reader = slcan::LineReader::new();
     assert_eq!(slcan_line_decode(&mut reader, &line), Some(f));
 
     let mut g = c.benchmark_group("codec_slcan");
     let mut out = [0u8; 32];
     g.bench_function("encode", |b| {
-        b.iter(|| slcan_encode_frame(black_box(&f), None, &mut out).map(|n| out[n - 1]))
+        b.iter(|| slcan::encode_frame(black_box(&f), None, &mut out).map(|n| out[n - 1]))
     });
     g.bench_function("encode_timestamp", |b| {
-        b.iter(|| slcan_encode_frame(black_box(&f), Some(12_345), &mut out).map(|n| out[n - 1]))
+        b.iter(|| slcan::encode_frame(black_box(&f), Some(12_345), &mut out).map(|n| out[n - 1]))
     });
     g.bench_function("decode", |b| {
-        b.iter(|| slcan_decode_frame(black_box(&line)))
+        b.iter(|| slcan::decode_frame(black_box(&line)))
     });
     g.bench_function("decode_timestamp", |b| {
-        b.iter(|| slcan_decode_frame(black_box(&line_ts)))
+        b.iter(|| slcan::decode_frame(black_box(&line_ts)))
     });
     g.bench_function("line_reader_decode", |b| {
         b.iter(|| slcan_line_decode(&mut reader, black_box(&line)))
@@ -376,11 +398,11 @@ fn tick_frames(n: usize) -> Vec<CanFrame> {
 
 fn bench_cannelloni(c: &mut Criterion) {
     let mut g = c.benchmark_group("codec_cannelloni");
-    let mut rx = CannelloniReceiver::new();
+    let mut rx = cannelloni::Receiver::new();
     for n in PACKET_FRAMES {
         let frames = tick_frames(n);
         let mut buf = vec![0u8; 2048];
-        let len = cannelloni_encode_packet(0, &frames, &mut buf)
+        let len = cannelloni::encode_packet(0, &frames, &mut buf)
             .unwrap_or_else(|e| panic!("encode {n} frames: {e}"));
         let packet = buf[..len].to_vec();
         let mut got = Vec::new();
@@ -393,7 +415,7 @@ fn bench_cannelloni(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::new("encode", n), &frames, |b, frames| {
             b.iter(|| {
                 seq = seq.wrapping_add(1);
-                cannelloni_encode_packet(seq, black_box(frames), &mut buf)
+                cannelloni::encode_packet(seq, black_box(frames), &mut buf)
             })
         });
         g.bench_with_input(BenchmarkId::new("decode", n), &packet, |b, packet| {
@@ -430,21 +452,21 @@ fn table() {
     let mut slcan_out = [0u8; 32];
     let mut slcan_out_ts = [0u8; 32];
     let line = b"t20080000012CFE710B0D\r".to_vec();
-    let mut reader = SlcanLineReader::new();
+    let mut reader = slcan::LineReader::new();
     let packets: Vec<(usize, Vec<CanFrame>, Vec<u8>)> = PACKET_FRAMES
         .iter()
         .map(|&n| {
             let frames = tick_frames(n);
             let mut buf = vec![0u8; 2048];
-            let len = cannelloni_encode_packet(0, &frames, &mut buf).unwrap_or(0);
+            let len = cannelloni::encode_packet(0, &frames, &mut buf).unwrap_or(0);
             buf.truncate(len);
             (n, frames, buf)
         })
         .collect();
     let mut enc_bufs: Vec<Vec<u8>> = PACKET_FRAMES.iter().map(|_| vec![0u8; 2048]).collect();
-    let mut rxs: Vec<CannelloniReceiver> = PACKET_FRAMES
+    let mut rxs: Vec<cannelloni::Receiver> = PACKET_FRAMES
         .iter()
-        .map(|_| CannelloniReceiver::new())
+        .map(|_| cannelloni::Receiver::new())
         .collect();
     let names: Vec<(String, String)> = PACKET_FRAMES
         .iter()
@@ -537,21 +559,21 @@ fn table() {
         (
             "slcan encode",
             common::timed(|| {
-                black_box(slcan_encode_frame(black_box(&f), None, &mut slcan_out).is_ok());
+                black_box(slcan::encode_frame(black_box(&f), None, &mut slcan_out).is_ok());
             }),
         ),
         (
             "slcan encode with timestamp",
             common::timed(|| {
                 black_box(
-                    slcan_encode_frame(black_box(&f), Some(12_345), &mut slcan_out_ts).is_ok(),
+                    slcan::encode_frame(black_box(&f), Some(12_345), &mut slcan_out_ts).is_ok(),
                 );
             }),
         ),
         (
             "slcan decode",
             common::timed(|| {
-                black_box(slcan_decode_frame(black_box(&line)).is_ok());
+                black_box(slcan::decode_frame(black_box(&line)).is_ok());
             }),
         ),
         (
@@ -571,7 +593,7 @@ fn table() {
         routines.push((
             enc_name,
             common::timed(move || {
-                black_box(cannelloni_encode_packet(1, black_box(frames), buf).is_ok());
+                black_box(cannelloni::encode_packet(1, black_box(frames), buf).is_ok());
             }),
         ));
         routines.push((

@@ -24,8 +24,11 @@ mod common;
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use hilbench::firmware_sim::{Rng, Wrench};
-use hilbench::{GraspPolicy, PolicyParams, Scenario};
+use hilbench::GraspPolicy;
+use hilbench::PolicyParams;
+use hilbench::Scenario;
+use hilbench::firmware_sim::Rng;
+use hilbench::firmware_sim::Wrench;
 use nalgebra::Vector3;
 
 const DT_S: f64 = 1e-3;

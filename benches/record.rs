@@ -36,12 +36,25 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use hilbench::firmware_sim::{CanFrame, SimTime};
-use hilbench::{
-    CanRecord, ContactRecord, EventKind, EventRecord, FrameId, JointStateRecord, PolicyTermsRecord,
-    PoseRecord, Record, RecordCompression, RecordSink, Recorder, RecorderOptions, RunMetadata,
-    TimingRecord, TwistRecord, WrenchRecord,
-};
+use hilbench::Recorder;
+use hilbench::RecorderOptions;
+use hilbench::firmware_sim::CanFrame;
+use hilbench::firmware_sim::SimTime;
+use hilbench::record::CanRecord;
+use hilbench::record::ContactRecord;
+use hilbench::record::EventKind;
+use hilbench::record::EventRecord;
+use hilbench::record::FrameId;
+use hilbench::record::JointStateRecord;
+use hilbench::record::PolicyTermsRecord;
+use hilbench::record::PoseRecord;
+use hilbench::record::Record;
+use hilbench::record::RecordCompression;
+use hilbench::record::RecordSink;
+use hilbench::record::RunMetadata;
+use hilbench::record::TimingRecord;
+use hilbench::record::TwistRecord;
+use hilbench::record::WrenchRecord;
 
 /// Ticks of one run: the 8 s `bottle` scenario at 1 kHz.
 const TICKS: u64 = 8000;

@@ -24,7 +24,10 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use criterion::{Criterion, SamplingMode, criterion_group, criterion_main};
-use hilbench::{LoadedScenario, RunOptions, RunReport, Scenario};
+use hilbench::LoadedScenario;
+use hilbench::RunOptions;
+use hilbench::RunReport;
+use hilbench::Scenario;
 
 fn run_once(loaded: &LoadedScenario, out: Option<&PathBuf>) -> RunReport {
     let opts = RunOptions {

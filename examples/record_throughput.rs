@@ -12,12 +12,24 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use hilbench::firmware_sim::{CanFrame, SimTime};
-use hilbench::{
-    CanRecord, ContactRecord, EventKind, EventRecord, FrameId, JointStateRecord, PolicyTermsRecord,
-    PoseRecord, Record, RecordCompression, Recorder, RecorderOptions, RunMetadata, TimingRecord,
-    TwistRecord, WrenchRecord,
-};
+use hilbench::Recorder;
+use hilbench::RecorderOptions;
+use hilbench::firmware_sim::CanFrame;
+use hilbench::firmware_sim::SimTime;
+use hilbench::record::CanRecord;
+use hilbench::record::ContactRecord;
+use hilbench::record::EventKind;
+use hilbench::record::EventRecord;
+use hilbench::record::FrameId;
+use hilbench::record::JointStateRecord;
+use hilbench::record::PolicyTermsRecord;
+use hilbench::record::PoseRecord;
+use hilbench::record::Record;
+use hilbench::record::RecordCompression;
+use hilbench::record::RunMetadata;
+use hilbench::record::TimingRecord;
+use hilbench::record::TwistRecord;
+use hilbench::record::WrenchRecord;
 
 fn main() -> anyhow::Result<()> {
     let mut args = std::env::args().skip(1);

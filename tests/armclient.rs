@@ -6,7 +6,8 @@ use firmware_sim::{
     ArmConfig, ArmFirmware, ArmFrame, ArmMessage, ArmMode, CanFrame, Chain, ControlRequest, Device,
     MICO_READY_Q, SimTime, Twist, TwistFrame, arm_frame_crc,
 };
-use hilbench::{ArmClient, ArmClientConfig, ArmClientError, ArmInput};
+use hilbench::control::clients::arm;
+use hilbench::control::supervisor::ArmInput;
 use nalgebra::{Vector3, Vector6};
 use proptest::prelude::*;
 
@@ -31,7 +32,7 @@ fn twist(v: [f64; 6]) -> Twist {
 /// the arm's frames go back to the client (unless `deliver` is off).
 struct Loop {
     arm: ArmFirmware<Chain>,
-    client: ArmClient,
+    client: arm::Client,
     now_ms: u64,
     deliver: bool,
     /// Every host -> arm frame, with its send time.
@@ -39,10 +40,10 @@ struct Loop {
 }
 
 impl Loop {
-    fn new(arm: ArmConfig, client: ArmClientConfig) -> Self {
+    fn new(arm: ArmConfig, client: arm::ClientConfig) -> Self {
         Loop {
             arm: ArmFirmware::new(arm, Chain::mico()).expect("valid arm config"),
-            client: ArmClient::new(client, TICK).expect("valid client config"),
+            client: arm::Client::new(client, TICK).expect("valid client config"),
             now_ms: 0,
             deliver: true,
             wire: Vec::new(),
@@ -54,7 +55,7 @@ impl Loop {
     }
 
     /// One tick; `command` runs after the received frames are in and before sending.
-    fn step(&mut self, command: impl FnOnce(&mut ArmClient, SimTime)) {
+    fn step(&mut self, command: impl FnOnce(&mut arm::Client, SimTime)) {
         let now = self.now();
         command(&mut self.client, now);
         while let Some(f) = self.client.poll_transmit(now) {
@@ -70,7 +71,7 @@ impl Loop {
         self.now_ms += 1;
     }
 
-    fn run(&mut self, ticks: u64, mut command: impl FnMut(&mut ArmClient, SimTime)) {
+    fn run(&mut self, ticks: u64, mut command: impl FnMut(&mut arm::Client, SimTime)) {
         for _ in 0..ticks {
             self.step(&mut command);
         }
@@ -120,7 +121,7 @@ fn wrap_diff(a: f64, b: f64) -> f64 {
 
 #[test]
 fn tool_frame_twist_along_tool_z_moves_the_tool_down_in_the_base_frame() {
-    let mut l = Loop::new(arm_config(), ArmClientConfig::default());
+    let mut l = Loop::new(arm_config(), arm::ClientConfig::default());
     let start = l.arm.tool_pose_base().translation.vector;
     l.run_with(1000, twist([0.0, 0.0, 0.02, 0.0, 0.0, 0.0]));
     let end = l.arm.tool_pose_base().translation.vector;
@@ -153,9 +154,9 @@ fn tool_frame_twist_along_tool_z_moves_the_tool_down_in_the_base_frame() {
 
 #[test]
 fn base_frame_twist_moves_the_tool_along_the_base_axis() {
-    let cfg = ArmClientConfig {
+    let cfg = arm::ClientConfig {
         twist_frame: TwistFrame::Base,
-        ..ArmClientConfig::default()
+        ..arm::ClientConfig::default()
     };
     let mut l = Loop::new(arm_config(), cfg);
     let start = l.arm.tool_pose_base().translation.vector;
@@ -169,9 +170,9 @@ fn base_frame_twist_moves_the_tool_along_the_base_axis() {
 #[test]
 fn pairs_leave_at_the_command_rate_with_fresh_counters_and_never_closer_than_a_period() {
     for rate in [100.0, 200.0, 250.0, 500.0] {
-        let cfg = ArmClientConfig {
+        let cfg = arm::ClientConfig {
             command_rate_hz: rate,
-            ..ArmClientConfig::default()
+            ..arm::ClientConfig::default()
         };
         let mut l = Loop::new(arm_config(), cfg);
         // Many set_twist calls per period must not add pairs.
@@ -196,7 +197,7 @@ fn pairs_leave_at_the_command_rate_with_fresh_counters_and_never_closer_than_a_p
 
 #[test]
 fn zero_request_goes_out_at_once_with_a_stop_and_the_grid_resumes_a_period_later() {
-    let mut l = Loop::new(arm_config(), ArmClientConfig::default());
+    let mut l = Loop::new(arm_config(), arm::ClientConfig::default());
     l.run_with(505, twist([0.0, 0.0, 0.02, 0.0, 0.0, 0.0]));
     let before = l.wire.len();
     l.step(|c, _| c.command_zero());
@@ -230,7 +231,7 @@ fn zero_request_goes_out_at_once_with_a_stop_and_the_grid_resumes_a_period_later
 
 #[test]
 fn zero_command_stops_the_arm_within_the_first_order_response() {
-    let mut l = Loop::new(arm_config(), ArmClientConfig::default());
+    let mut l = Loop::new(arm_config(), arm::ClientConfig::default());
     l.run_with(503, twist([0.0, 0.0, 0.03, 0.0, 0.0, 0.1]));
     let qd0 = l.arm.qdot_radps().norm();
     assert!(qd0 > 0.05, "moving: {qd0}");
@@ -254,7 +255,7 @@ fn zero_command_stops_the_arm_within_the_first_order_response() {
 
 #[test]
 fn a_refused_twist_never_reaches_the_wire_and_zero_goes_out_instead() {
-    let mut l = Loop::new(arm_config(), ArmClientConfig::default());
+    let mut l = Loop::new(arm_config(), arm::ClientConfig::default());
     l.run_with(200, twist([0.0, 0.0, 0.02, 0.0, 0.0, 0.0]));
     let bad = [
         twist([0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0]),
@@ -265,7 +266,7 @@ fn a_refused_twist_never_reaches_the_wire_and_zero_goes_out_instead() {
     assert!(
         matches!(
             err,
-            ArmClientError::NonFiniteTwist {
+            arm::ClientError::NonFiniteTwist {
                 component: "vy",
                 ..
             }
@@ -276,7 +277,7 @@ fn a_refused_twist_never_reaches_the_wire_and_zero_goes_out_instead() {
     let err = l.client.set_twist(&bad[1]).unwrap_err();
     assert!(matches!(
         err,
-        ArmClientError::NonFiniteTwist {
+        arm::ClientError::NonFiniteTwist {
             component: "wz",
             ..
         }
@@ -284,7 +285,7 @@ fn a_refused_twist_never_reaches_the_wire_and_zero_goes_out_instead() {
     let err = l.client.set_twist(&bad[2]).unwrap_err();
     assert!(matches!(
         err,
-        ArmClientError::TwistOutOfRange {
+        arm::ClientError::TwistOutOfRange {
             component: "vx",
             ..
         }
@@ -303,7 +304,7 @@ fn a_refused_twist_never_reaches_the_wire_and_zero_goes_out_instead() {
 
 #[test]
 fn status_decoding_matches_the_firmware_ground_truth_within_resolution() {
-    let mut l = Loop::new(arm_config(), ArmClientConfig::default());
+    let mut l = Loop::new(arm_config(), arm::ClientConfig::default());
     let mut checked = 0;
     for k in 0..1200u64 {
         let w = if k < 600 { 0.2 } else { -0.2 };
@@ -353,7 +354,7 @@ fn the_client_enables_an_arm_that_starts_disabled_once_and_only_at_start() {
         start_enabled: false,
         ..arm_config()
     };
-    let mut l = Loop::new(arm.clone(), ArmClientConfig::default());
+    let mut l = Loop::new(arm.clone(), arm::ClientConfig::default());
     l.run_with(30, twist([0.0, 0.0, 0.02, 0.0, 0.0, 0.0]));
     assert_eq!(l.arm.mode(), ArmMode::Ready);
     assert_eq!(l.client.counters().enables_sent, 1);
@@ -370,9 +371,9 @@ fn the_client_enables_an_arm_that_starts_disabled_once_and_only_at_start() {
     assert_eq!(l.client.state().mode, ArmMode::Disabled);
     assert_eq!(l.client.counters().enables_sent, 1);
 
-    let cfg = ArmClientConfig {
+    let cfg = arm::ClientConfig {
         enable_at_start: false,
-        ..ArmClientConfig::default()
+        ..arm::ClientConfig::default()
     };
     let mut l = Loop::new(arm, cfg);
     l.run_with(300, twist([0.0, 0.0, 0.02, 0.0, 0.0, 0.0]));
@@ -383,7 +384,7 @@ fn the_client_enables_an_arm_that_starts_disabled_once_and_only_at_start() {
 
 #[test]
 fn the_arm_is_lost_from_start_until_a_report_and_after_the_status_timeout() {
-    let mut l = Loop::new(arm_config(), ArmClientConfig::default());
+    let mut l = Loop::new(arm_config(), arm::ClientConfig::default());
     assert!(l.client.lost(ms(0)));
     l.run(100, |c, _| c.command_zero());
     let last = l.client.state().rx_time;
@@ -399,7 +400,7 @@ fn the_arm_is_lost_from_start_until_a_report_and_after_the_status_timeout() {
 
 #[test]
 fn bad_and_foreign_frames_are_counted_and_never_used() {
-    let mut l = Loop::new(arm_config(), ArmClientConfig::default());
+    let mut l = Loop::new(arm_config(), arm::ClientConfig::default());
     l.run(50, |c, _| c.command_zero());
     let before = *l.client.state();
     let c0 = *l.client.counters();
@@ -445,7 +446,7 @@ fn bad_and_foreign_frames_are_counted_and_never_used() {
 #[test]
 fn a_report_with_a_missing_frame_is_dropped_and_the_gap_counted() {
     let mut arm = ArmFirmware::new(arm_config(), Chain::mico()).unwrap();
-    let mut client = ArmClient::new(ArmClientConfig::default(), TICK).unwrap();
+    let mut client = arm::Client::new(arm::ClientConfig::default(), TICK).unwrap();
     for t in 0..60u64 {
         arm.handle_tick(ms(t));
         while let Some(f) = arm.poll_transmit() {
@@ -470,10 +471,10 @@ fn a_report_with_a_missing_frame_is_dropped_and_the_gap_counted() {
 
 #[test]
 fn invalid_configs_are_refused_naming_the_field() {
-    let base = ArmClientConfig::default();
-    let cases: [(ArmClientConfig, Duration, &str); 9] = [
+    let base = arm::ClientConfig::default();
+    let cases: [(arm::ClientConfig, Duration, &str); 9] = [
         (
-            ArmClientConfig {
+            arm::ClientConfig {
                 command_rate_hz: 99.0,
                 ..base.clone()
             },
@@ -481,7 +482,7 @@ fn invalid_configs_are_refused_naming_the_field() {
             "command_rate_hz",
         ),
         (
-            ArmClientConfig {
+            arm::ClientConfig {
                 command_rate_hz: 1001.0,
                 ..base.clone()
             },
@@ -489,7 +490,7 @@ fn invalid_configs_are_refused_naming_the_field() {
             "command_rate_hz",
         ),
         (
-            ArmClientConfig {
+            arm::ClientConfig {
                 command_rate_hz: f64::NAN,
                 ..base.clone()
             },
@@ -497,7 +498,7 @@ fn invalid_configs_are_refused_naming_the_field() {
             "command_rate_hz",
         ),
         (
-            ArmClientConfig {
+            arm::ClientConfig {
                 command_rate_hz: 300.0,
                 ..base.clone()
             },
@@ -508,7 +509,7 @@ fn invalid_configs_are_refused_naming_the_field() {
         (base.clone(), Duration::from_millis(20), "divide"),
         (base.clone(), Duration::ZERO, "base_period"),
         (
-            ArmClientConfig {
+            arm::ClientConfig {
                 status_timeout_s: 0.001,
                 ..base.clone()
             },
@@ -516,7 +517,7 @@ fn invalid_configs_are_refused_naming_the_field() {
             "status_timeout_s",
         ),
         (
-            ArmClientConfig {
+            arm::ClientConfig {
                 status_timeout_s: f64::INFINITY,
                 ..base.clone()
             },
@@ -530,7 +531,7 @@ fn invalid_configs_are_refused_naming_the_field() {
             err.to_string().contains(needle),
             "{err} should name {needle}"
         );
-        assert!(ArmClient::new(cfg, period).is_err());
+        assert!(arm::Client::new(cfg, period).is_err());
     }
     for (rate, period) in [
         (100.0, TICK),
@@ -538,7 +539,7 @@ fn invalid_configs_are_refused_naming_the_field() {
         (100.0, Duration::from_micros(500)),
         (1000.0, TICK),
     ] {
-        let cfg = ArmClientConfig {
+        let cfg = arm::ClientConfig {
             command_rate_hz: rate,
             ..base.clone()
         };
@@ -548,16 +549,16 @@ fn invalid_configs_are_refused_naming_the_field() {
 
 #[test]
 fn config_reads_from_toml_with_defaults_and_refuses_unknown_fields() {
-    let cfg: ArmClientConfig =
+    let cfg: arm::ClientConfig =
         toml::from_str("twist_frame = \"base\"\ncommand_rate_hz = 200.0\n").unwrap();
     assert_eq!(cfg.twist_frame, TwistFrame::Base);
     assert_eq!(cfg.command_rate_hz, 200.0);
     assert!(cfg.enable_at_start);
-    let default: ArmClientConfig = toml::from_str("").unwrap();
-    assert_eq!(default, ArmClientConfig::default());
+    let default: arm::ClientConfig = toml::from_str("").unwrap();
+    assert_eq!(default, arm::ClientConfig::default());
     assert_eq!(default.twist_frame, TwistFrame::Tool);
-    assert!(toml::from_str::<ArmClientConfig>("rate = 100.0").is_err());
-    assert!(toml::from_str::<ArmClientConfig>("twist_frame = \"world\"").is_err());
+    assert!(toml::from_str::<arm::ClientConfig>("rate = 100.0").is_err());
+    assert!(toml::from_str::<arm::ClientConfig>("twist_frame = \"world\"").is_err());
 }
 
 fn component() -> impl Strategy<Value = f64> {
@@ -578,7 +579,7 @@ proptest! {
     fn every_pair_on_the_wire_is_the_last_accepted_twist_or_zero(
         cmds in prop::collection::vec(prop::array::uniform6(component()), 1..60)
     ) {
-        let mut client = ArmClient::new(ArmClientConfig::default(), TICK).unwrap();
+        let mut client = arm::Client::new(arm::ClientConfig::default(), TICK).unwrap();
         let mut accepted;
         let mut lin = None;
         for (k, c) in cmds.iter().enumerate() {

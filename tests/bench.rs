@@ -4,7 +4,10 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use firmware_sim::SimTime;
-use hilbench::{Bench, RunOptions, Scenario, run};
+use hilbench::Bench;
+use hilbench::RunOptions;
+use hilbench::Scenario;
+use hilbench::run;
 
 fn tmp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("hilbench-test-{}", std::process::id()));
@@ -80,7 +83,7 @@ fn a_stop_request_commands_zero_and_leaves_a_readable_recording() {
     );
     stop.store(true, Ordering::Relaxed);
     let reason = bench.run_until(bench.end(), Some(&stop)).unwrap();
-    assert_eq!(reason, hilbench::StopReason::Flag);
+    assert_eq!(reason, hilbench::runtime::exec::StopReason::Flag);
     let report = bench.finish("stop requested (signal)").unwrap();
     // First-order decay over the stop window: well under 1 % of the speed it had.
     assert!(
@@ -98,7 +101,7 @@ fn a_stop_request_commands_zero_and_leaves_a_readable_recording() {
     let total: u64 = summary.stats.as_ref().map_or(0, |s| s.message_count);
     assert_eq!(total, stats.records_written + 1, "every record plus /stats");
     // The end-of-run timing report is in the file too.
-    let end = metadata_record(&path, hilbench::TRAILER_METADATA);
+    let end = metadata_record(&path, hilbench::record::TRAILER_METADATA);
     let clock: serde_json::Value = serde_json::from_str(&end["timing_clock"]).unwrap();
     assert_eq!(clock["ticks"].as_u64(), Some(report.timing.clock.ticks));
     assert!(clock["ticks"].as_u64().unwrap() > 1500);
@@ -116,9 +119,9 @@ fn the_recording_ends_with_the_wake_latency_histogram_of_every_tick() {
     let report = run(&loaded, &opts).unwrap();
     let ticks = report.timing.clock.ticks;
     assert!(ticks > 500, "the run and its stop window ({ticks} ticks)");
-    let end = metadata_record(&path, hilbench::TRAILER_METADATA);
+    let end = metadata_record(&path, hilbench::record::TRAILER_METADATA);
     let buckets: Vec<[u64; 2]> =
-        serde_json::from_str(&end[hilbench::WAKE_LATENCY_HISTOGRAM_KEY]).unwrap();
+        serde_json::from_str(&end[hilbench::session::bench::WAKE_LATENCY_HISTOGRAM_KEY]).unwrap();
     assert!(!buckets.is_empty());
     assert!(
         buckets.iter().all(|[_, count]| *count > 0),
@@ -133,7 +136,7 @@ fn the_recording_ends_with_the_wake_latency_histogram_of_every_tick() {
     // The simulated clock wakes exactly on the deadline.
     assert_eq!(buckets, vec![[0, ticks]]);
     // Wall-clock figures stay out of a simulated run's file, so it stays reproducible.
-    assert!(!end.contains_key(hilbench::TASK_WALL_HISTOGRAM_KEY));
+    assert!(!end.contains_key(hilbench::session::bench::TASK_WALL_HISTOGRAM_KEY));
     assert!(!end.contains_key("timing_wall"));
 }
 
@@ -161,7 +164,7 @@ fn a_sensor_that_goes_silent_faults_the_supervisor_and_stops_the_arm() {
 }
 
 /// The recording's metadata record `name` (`"hilbench"`: scenario, seed, overrides;
-/// [`hilbench::TRAILER_METADATA`]: the end-of-run timing report).
+/// [`hilbench::record::TRAILER_METADATA`]: the end-of-run timing report).
 fn metadata_record(
     path: &std::path::Path,
     name: &str,

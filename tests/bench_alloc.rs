@@ -2,8 +2,10 @@
 //! allocates nothing: a counting global allocator counts only on the test's own thread (the
 //! recorder's writer thread, which serialises off the real-time path, is not counted).
 
+use hilbench::Bench;
+use hilbench::RunOptions;
+use hilbench::Scenario;
 use hilbench::firmware_sim::SimTime;
-use hilbench::{Bench, RunOptions, Scenario};
 
 #[path = "common/counting_alloc.rs"]
 mod counting_alloc;

@@ -51,7 +51,10 @@
 use std::path::PathBuf;
 
 use firmware_sim::{Chain, SensorConfig, Shape};
-use hilbench::{Acceptance, RunOptions, Scenario, run};
+use hilbench::Acceptance;
+use hilbench::RunOptions;
+use hilbench::Scenario;
+use hilbench::run;
 use nalgebra::Vector6;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, TestCaseError};

@@ -6,11 +6,23 @@ use std::ops::ControlFlow;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
-use hilbench::firmware_sim::{CanFrame, SimTime};
-use hilbench::{
-    CanBus, EndpointId, ExecConfig, Executor, OverrunPolicy, RealClock, RealClockConfig, Schedule,
-    SimClock, SimClockHandle, StopWhen, System, TaskId, VirtualBus, VirtualBusConfig,
-};
+use hilbench::CanBus;
+use hilbench::ExecConfig;
+use hilbench::Executor;
+use hilbench::OverrunPolicy;
+use hilbench::RealClock;
+use hilbench::RealClockConfig;
+use hilbench::SimClock;
+use hilbench::VirtualBus;
+use hilbench::can::virtual_bus::EndpointId;
+use hilbench::can::virtual_bus::VirtualBusConfig;
+use hilbench::firmware_sim::CanFrame;
+use hilbench::firmware_sim::SimTime;
+use hilbench::runtime::clock::SimClockHandle;
+use hilbench::runtime::exec::Schedule;
+use hilbench::runtime::exec::StopWhen;
+use hilbench::runtime::exec::System;
+use hilbench::runtime::exec::TaskId;
 
 #[path = "common/counting_alloc.rs"]
 mod counting_alloc;

@@ -7,7 +7,10 @@ use firmware_sim::{
     Ft300, Ft300Config, Ft300Mode, Rng, SensorConfig, SimTime, Wrench, ft300_decode_fc03_response,
     ft300_fc03_request,
 };
-use hilbench::{Ft300Client, Ft300ClientConfig, FtClientError, FtClientState, FtStartupStep};
+use hilbench::control::clients::ft300;
+use hilbench::control::clients::netcanoem::FtClientError;
+use hilbench::control::clients::netcanoem::FtClientState;
+use hilbench::control::clients::netcanoem::FtStartupStep;
 use nalgebra::Vector3;
 use proptest::prelude::*;
 
@@ -36,7 +39,7 @@ fn ideal_sensor() -> Ft300Config {
 type Corrupt = Box<dyn FnMut(SimTime, u8) -> Vec<u8>>;
 
 struct Line {
-    client: Ft300Client,
+    client: ft300::Client,
     sensor: Ft300,
     now: SimTime,
     /// Every byte the client sent.
@@ -49,9 +52,9 @@ struct Line {
 }
 
 impl Line {
-    fn new(client: &Ft300ClientConfig, sensor: &Ft300Config, seed: u64) -> Self {
+    fn new(client: &ft300::ClientConfig, sensor: &Ft300Config, seed: u64) -> Self {
         Line {
-            client: Ft300Client::new(client).unwrap(),
+            client: ft300::Client::new(client).unwrap(),
             sensor: Ft300::new(sensor, Rng::seed_from_u64(seed)).unwrap(),
             now: SimTime::ZERO,
             host_tx: Vec::new(),
@@ -131,7 +134,7 @@ fn full_session_sends_the_drivers_bytes_identifies_and_streams() {
     let mut sensor = ideal_sensor();
     sensor.sensor.bias_force_n = [1.5, -0.5, 2.0];
     sensor.sensor.bias_torque_nm = [0.02, 0.0, -0.01];
-    let mut line = Line::new(&Ft300ClientConfig::default(), &sensor, 1);
+    let mut line = Line::new(&ft300::ClientConfig::default(), &sensor, 1);
     line.run_until(2000, |l| l.running());
 
     assert_eq!(line.client.firmware_version(), Some("FTS-3.0.2"));
@@ -188,7 +191,7 @@ fn sensor_streaming_at_boot_is_jammed_before_the_probe() {
         stream_at_boot: true,
         ..ideal_sensor()
     };
-    let mut line = Line::new(&Ft300ClientConfig::default(), &sensor, 2);
+    let mut line = Line::new(&ft300::ClientConfig::default(), &sensor, 2);
     line.run_until(2000, |l| l.running());
     assert_eq!(line.sensor.status().jams, 1);
     let c = line.client.counters();
@@ -202,7 +205,7 @@ fn sensor_streaming_at_boot_is_jammed_before_the_probe() {
 
 #[test]
 fn stall_is_detected_after_160_ms_without_a_valid_frame() {
-    let mut line = Line::new(&Ft300ClientConfig::default(), &ideal_sensor(), 3);
+    let mut line = Line::new(&ft300::ClientConfig::default(), &ideal_sensor(), 3);
     line.run_until(2000, |l| l.running());
     line.run_ms(50);
     // Stop just after a frame arrived.
@@ -232,7 +235,7 @@ fn stall_is_detected_after_160_ms_without_a_valid_frame() {
 
 #[test]
 fn corrupt_stream_frames_are_counted_and_do_not_stop_the_stream() {
-    let mut line = Line::new(&Ft300ClientConfig::default(), &ideal_sensor(), 4);
+    let mut line = Line::new(&ft300::ClientConfig::default(), &ideal_sensor(), 4);
     line.run_until(2000, |l| l.running());
     let before = line.client.counters();
     let mut k = 0u64;
@@ -253,7 +256,7 @@ fn corrupt_stream_frames_are_counted_and_do_not_stop_the_stream() {
 
 #[test]
 fn begin_stop_jams_and_the_sensor_returns_to_modbus() {
-    let mut line = Line::new(&Ft300ClientConfig::default(), &ideal_sensor(), 5);
+    let mut line = Line::new(&ft300::ClientConfig::default(), &ideal_sensor(), 5);
     line.run_until(2000, |l| l.running());
     assert_eq!(line.sensor.mode(), Ft300Mode::Stream);
     line.client.begin_stop();
@@ -283,7 +286,7 @@ fn a_device_that_is_not_an_ft300_is_rejected_at_the_probe() {
         firmware_prefix: "GTS".into(),
         ..ideal_sensor()
     };
-    let mut line = Line::new(&Ft300ClientConfig::default(), &sensor, 6);
+    let mut line = Line::new(&ft300::ClientConfig::default(), &sensor, 6);
     line.run_ms(500);
     assert_eq!(line.client.state(), FtClientState::Failed);
     assert_eq!(
@@ -296,7 +299,7 @@ fn a_device_that_is_not_an_ft300_is_rejected_at_the_probe() {
 
 #[test]
 fn a_silent_port_fails_at_the_probe_after_its_retries() {
-    let mut line = Line::new(&Ft300ClientConfig::default(), &ideal_sensor(), 7);
+    let mut line = Line::new(&ft300::ClientConfig::default(), &ideal_sensor(), 7);
     line.sensor_present = false;
     line.run_ms(100 + 4 * 400 + 50);
     assert_eq!(line.client.state(), FtClientState::Failed);
@@ -315,7 +318,7 @@ fn a_silent_port_fails_at_the_probe_after_its_retries() {
 
 #[test]
 fn a_line_that_never_falls_silent_fails_the_stop_stream_step() {
-    let mut line = Line::new(&Ft300ClientConfig::default(), &ideal_sensor(), 8);
+    let mut line = Line::new(&ft300::ClientConfig::default(), &ideal_sensor(), 8);
     line.sensor_present = false; // the host hears only noise
     for _ in 0..5000 {
         let now = line.now;
@@ -337,7 +340,7 @@ fn a_line_that_never_falls_silent_fails_the_stop_stream_step() {
 
 #[test]
 fn a_lost_echo_is_recovered_by_stream_detection() {
-    let mut line = Line::new(&Ft300ClientConfig::default(), &ideal_sensor(), 9);
+    let mut line = Line::new(&ft300::ClientConfig::default(), &ideal_sensor(), 9);
     line.run_until(2000, |l| {
         l.client.state() == FtClientState::Starting(FtStartupStep::StartStream)
     });
@@ -359,7 +362,7 @@ fn a_lost_echo_is_recovered_by_stream_detection() {
 
 #[test]
 fn modbus_noise_before_a_reply_is_skipped() {
-    let mut line = Line::new(&Ft300ClientConfig::default(), &ideal_sensor(), 10);
+    let mut line = Line::new(&ft300::ClientConfig::default(), &ideal_sensor(), 10);
     line.run_until(2000, |l| {
         l.client.state() == FtClientState::Starting(FtStartupStep::Probe)
     });
@@ -386,7 +389,7 @@ proptest! {
         stream_at_boot in any::<bool>(),
     ) {
         let sensor = Ft300Config { stream_at_boot, ..Ft300Config::default() };
-        let mut line = Line::new(&Ft300ClientConfig::default(), &sensor, 11);
+        let mut line = Line::new(&ft300::ClientConfig::default(), &sensor, 11);
         let mut events = events;
         events.sort_by_key(|e| e.0);
         let mut idx = 0usize;
@@ -424,7 +427,7 @@ proptest! {
         chunks in proptest::collection::vec(
             (proptest::collection::vec(any::<u8>(), 0..40), 0u64..50), 0..60),
     ) {
-        let mut c = Ft300Client::new(&Ft300ClientConfig { silence_ms: 10, ..Default::default() }).unwrap();
+        let mut c = ft300::Client::new(&ft300::ClientConfig { silence_ms: 10, ..Default::default() }).unwrap();
         let mut now = SimTime::ZERO;
         let mut out = [0u8; 300];
         for (bytes, dt_ms) in &chunks {

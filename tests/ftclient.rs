@@ -7,10 +7,12 @@ use firmware_sim::{
     CanFrame, Device, NetCanOem, NetCanOemCalibration, NetCanOemConfig, NetCanOemRequest,
     NetCanOemResponse, NetCanOemStatusWord, Rng, SensorConfig, SimTime, Wrench,
 };
-use hilbench::{
-    FtClientError, FtClientState, FtMeasurement, FtStartupStep, FtToolTransform, NetCanOemClient,
-    NetCanOemClientConfig,
-};
+use hilbench::control::clients::netcanoem;
+use hilbench::control::clients::netcanoem::FtClientError;
+use hilbench::control::clients::netcanoem::FtClientState;
+use hilbench::control::clients::netcanoem::FtMeasurement;
+use hilbench::control::clients::netcanoem::FtStartupStep;
+use hilbench::control::clients::netcanoem::FtToolTransform;
 use nalgebra::{Vector3, Vector6};
 use proptest::prelude::*;
 
@@ -32,7 +34,7 @@ fn ideal_board() -> NetCanOemConfig {
 
 /// Client and board wired back to back.
 struct Pair {
-    client: NetCanOemClient,
+    client: netcanoem::Client,
     board: NetCanOem,
     now: SimTime,
     /// When false the board's replies are dropped (a silent sensor).
@@ -42,9 +44,9 @@ struct Pair {
 }
 
 impl Pair {
-    fn new(client: &NetCanOemClientConfig, board: &NetCanOemConfig, seed: u64) -> Self {
+    fn new(client: &netcanoem::ClientConfig, board: &NetCanOemConfig, seed: u64) -> Self {
         Pair {
-            client: NetCanOemClient::new(client).unwrap(),
+            client: netcanoem::Client::new(client).unwrap(),
             board: NetCanOem::new(board, Rng::seed_from_u64(seed)).unwrap(),
             now: SimTime::ZERO,
             deliver: true,
@@ -123,7 +125,7 @@ fn assert_close(got: &Wrench, want: &Wrench, bound: &Vector6<f64>, what: &str) {
 
 #[test]
 fn startup_reads_calibration_and_identity_then_tares_and_runs() {
-    let mut p = Pair::new(&NetCanOemClientConfig::default(), &ideal_board(), 1);
+    let mut p = Pair::new(&netcanoem::ClientConfig::default(), &ideal_board(), 1);
     assert_eq!(
         p.client.state(),
         FtClientState::Starting(FtStartupStep::CalibrationRow { row: 0 })
@@ -167,7 +169,7 @@ fn tare_removes_the_sensor_bias_and_the_load_is_measured_within_quantisation() {
     board.sensor.bias_force_n = [3.0, -2.0, 5.0];
     board.sensor.bias_torque_nm = [0.1, -0.2, 0.05];
     let bias = wrench([3.0, -2.0, 5.0], [0.1, -0.2, 0.05]);
-    let mut p = Pair::new(&NetCanOemClientConfig::default(), &board, 2);
+    let mut p = Pair::new(&netcanoem::ClientConfig::default(), &board, 2);
     p.run_until(300, |p| p.client.state() == FtClientState::Running);
     let q = quantisation(&board.calibration);
     // The tare bias is the sensor bias, within quantisation.
@@ -190,7 +192,7 @@ fn tare_removes_the_sensor_bias_and_the_load_is_measured_within_quantisation() {
 #[test]
 fn noisy_sensor_is_measured_within_noise_and_quantisation() {
     let board = NetCanOemConfig::default(); // 0.1 N / 0.003 N m noise, slow drift
-    let mut p = Pair::new(&NetCanOemClientConfig::default(), &board, 3);
+    let mut p = Pair::new(&netcanoem::ClientConfig::default(), &board, 3);
     p.run_until(300, |p| p.client.state() == FtClientState::Running);
     let load = wrench([2.0, -1.0, -30.0], [0.3, 0.2, -0.1]);
     p.board.set_load(&load);
@@ -219,7 +221,7 @@ fn tool_transform_is_applied_to_the_tared_wrench() {
         rpy_rad: [0.0, 0.0, core::f64::consts::FRAC_PI_2],
         offset_m: [0.0, 0.0, 0.1],
     };
-    let cfg = NetCanOemClientConfig {
+    let cfg = netcanoem::ClientConfig {
         sensor_to_tool: transform.clone(),
         ..Default::default()
     };
@@ -238,7 +240,7 @@ fn tool_transform_is_applied_to_the_tared_wrench() {
 
 #[test]
 fn status_error_bit_is_counted_and_visible_in_the_measurement() {
-    let mut p = Pair::new(&NetCanOemClientConfig::default(), &ideal_board(), 5);
+    let mut p = Pair::new(&netcanoem::ClientConfig::default(), &ideal_board(), 5);
     p.run_until(300, |p| p.client.state() == FtClientState::Running);
     p.board.set_load(&wrench([0.0, 0.0, -1000.0], [0.0; 3]));
     p.run_ms(3);
@@ -257,7 +259,7 @@ fn status_error_bit_is_counted_and_visible_in_the_measurement() {
 
 #[test]
 fn error_readings_are_left_out_of_the_tare() {
-    let mut p = Pair::new(&NetCanOemClientConfig::default(), &ideal_board(), 6);
+    let mut p = Pair::new(&netcanoem::ClientConfig::default(), &ideal_board(), 6);
     p.run_until(50, |p| p.client.state() == FtClientState::Taring);
     p.board.set_load(&wrench([0.0, 0.0, -1000.0], [0.0; 3]));
     p.run_ms(50);
@@ -274,7 +276,7 @@ fn board_reset_mid_run_times_out_grows_age_then_recovers() {
         reset_time_ms: 50,
         ..ideal_board()
     };
-    let mut p = Pair::new(&NetCanOemClientConfig::default(), &board, 7);
+    let mut p = Pair::new(&netcanoem::ClientConfig::default(), &board, 7);
     p.run_until(300, |p| p.client.state() == FtClientState::Running);
     p.step();
     let before = *p.client.counters();
@@ -304,7 +306,7 @@ fn board_reset_mid_run_times_out_grows_age_then_recovers() {
 
 #[test]
 fn silence_mid_run_grows_age_and_counts_timeouts() {
-    let mut p = Pair::new(&NetCanOemClientConfig::default(), &ideal_board(), 8);
+    let mut p = Pair::new(&netcanoem::ClientConfig::default(), &ideal_board(), 8);
     p.run_until(300, |p| p.client.state() == FtClientState::Running);
     p.step();
     p.deliver = false;
@@ -331,7 +333,7 @@ fn silence_mid_run_grows_age_and_counts_timeouts() {
 
 #[test]
 fn absent_board_fails_startup_naming_the_first_step() {
-    let cfg = NetCanOemClientConfig::default();
+    let cfg = netcanoem::ClientConfig::default();
     let mut p = Pair::new(&cfg, &ideal_board(), 9);
     p.board_present = false;
     p.run_ms(400);
@@ -363,7 +365,7 @@ fn absent_board_fails_startup_naming_the_first_step() {
 
 #[test]
 fn empty_calibration_slot_fails_as_not_invertible() {
-    let mut p = Pair::new(&NetCanOemClientConfig::default(), &ideal_board(), 10);
+    let mut p = Pair::new(&netcanoem::ClientConfig::default(), &ideal_board(), 10);
     p.board.handle_frame(
         SimTime::ZERO,
         &NetCanOemRequest::SetActiveCalibration { index: 3 }.to_frame(0x20),
@@ -378,8 +380,8 @@ fn empty_calibration_slot_fails_as_not_invertible() {
 }
 
 /// A scripted board: answers every request from a fixed table of replies.
-fn scripted_startup(counts: (u32, u32), row_scale: f32) -> NetCanOemClient {
-    let mut client = NetCanOemClient::new(&NetCanOemClientConfig::default()).unwrap();
+fn scripted_startup(counts: (u32, u32), row_scale: f32) -> netcanoem::Client {
+    let mut client = netcanoem::Client::new(&netcanoem::ClientConfig::default()).unwrap();
     let mut now = SimTime::ZERO;
     for _ in 0..20 {
         if let Some(f) = client.poll_transmit(now) {
@@ -446,7 +448,7 @@ fn zero_counts_per_unit_and_bad_coefficients_fail_startup() {
 
 #[test]
 fn unpaired_halves_and_foreign_frames_are_counted() {
-    let mut p = Pair::new(&NetCanOemClientConfig::default(), &ideal_board(), 11);
+    let mut p = Pair::new(&netcanoem::ClientConfig::default(), &ideal_board(), 11);
     p.run_until(300, |p| p.client.state() == FtClientState::Running);
     let now = p.now;
     let before = *p.client.counters();
@@ -480,7 +482,7 @@ fn unpaired_halves_and_foreign_frames_are_counted() {
 
 #[test]
 fn begin_tare_retares_while_measurements_keep_flowing() {
-    let cfg = NetCanOemClientConfig {
+    let cfg = netcanoem::ClientConfig {
         tare_at_start: false,
         tare_samples: 50,
         ..Default::default()
@@ -505,7 +507,7 @@ fn begin_tare_retares_while_measurements_keep_flowing() {
     p.run_until(60, |p| p.client.state() == FtClientState::Running);
     p.run_ms(1);
     assert!(p.latest().wrench_tool.force_n.z.abs() < 0.01);
-    let disabled = NetCanOemClientConfig {
+    let disabled = netcanoem::ClientConfig {
         tare_samples: 0,
         ..Default::default()
     };
@@ -537,7 +539,7 @@ proptest! {
         garbage in proptest::collection::vec((arb_frame(), 0u64..60), 0..80),
         during_startup in any::<bool>(),
     ) {
-        let mut p = Pair::new(&NetCanOemClientConfig { tare_samples: 20, ..Default::default() },
+        let mut p = Pair::new(&netcanoem::ClientConfig { tare_samples: 20, ..Default::default() },
             &ideal_board(), 14);
         if !during_startup {
             p.run_until(100, |p| p.client.state() == FtClientState::Running);
@@ -578,12 +580,12 @@ proptest! {
 /// tick, as the in-process bus does; 2: a round trip longer than a tick): how many readings
 /// arrive in 100 ticks of running.
 fn readings_with_reply_delay(max_in_flight: u32, delay: usize) -> u64 {
-    let cfg = NetCanOemClientConfig {
+    let cfg = netcanoem::ClientConfig {
         max_in_flight,
         sample_timeout_ms: 10,
-        ..NetCanOemClientConfig::default()
+        ..netcanoem::ClientConfig::default()
     };
-    let mut client = NetCanOemClient::new(&cfg).unwrap();
+    let mut client = netcanoem::Client::new(&cfg).unwrap();
     let mut board = NetCanOem::new(&ideal_board(), Rng::seed_from_u64(3)).unwrap();
     let mut in_transit: std::collections::VecDeque<(usize, CanFrame)> = Default::default();
     let mut now = SimTime::ZERO;

@@ -1,9 +1,14 @@
 //! Properties of the grasping policy and of the load-time gain check.
 
-use hilbench::firmware_sim::{Twist, Wrench};
-use hilbench::{
-    GainCheck, GainError, GraspPolicy, PolicyAxis, PolicyFault, PolicyOutput, PolicyParams,
-};
+use hilbench::GraspPolicy;
+use hilbench::PolicyOutput;
+use hilbench::PolicyParams;
+use hilbench::control::gains::GainCheck;
+use hilbench::control::gains::GainError;
+use hilbench::control::policy::PolicyAxis;
+use hilbench::control::policy::PolicyFault;
+use hilbench::firmware_sim::Twist;
+use hilbench::firmware_sim::Wrench;
 use nalgebra::Vector3;
 use proptest::prelude::*;
 
@@ -71,7 +76,7 @@ proptest! {
     ) {
         let f_dy = if drive_negative { -drive } else { drive };
         let params = gated_params(f_dy, f_s_fraction, cutoff_hz);
-        prop_assert!(params.gate_leak_fraction().expect("drive") < hilbench::GATE_LEAK_TARGET);
+        prop_assert!(params.gate_leak_fraction().expect("drive") < hilbench::control::policy::GATE_LEAK_TARGET);
         let free = params.free_motion_speed_mps().abs();
         let f_y_mag = 3.0 * params.f_s_n * (1.0 + excess);
         let f_y = if f_y_negative { -f_y_mag } else { f_y_mag };

@@ -2,10 +2,14 @@
 //! never faults; any non-finite input gives a zero command.
 
 use firmware_sim::{SimTime, Twist, Wrench};
-use hilbench::{
-    ArmInput, FaultCause, FtInput, Supervisor, SupervisorConfig, SupervisorError, Verdict,
-    ZeroReason,
-};
+use hilbench::FaultCause;
+use hilbench::Supervisor;
+use hilbench::SupervisorConfig;
+use hilbench::control::supervisor::ArmInput;
+use hilbench::control::supervisor::FtInput;
+use hilbench::control::supervisor::SupervisorError;
+use hilbench::control::supervisor::Verdict;
+use hilbench::control::supervisor::ZeroReason;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3, Vector6};
 use proptest::prelude::*;
 

@@ -12,13 +12,23 @@ use std::io::{Read, Write};
 use std::net::{TcpListener, UdpSocket};
 use std::time::{Duration, Instant};
 
+use hilbench::BusError;
+use hilbench::BusSpec;
+use hilbench::CanBus;
+use hilbench::Received;
+use hilbench::can::bridge::IoConfig;
+use hilbench::can::bridge::LinkState;
+use hilbench::can::bridge::RingBus;
+use hilbench::can::bridge::TransportError;
+use hilbench::can::bridge::TxWake;
+use hilbench::can::cannelloni;
+use hilbench::can::serial;
+use hilbench::can::serial::ByteIo;
+use hilbench::can::slcan;
+use hilbench::can::spec::BusOptions;
 use hilbench::firmware_sim::CanFrame;
-use hilbench::{
-    BusError, BusOptions, BusSpec, ByteIo, CanBus, CannelloniBusConfig, IoConfig, LinkState,
-    Received, RingBus, SerialLink, SerialTarget, SlcanAdapterConfig, SlcanBusConfig, SlcanServer,
-    TransportError, TxWake, monotonic_ns, open_bus, open_cannelloni, open_slcan_serial,
-    open_slcan_tcp,
-};
+use hilbench::open_bus;
+use hilbench::runtime::clock::monotonic_ns;
 
 const WAIT: Duration = Duration::from_secs(5);
 
@@ -74,21 +84,26 @@ fn exchange<H: CanBus, D: CanBus>(host: &mut H, device: &mut D, origin_ns: u64) 
     assert_eq!(next(device).map(|r| r.frame), Some(remote));
 }
 
-fn fast_open() -> SlcanBusConfig {
-    SlcanBusConfig {
+fn fast_open() -> slcan::transport::BusConfig {
+    slcan::transport::BusConfig {
         open_timeout_ms: 2000,
-        ..SlcanBusConfig::default()
+        ..slcan::transport::BusConfig::default()
     }
 }
 
 #[test]
 fn slcan_frames_flow_both_ways_over_a_pty() {
     let origin = monotonic_ns();
-    let mut server = SlcanServer::pty(&SlcanAdapterConfig::default(), &IoConfig::default(), origin)
-        .expect("pty server");
+    let mut server = slcan::transport::Server::pty(
+        &slcan::AdapterConfig::default(),
+        &IoConfig::default(),
+        origin,
+    )
+    .expect("pty server");
     let path = server.pty_path().unwrap().to_str().unwrap().to_owned();
-    let mut host = open_slcan_serial(&path, 115_200, &fast_open(), &IoConfig::default(), origin)
-        .expect("client opens the pty");
+    let mut host =
+        slcan::transport::open_serial(&path, 115_200, &fast_open(), &IoConfig::default(), origin)
+            .expect("client opens the pty");
     assert_eq!(host.status().state, LinkState::Up);
     exchange(&mut host, &mut server, origin);
     let s = server.bus().status();
@@ -111,7 +126,8 @@ fn slcan_frames_flow_both_ways_over_tcp_loopback() {
             ..IoConfig::default()
         };
         let mut server =
-            SlcanServer::tcp(0, false, &SlcanAdapterConfig::default(), &io, origin).unwrap();
+            slcan::transport::Server::tcp(0, false, &slcan::AdapterConfig::default(), &io, origin)
+                .unwrap();
         let spec: BusSpec = server.endpoint().client_spec().parse().unwrap();
         assert!(spec.to_string().starts_with("slcan-tcp:127.0.0.1:"));
         let options = BusOptions {
@@ -131,18 +147,21 @@ fn a_second_tcp_host_gets_a_fresh_adapter() {
     let origin = monotonic_ns();
     let io = IoConfig::default();
     let mut server =
-        SlcanServer::tcp(0, false, &SlcanAdapterConfig::default(), &io, origin).unwrap();
+        slcan::transport::Server::tcp(0, false, &slcan::AdapterConfig::default(), &io, origin)
+            .unwrap();
     let addr = match server.endpoint() {
-        hilbench::SlcanEndpoint::Tcp { addr } => *addr,
+        hilbench::can::slcan::transport::Endpoint::Tcp { addr } => *addr,
         other => panic!("{other:?}"),
     };
     {
         let mut first =
-            open_slcan_tcp("127.0.0.1", addr.port(), &fast_open(), &io, origin).unwrap();
+            slcan::transport::open_tcp("127.0.0.1", addr.port(), &fast_open(), &io, origin)
+                .unwrap();
         exchange(&mut first, &mut server, origin);
     }
     // The first host is gone; a second one opens the channel again and traffic flows.
-    let mut second = open_slcan_tcp("127.0.0.1", addr.port(), &fast_open(), &io, origin).unwrap();
+    let mut second =
+        slcan::transport::open_tcp("127.0.0.1", addr.port(), &fast_open(), &io, origin).unwrap();
     exchange(&mut second, &mut server, origin);
     assert!(eventually(
         || server.bus().status().counters.connections == 2
@@ -152,8 +171,12 @@ fn a_second_tcp_host_gets_a_fresh_adapter() {
 #[test]
 fn garbage_bytes_from_a_host_are_counted_by_the_server() {
     let origin = monotonic_ns();
-    let mut server =
-        SlcanServer::pty(&SlcanAdapterConfig::default(), &IoConfig::default(), origin).unwrap();
+    let mut server = slcan::transport::Server::pty(
+        &slcan::AdapterConfig::default(),
+        &IoConfig::default(),
+        origin,
+    )
+    .unwrap();
     let path = server.pty_path().unwrap().to_owned();
     let mut tty = std::fs::OpenOptions::new()
         .read(true)
@@ -222,7 +245,8 @@ fn garbage_bytes_on_the_serial_line_are_counted_by_the_client() {
     let origin = monotonic_ns();
     let path = scripted_adapter(b"\n\0\0noise\r\x7f\x7f\rt1813112233\r");
     let mut host =
-        open_slcan_serial(&path, 115_200, &fast_open(), &IoConfig::default(), origin).unwrap();
+        slcan::transport::open_serial(&path, 115_200, &fast_open(), &IoConfig::default(), origin)
+            .unwrap();
     let r = next(&mut host).expect("the valid frame still gets through");
     assert_eq!(r.frame, frame(0x181, &[0x11, 0x22, 0x33]));
     let s = host.status();
@@ -234,7 +258,7 @@ fn garbage_bytes_on_the_serial_line_are_counted_by_the_client() {
 #[test]
 fn a_missing_serial_port_is_a_clear_error_naming_it() {
     let port = "/dev/ttyACM-hilbench-missing";
-    let e = open_slcan_serial(port, 115_200, &fast_open(), &IoConfig::default(), 0)
+    let e = slcan::transport::open_serial(port, 115_200, &fast_open(), &IoConfig::default(), 0)
         .expect_err("no such port");
     assert!(matches!(e, TransportError::Serial { .. }), "{e:?}");
     let msg = e.to_string();
@@ -253,7 +277,7 @@ fn a_refused_tcp_connection_names_the_address() {
         .local_addr()
         .unwrap()
         .port();
-    let e = open_slcan_tcp("127.0.0.1", port, &fast_open(), &IoConfig::default(), 0)
+    let e = slcan::transport::open_tcp("127.0.0.1", port, &fast_open(), &IoConfig::default(), 0)
         .expect_err("nothing listens");
     let msg = e.to_string();
     assert!(msg.contains(&format!("127.0.0.1:{port}")), "{msg}");
@@ -271,12 +295,12 @@ fn an_adapter_that_never_answers_times_out_with_a_hint() {
         let _ = s.read(&mut buf);
         std::thread::sleep(Duration::from_millis(300));
     });
-    let cfg = SlcanBusConfig {
+    let cfg = slcan::transport::BusConfig {
         open_timeout_ms: 100,
-        ..SlcanBusConfig::default()
+        ..slcan::transport::BusConfig::default()
     };
-    let e =
-        open_slcan_tcp("127.0.0.1", port, &cfg, &IoConfig::default(), 0).expect_err("no answer");
+    let e = slcan::transport::open_tcp("127.0.0.1", port, &cfg, &IoConfig::default(), 0)
+        .expect_err("no answer");
     assert!(
         matches!(
             e,
@@ -313,7 +337,8 @@ fn an_adapter_that_goes_away_mid_run_turns_into_a_not_connected_error() {
         // Dropping the stream is the unplug.
     });
     let mut host =
-        open_slcan_tcp("127.0.0.1", port, &fast_open(), &IoConfig::default(), 0).unwrap();
+        slcan::transport::open_tcp("127.0.0.1", port, &fast_open(), &IoConfig::default(), 0)
+            .unwrap();
     assert_eq!(next(&mut host).map(|r| r.frame), Some(frame(0x181, &[])));
     hang_up_tx.send(()).unwrap();
     adapter.join().unwrap();
@@ -343,18 +368,18 @@ fn free_udp_ports() -> (u16, u16) {
     )
 }
 
-fn cannelloni_pair(config: &CannelloniBusConfig, origin: u64) -> (RingBus, RingBus) {
+fn cannelloni_pair(config: &cannelloni::transport::BusConfig, origin: u64) -> (RingBus, RingBus) {
     let (pa, pb) = free_udp_ports();
     let io = IoConfig::default();
-    let (a, _) = open_cannelloni(pa, "127.0.0.1", pb, config, &io, origin).unwrap();
-    let (b, _) = open_cannelloni(pb, "127.0.0.1", pa, config, &io, origin).unwrap();
+    let (a, _) = cannelloni::transport::open(pa, "127.0.0.1", pb, config, &io, origin).unwrap();
+    let (b, _) = cannelloni::transport::open(pb, "127.0.0.1", pa, config, &io, origin).unwrap();
     (a, b)
 }
 
 #[test]
 fn cannelloni_endpoints_exchange_frames_over_loopback_udp() {
     let origin = monotonic_ns();
-    let (mut a, mut b) = cannelloni_pair(&CannelloniBusConfig::default(), origin);
+    let (mut a, mut b) = cannelloni_pair(&cannelloni::transport::BusConfig::default(), origin);
     exchange(&mut a, &mut b, origin);
     // The sender's I/O thread counts a packet after `send` returns, which can be after the
     // receiver already delivered it: let the counters settle.
@@ -374,12 +399,12 @@ fn cannelloni_endpoints_exchange_frames_over_loopback_udp() {
 #[test]
 fn cannelloni_batches_a_burst_into_few_packets() {
     let origin = monotonic_ns();
-    let cfg = CannelloniBusConfig {
-        batch: hilbench::CannelloniConfig {
+    let cfg = cannelloni::transport::BusConfig {
+        batch: hilbench::can::cannelloni::Config {
             flush_timeout_us: 20_000,
-            ..hilbench::CannelloniConfig::default()
+            ..hilbench::can::cannelloni::Config::default()
         },
-        ..CannelloniBusConfig::default()
+        ..cannelloni::transport::BusConfig::default()
     };
     let (mut a, mut b) = cannelloni_pair(&cfg, origin);
     for i in 0..50u16 {
@@ -399,11 +424,11 @@ fn a_truncated_cannelloni_packet_is_counted_not_fatal() {
     let origin = monotonic_ns();
     let peer = UdpSocket::bind("127.0.0.1:0").unwrap();
     let peer_port = peer.local_addr().unwrap().port();
-    let (mut bus, local) = open_cannelloni(
+    let (mut bus, local) = cannelloni::transport::open(
         0,
         "127.0.0.1",
         peer_port,
-        &CannelloniBusConfig::default(),
+        &cannelloni::transport::BusConfig::default(),
         &IoConfig::default(),
         origin,
     )
@@ -439,11 +464,11 @@ fn cannelloni_drops_datagrams_from_other_addresses() {
     let peer_port = peer.local_addr().unwrap().port();
     // 127.0.0.2 is loopback too on Linux, but not the peer's address.
     let stranger = UdpSocket::bind("127.0.0.2:0").unwrap();
-    let (mut bus, local) = open_cannelloni(
+    let (mut bus, local) = cannelloni::transport::open(
         0,
         "127.0.0.1",
         peer_port,
-        &CannelloniBusConfig::default(),
+        &cannelloni::transport::BusConfig::default(),
         &IoConfig::default(),
         origin,
     )
@@ -460,11 +485,11 @@ fn cannelloni_drops_datagrams_from_other_addresses() {
 
 #[test]
 fn cannelloni_refuses_a_remote_peer_unless_allowed() {
-    let e = open_cannelloni(
+    let e = cannelloni::transport::open(
         0,
         "192.0.2.1",
         20000,
-        &CannelloniBusConfig::default(),
+        &cannelloni::transport::BusConfig::default(),
         &IoConfig::default(),
         0,
     )
@@ -479,11 +504,11 @@ fn cannelloni_refuses_a_remote_peer_unless_allowed() {
         ),
         "{e:?}"
     );
-    let e = open_cannelloni(
+    let e = cannelloni::transport::open(
         0,
         "no-such-host.invalid",
         20000,
-        &CannelloniBusConfig::default(),
+        &cannelloni::transport::BusConfig::default(),
         &IoConfig::default(),
         0,
     )
@@ -553,17 +578,26 @@ fn transport_latency() {
             TxWake::Poll => "poll 200us",
         };
         {
-            let mut server = SlcanServer::pty(&SlcanAdapterConfig::default(), &io, origin).unwrap();
+            let mut server =
+                slcan::transport::Server::pty(&slcan::AdapterConfig::default(), &io, origin)
+                    .unwrap();
             let path = server.pty_path().unwrap().to_str().unwrap().to_owned();
-            let mut host = open_slcan_serial(&path, 115_200, &fast_open(), &io, origin).unwrap();
+            let mut host =
+                slcan::transport::open_serial(&path, 115_200, &fast_open(), &io, origin).unwrap();
             report(
                 &format!("slcan pty ({tag})"),
                 &round_trips(&mut host, &mut server, n),
             );
         }
         {
-            let mut server =
-                SlcanServer::tcp(0, false, &SlcanAdapterConfig::default(), &io, origin).unwrap();
+            let mut server = slcan::transport::Server::tcp(
+                0,
+                false,
+                &slcan::AdapterConfig::default(),
+                &io,
+                origin,
+            )
+            .unwrap();
             let spec: BusSpec = server.endpoint().client_spec().parse().unwrap();
             let opts = BusOptions {
                 io,
@@ -576,16 +610,18 @@ fn transport_latency() {
             );
         }
         for flush_timeout_us in [0u32, 200, 1000] {
-            let cfg = CannelloniBusConfig {
-                batch: hilbench::CannelloniConfig {
+            let cfg = cannelloni::transport::BusConfig {
+                batch: hilbench::can::cannelloni::Config {
                     flush_timeout_us,
-                    ..hilbench::CannelloniConfig::default()
+                    ..hilbench::can::cannelloni::Config::default()
                 },
-                ..CannelloniBusConfig::default()
+                ..cannelloni::transport::BusConfig::default()
             };
             let (pa, pb) = free_udp_ports();
-            let (mut a, _) = open_cannelloni(pa, "127.0.0.1", pb, &cfg, &io, origin).unwrap();
-            let (mut b, _) = open_cannelloni(pb, "127.0.0.1", pa, &cfg, &io, origin).unwrap();
+            let (mut a, _) =
+                cannelloni::transport::open(pa, "127.0.0.1", pb, &cfg, &io, origin).unwrap();
+            let (mut b, _) =
+                cannelloni::transport::open(pb, "127.0.0.1", pa, &cfg, &io, origin).unwrap();
             report(
                 &format!("cannelloni udp, batch {flush_timeout_us} us ({tag})"),
                 &round_trips(&mut a, &mut b, n),
@@ -593,17 +629,17 @@ fn transport_latency() {
         }
     }
     // The FT 300's serial link: one 16-byte stream frame there and back over a pty.
-    let mut device = SerialLink::open(&SerialTarget::Pty).unwrap();
+    let mut device = serial::Link::open(&serial::Target::Pty).unwrap();
     let path = device.pty_path().unwrap().to_string_lossy().into_owned();
-    let mut host = SerialLink::open(&SerialTarget::Port {
+    let mut host = serial::Link::open(&serial::Target::Port {
         path,
-        baud: hilbench::FT300_BAUD,
+        baud: hilbench::session::split::FT300_BAUD,
     })
     .unwrap();
     let mut rt = Vec::with_capacity(n);
     let mut buf = [0u8; 64];
     // Spin (with yields) rather than sleep between polls, so the figure is the link's.
-    let read_exact = |link: &mut SerialLink, buf: &mut [u8], len: usize| {
+    let read_exact = |link: &mut serial::Link, buf: &mut [u8], len: usize| {
         let (mut got, start) = (0, Instant::now());
         while got < len {
             got += link.read(&mut buf[got..len]);

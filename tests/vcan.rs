@@ -12,11 +12,18 @@
 
 use std::time::{Duration, Instant};
 
+use hilbench::BusError;
+use hilbench::BusSpec;
+use hilbench::CanBus;
+use hilbench::Received;
+use hilbench::can::bridge::CanBusState;
+use hilbench::can::bridge::TransportError;
+use hilbench::can::socketcan;
+use hilbench::can::spec::BusOptions;
+use hilbench::can::spec::RealBus;
 use hilbench::firmware_sim::CanFrame;
-use hilbench::{
-    BusError, BusOptions, BusSpec, CanBus, CanBusState, RealBus, Received, SocketCanBus,
-    SocketCanConfig, TransportError, monotonic_ns, open_bus,
-};
+use hilbench::open_bus;
+use hilbench::runtime::clock::monotonic_ns;
 
 const IFACE: &str = "vcan0";
 
@@ -35,8 +42,8 @@ fn next<B: CanBus>(bus: &mut B) -> Result<Option<Received>, BusError> {
     Ok(None)
 }
 
-fn open(config: &SocketCanConfig, origin: u64) -> SocketCanBus {
-    SocketCanBus::open(IFACE, config, origin).expect("vcan0 must exist and be up")
+fn open(config: &socketcan::Config, origin: u64) -> socketcan::Bus {
+    socketcan::Bus::open(IFACE, config, origin).expect("vcan0 must exist and be up")
 }
 
 #[test]
@@ -66,8 +73,8 @@ fn opening_without_can_support_is_a_clear_error() {
 )]
 fn frames_cross_vcan_with_kernel_timestamps() {
     let origin = monotonic_ns();
-    let mut a = open(&SocketCanConfig::default(), origin);
-    let mut b = open(&SocketCanConfig::default(), origin);
+    let mut a = open(&socketcan::Config::default(), origin);
+    let mut b = open(&socketcan::Config::default(), origin);
     for i in 0..16u8 {
         let f = frame(0x100 + u16::from(i), &[i, 1, 2, 3, 4, 5, 6, 7]);
         let before = monotonic_ns() - origin;
@@ -95,8 +102,8 @@ fn frames_cross_vcan_with_kernel_timestamps() {
 )]
 fn the_kernel_filters_to_the_protocol_ids() {
     let origin = monotonic_ns();
-    let mut a = open(&SocketCanConfig::default(), origin);
-    let mut b = open(&SocketCanConfig::default(), origin);
+    let mut a = open(&socketcan::Config::default(), origin);
+    let mut b = open(&socketcan::Config::default(), origin);
     for id in [0x0FFu16, 0x300, 0x7FF, 0x210, 0x18F, 0x205, 0x100] {
         a.transmit(&frame(id, &[id as u8])).unwrap();
     }
@@ -114,9 +121,9 @@ fn the_kernel_filters_to_the_protocol_ids() {
     assert_eq!(got, vec![0x18F, 0x205, 0x100]);
     // accept_all sees everything.
     let mut c = open(
-        &SocketCanConfig {
+        &socketcan::Config {
             accept_all: true,
-            ..SocketCanConfig::default()
+            ..socketcan::Config::default()
         },
         origin,
     );
@@ -133,12 +140,12 @@ fn the_kernel_filters_to_the_protocol_ids() {
     ignore = "needs vcan0: build with HILBENCH_VCAN=1, run in hil/vcan-vm"
 )]
 fn bus_off_error_frames_surface_as_bus_off_until_restart() {
-    use socketcan::{CanErrorFrame, Socket};
+    use ::socketcan::{CanErrorFrame, Socket};
     let origin = monotonic_ns();
-    let mut bus = open(&SocketCanConfig::default(), origin);
+    let mut bus = open(&socketcan::Config::default(), origin);
     // vcan echoes whatever is written, error frames included; a raw socket plays the
     // controller reporting its state.
-    let raw = socketcan::CanSocket::open(IFACE).unwrap();
+    let raw = ::socketcan::CanSocket::open(IFACE).unwrap();
     let passive = CanErrorFrame::new_error(0x04 | 0x200, &[0, 0x20, 0, 0, 0, 0, 130, 0]).unwrap();
     raw.write_frame(&passive).unwrap();
     assert_eq!(next(&mut bus).unwrap(), None);
@@ -187,7 +194,8 @@ fn open_bus_gives_a_socketcan_backend() {
     let spec: BusSpec = format!("socketcan:{IFACE}").parse().unwrap();
     let bus = open_bus(&spec, &BusOptions::default(), monotonic_ns()).unwrap();
     assert!(matches!(bus, RealBus::SocketCan(_)));
-    let e = SocketCanBus::open("nosuchcan9", &SocketCanConfig::default(), 0).expect_err("no iface");
+    let e =
+        socketcan::Bus::open("nosuchcan9", &socketcan::Config::default(), 0).expect_err("no iface");
     let msg = e.to_string();
     assert!(
         msg.contains("nosuchcan9") && msg.contains("ip link add"),
@@ -209,7 +217,7 @@ fn bottle_in_vm() -> hilbench::LoadedScenario {
     ignore = "needs vcan0: build with HILBENCH_VCAN=1, run in hil/vcan-vm"
 )]
 fn bus_off_in_a_closed_loop_is_a_bus_fault_and_the_arm_stops() {
-    use socketcan::{CanErrorFrame, Socket};
+    use ::socketcan::{CanErrorFrame, Socket};
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -220,7 +228,7 @@ fn bus_off_in_a_closed_loop_is_a_bus_fault_and_the_arm_stops() {
     let emu_spec = spec.clone();
     let emu_stop = Arc::clone(&stop_emu);
     let emu = std::thread::spawn(move || {
-        let opts = hilbench::EmulateOptions {
+        let opts = hilbench::session::emulate::Options {
             can: Some(emu_spec),
             ..Default::default()
         };
@@ -230,16 +238,16 @@ fn bus_off_in_a_closed_loop_is_a_bus_fault_and_the_arm_stops() {
     // Bus-off reported 3 s into the run: the tool is in contact by then.
     let injector = std::thread::spawn(|| {
         std::thread::sleep(Duration::from_secs(3));
-        let raw = socketcan::CanSocket::open(IFACE).unwrap();
+        let raw = ::socketcan::CanSocket::open(IFACE).unwrap();
         raw.write_frame(&CanErrorFrame::new_error(0x40, &[]).unwrap())
             .unwrap();
     });
     let dir = std::env::temp_dir().join(format!("hilbench-vcan-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("busoff.mcap");
-    let report = hilbench::control(
+    let report = hilbench::session::control::run(
         &loaded,
-        &hilbench::ControlOptions {
+        &hilbench::session::control::Options {
             can: Some(spec),
             run: hilbench::RunOptions {
                 out: Some(out.clone()),

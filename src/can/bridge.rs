@@ -23,7 +23,7 @@
 //! arrive and carried through the ring as raw `CLOCK_MONOTONIC` nanoseconds; the
 //! [`RingBus`] turns them into run time by subtracting the run origin the caller provides
 //! ([`RingBus::set_origin_ns`], [`RingBus::align_to`]), the same origin the executor's
-//! [`RealClock`](crate::RealClock) counts from, so `Received::timestamp` and the clock's
+//! [`RealClock`](crate::runtime::clock::RealClock) counts from, so `Received::timestamp` and the clock's
 //! `now` are comparable.
 
 use std::future::Future;
@@ -38,8 +38,11 @@ use rtrb::{Consumer, Producer, RingBuffer};
 use serde::{Deserialize, Serialize};
 use tokio::io::unix::AsyncFd;
 
-use crate::can::{BusError, CanBus, Received};
-use crate::runtime::clock::{RtSetup, monotonic_ns};
+use crate::can::BusError;
+use crate::can::CanBus;
+use crate::can::Received;
+use crate::runtime::clock::RtSetup;
+use crate::runtime::clock::monotonic_ns;
 
 /// How the I/O thread learns that the real-time side queued frames to send.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -129,10 +132,10 @@ pub enum TransportError {
     },
     /// The SLCAN configuration does not validate.
     #[error("invalid SLCAN configuration: {0}")]
-    Slcan(#[from] crate::can::slcan::SlcanConfigError),
+    Slcan(#[from] crate::can::slcan::ConfigError),
     /// The cannelloni configuration does not validate.
     #[error("invalid cannelloni configuration: {0}")]
-    Cannelloni(#[from] crate::can::cannelloni::CannelloniConfigError),
+    Cannelloni(#[from] crate::can::cannelloni::ConfigError),
     /// A SocketCAN interface could not be opened or configured.
     #[error("cannot open SocketCAN interface `{iface}`: {source}; {hint}")]
     SocketCan {

@@ -2,7 +2,7 @@
 //! bytes through [`ByteIo`], never blocking.
 //!
 //! Two implementations:
-//! - [`SerialLink`]: a serial port (or a pseudo-terminal it creates) served by a tokio
+//! - [`Link`]: a serial port (or a pseudo-terminal it creates) served by a tokio
 //!   current-thread runtime on an I/O thread of its own, bridged to the real-time side by two
 //!   wait-free SPSC byte rings (`rtrb`). A write from the real-time side wakes the I/O thread
 //!   through an eventfd (one non-blocking `write(2)`, skipped while a wake-up is pending), which
@@ -10,7 +10,7 @@
 //! - [`BytePipe`]: an in-process pair of byte queues, for the simulated clock and tests.
 //!
 //! Errors of the port after it opened (a USB adapter unplugged, the other end of a pty gone)
-//! do not reach the real-time side as errors: the link goes [`SerialLinkState::Down`], the
+//! do not reach the real-time side as errors: the link goes [`LinkState::Down`], the
 //! bytes stop, and the device client's own timeout (the FT 300's 160 ms stream watchdog)
 //! raises the safety stop. The state and counters are readable at any time.
 
@@ -29,12 +29,12 @@ use tokio_serial::{SerialPort, SerialPortBuilderExt};
 
 use crate::can::bridge::TransportError;
 
-/// How often [`SerialLink::flush`] looks whether the I/O thread has taken every queued byte
+/// How often [`Link::flush`] looks whether the I/O thread has taken every queued byte
 /// (µs).
-pub const SERIAL_TX_POLL_US: u64 = 500;
+pub const TX_POLL_US: u64 = 500;
 
 /// Capacity of each byte ring (bytes): about a second of an FT 300 stream at 19 200 baud.
-pub const SERIAL_RING_BYTES: usize = 4096;
+pub const RING_BYTES: usize = 4096;
 
 /// A non-blocking byte stream as the real-time side sees it.
 pub trait ByteIo {
@@ -47,7 +47,7 @@ pub trait ByteIo {
 
 /// Where a serial link goes.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum SerialTarget {
+pub enum Target {
     /// Open this existing port (e.g. `/dev/ttyUSB0`, or the slave side of another program's
     /// pty) at the given baud rate, 8N1.
     Port {
@@ -57,23 +57,23 @@ pub enum SerialTarget {
         baud: u32,
     },
     /// Create a pseudo-terminal pair and serve its master side; the other program opens the
-    /// slave path ([`SerialLink::pty_path`]).
+    /// slave path ([`Link::pty_path`]).
     Pty,
 }
 
-/// The state of a [`SerialLink`].
+/// The state of a [`Link`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
-pub enum SerialLinkState {
+pub enum LinkState {
     /// Open and moving bytes.
     Up,
     /// The port failed or closed; no more bytes move.
     Down,
 }
 
-/// What a [`SerialLink`] moved, since it opened.
+/// What a [`Link`] moved, since it opened.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
-pub struct SerialLinkCounters {
+pub struct LinkCounters {
     /// Bytes received from the port.
     pub rx_bytes: u64,
     /// Bytes written to the port.
@@ -110,7 +110,7 @@ impl Shared {
 }
 
 /// A serial port (or a pty it made) behind wait-free byte rings and an I/O thread.
-pub struct SerialLink {
+pub struct Link {
     name: String,
     pty_path: Option<PathBuf>,
     tx: Producer<u8>,
@@ -121,9 +121,9 @@ pub struct SerialLink {
     thread: Option<JoinHandle<()>>,
 }
 
-impl std::fmt::Debug for SerialLink {
+impl std::fmt::Debug for Link {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SerialLink")
+        f.debug_struct("Link")
             .field("name", &self.name)
             .field("pty_path", &self.pty_path)
             .field("state", &self.state())
@@ -131,17 +131,17 @@ impl std::fmt::Debug for SerialLink {
     }
 }
 
-impl SerialLink {
+impl Link {
     /// Opens `target`. A port that cannot be opened is an error naming it; a pty reports its
-    /// slave path through [`SerialLink::pty_path`].
-    pub fn open(target: &SerialTarget) -> Result<SerialLink, TransportError> {
-        let (tx_prod, tx_cons) = RingBuffer::<u8>::new(SERIAL_RING_BYTES);
-        let (rx_prod, rx_cons) = RingBuffer::<u8>::new(SERIAL_RING_BYTES);
+    /// slave path through [`Link::pty_path`].
+    pub fn open(target: &Target) -> Result<Link, TransportError> {
+        let (tx_prod, tx_cons) = RingBuffer::<u8>::new(RING_BYTES);
+        let (rx_prod, rx_cons) = RingBuffer::<u8>::new(RING_BYTES);
         let shared = Arc::new(Shared::default());
         let (ready_tx, ready_rx) = mpsc::sync_channel::<Result<Option<PathBuf>, TransportError>>(1);
         let name = match target {
-            SerialTarget::Port { path, baud } => format!("{path}@{baud}"),
-            SerialTarget::Pty => "pty".to_string(),
+            Target::Port { path, baud } => format!("{path}@{baud}"),
+            Target::Pty => "pty".to_string(),
         };
         let thread_shared = Arc::clone(&shared);
         let target = target.clone();
@@ -183,7 +183,7 @@ impl SerialLink {
                 )));
             }
         };
-        Ok(SerialLink {
+        Ok(Link {
             name,
             pty_path,
             tx: tx_prod,
@@ -206,11 +206,11 @@ impl SerialLink {
     }
 
     /// Up, or down after an I/O error or hang-up.
-    pub fn state(&self) -> SerialLinkState {
+    pub fn state(&self) -> LinkState {
         if self.shared.down.load(Ordering::Acquire) {
-            SerialLinkState::Down
+            LinkState::Down
         } else {
-            SerialLinkState::Up
+            LinkState::Up
         }
     }
 
@@ -220,8 +220,8 @@ impl SerialLink {
     }
 
     /// Byte counters.
-    pub fn counters(&self) -> SerialLinkCounters {
-        SerialLinkCounters {
+    pub fn counters(&self) -> LinkCounters {
+        LinkCounters {
             rx_bytes: self.shared.rx_bytes.load(Ordering::Relaxed),
             tx_bytes: self.shared.tx_bytes.load(Ordering::Relaxed),
             rx_overflow_bytes: self.shared.rx_overflow.load(Ordering::Relaxed),
@@ -234,19 +234,19 @@ impl SerialLink {
     /// stop jam before closing. Not for the real-time thread.
     pub fn flush(&self, timeout: Duration) -> bool {
         let until = std::time::Instant::now() + timeout;
-        while self.tx.slots() < SERIAL_RING_BYTES {
-            if self.state() == SerialLinkState::Down || std::time::Instant::now() >= until {
+        while self.tx.slots() < RING_BYTES {
+            if self.state() == LinkState::Down || std::time::Instant::now() >= until {
                 return false;
             }
-            std::thread::sleep(Duration::from_micros(SERIAL_TX_POLL_US));
+            std::thread::sleep(Duration::from_micros(TX_POLL_US));
         }
         // One more poll period so the I/O thread's write completes.
-        std::thread::sleep(Duration::from_micros(2 * SERIAL_TX_POLL_US));
+        std::thread::sleep(Duration::from_micros(2 * TX_POLL_US));
         true
     }
 }
 
-impl ByteIo for SerialLink {
+impl ByteIo for Link {
     fn read(&mut self, buf: &mut [u8]) -> usize {
         let n = buf.len().min(self.rx.slots());
         let Ok(chunk) = self.rx.read_chunk(n) else {
@@ -275,7 +275,7 @@ impl ByteIo for SerialLink {
     }
 }
 
-impl Drop for SerialLink {
+impl Drop for Link {
     fn drop(&mut self) {
         self.shared.stop.store(true, Ordering::Release);
         crate::can::bridge::signal_eventfd(&self.wake);
@@ -287,7 +287,7 @@ impl Drop for SerialLink {
 
 /// The I/O thread: opens the target, then moves bytes both ways until stopped or failed.
 async fn serve(
-    target: SerialTarget,
+    target: Target,
     mut tx: Consumer<u8>,
     mut rx: Producer<u8>,
     shared: Arc<Shared>,
@@ -304,7 +304,7 @@ async fn serve(
     // `_slave` keeps a pty's slave side open so the master never sees a hang-up while the
     // other program reopens it.
     let (mut port, _slave, path) = match &target {
-        SerialTarget::Port { path, baud } => {
+        Target::Port { path, baud } => {
             match tokio_serial::new(path, *baud)
                 .data_bits(tokio_serial::DataBits::Eight)
                 .parity(tokio_serial::Parity::None)
@@ -323,7 +323,7 @@ async fn serve(
                 }
             }
         }
-        SerialTarget::Pty => match tokio_serial::SerialStream::pair() {
+        Target::Pty => match tokio_serial::SerialStream::pair() {
             Ok((master, slave)) => match slave.name() {
                 Some(p) => (master, Some(slave), Some(PathBuf::from(p))),
                 None => {
@@ -343,7 +343,7 @@ async fn serve(
         return;
     }
     let mut rbuf = [0u8; 512];
-    let mut wbuf: VecDeque<u8> = VecDeque::with_capacity(SERIAL_RING_BYTES);
+    let mut wbuf: VecDeque<u8> = VecDeque::with_capacity(RING_BYTES);
     while !shared.stop.load(Ordering::Acquire) {
         tokio::select! {
             r = port.read(&mut rbuf) => match r {
@@ -359,7 +359,7 @@ async fn serve(
                         }
                     }
                 }
-                Err(e) if target == SerialTarget::Pty && e.raw_os_error() == Some(libc::EIO) => {
+                Err(e) if target == Target::Pty && e.raw_os_error() == Some(libc::EIO) => {
                     // The slave side has no opener right now (the host closed it).
                     tokio::time::sleep(Duration::from_millis(1)).await;
                 }
@@ -467,7 +467,7 @@ mod tests {
 
     #[test]
     fn a_missing_port_is_an_error_naming_it() {
-        let e = SerialLink::open(&SerialTarget::Port {
+        let e = Link::open(&Target::Port {
             path: "/dev/hilbench-no-such-port".into(),
             baud: 19_200,
         })
@@ -477,9 +477,9 @@ mod tests {
 
     #[test]
     fn pty_link_carries_bytes_to_a_port_opened_on_its_slave_path() {
-        let mut server = SerialLink::open(&SerialTarget::Pty).unwrap();
+        let mut server = Link::open(&Target::Pty).unwrap();
         let path = server.pty_path().unwrap().to_string_lossy().into_owned();
-        let mut client = SerialLink::open(&SerialTarget::Port {
+        let mut client = Link::open(&Target::Port {
             path: path.clone(),
             baud: 19_200,
         })
@@ -507,7 +507,7 @@ mod tests {
             std::thread::sleep(Duration::from_millis(1));
         }
         assert_eq!(back, b"back");
-        assert_eq!(server.state(), SerialLinkState::Up);
+        assert_eq!(server.state(), LinkState::Up);
         assert!(client.counters().tx_bytes >= 6);
     }
 }

@@ -12,9 +12,9 @@
 //! * **Filters.** The kernel drops frames the controller does not need: by default the arm's
 //!   ids 0x100-0x18F (commands 0x100-0x10F, status 0x180-0x18F) and the NETCANOEM sensor's
 //!   `(base << 4) | opcode` ids (0x200-0x20F for the default base 0x20), standard frames
-//!   only ([`SocketCanConfig`]).
+//!   only ([`Config`]).
 //! * **Bus errors.** Error frames (`CAN_ERR_FLAG`) are requested from the kernel; each is
-//!   counted and its controller-state bits move [`LinkStatus::bus_state`](crate::LinkStatus)
+//!   counted and its controller-state bits move [`LinkStatus::bus_state`](crate::can::bridge::LinkStatus)
 //!   between error active, warning, passive and bus-off. While the controller is bus-off,
 //!   `receive` returns [`BusError::BusOff`] (once queued frames are taken) and so does
 //!   `transmit`, until the kernel reports a restart.
@@ -33,10 +33,16 @@ use socketcan::{
     CanFilter, CanSocket, EmbeddedFrame, Frame as SocketCanFrameExt, Socket, SocketOptions,
 };
 
-use crate::can::bridge::{
-    CanBusState, LinkState, LinkStatus, LinkStatusHandle, Shared, TransportError, add,
-};
-use crate::can::{BusError, CanBus, Received};
+use crate::can::BusError;
+use crate::can::CanBus;
+use crate::can::Received;
+use crate::can::bridge::CanBusState;
+use crate::can::bridge::LinkState;
+use crate::can::bridge::LinkStatus;
+use crate::can::bridge::LinkStatusHandle;
+use crate::can::bridge::Shared;
+use crate::can::bridge::TransportError;
+use crate::can::bridge::add;
 use crate::runtime::clock::monotonic_ns;
 
 /// `can_id` flag of an extended (29-bit) frame.
@@ -79,7 +85,7 @@ impl CanIdFilter {
 /// Configuration of a SocketCAN backend.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct SocketCanConfig {
+pub struct Config {
     /// Receive every frame instead of only the protocol's ids. Default false.
     pub accept_all: bool,
     /// Base id of the NETCANOEM F/T sensor; its ids `(base << 4) | 0..=15` pass the filter.
@@ -93,9 +99,9 @@ pub struct SocketCanConfig {
     pub receive_own: bool,
 }
 
-impl Default for SocketCanConfig {
+impl Default for Config {
     fn default() -> Self {
-        SocketCanConfig {
+        Config {
             accept_all: false,
             netcanoem_base: 0x20,
             extra_filters: Vec::new(),
@@ -105,8 +111,8 @@ impl Default for SocketCanConfig {
     }
 }
 
-impl SocketCanConfig {
-    /// Most entries in [`SocketCanConfig::extra_filters`].
+impl Config {
+    /// Most entries in [`Config::extra_filters`].
     pub const MAX_EXTRA_FILTERS: usize = 16;
 
     /// Checks every field against its bounds.
@@ -259,7 +265,7 @@ fn open_error(iface: &str, source: io::Error) -> TransportError {
 
 /// A SocketCAN interface as a [`CanBus`]; see the module docs.
 #[derive(Debug)]
-pub struct SocketCanBus {
+pub struct Bus {
     socket: CanSocket,
     shared: Arc<Shared>,
     origin_ns: u64,
@@ -268,18 +274,14 @@ pub struct SocketCanBus {
     error_counters: Option<(u8, u8)>,
 }
 
-impl SocketCanBus {
+impl Bus {
     /// Opens `iface` (e.g. `vcan0`) non-blocking, with kernel receive timestamps, the
     /// configured filters and error frames. `origin_ns` is the run origin in
     /// `CLOCK_MONOTONIC` nanoseconds.
     ///
     /// A missing interface or a kernel without CAN gives [`TransportError::SocketCan`]
     /// naming the interface and saying what to do.
-    pub fn open(
-        iface: &str,
-        config: &SocketCanConfig,
-        origin_ns: u64,
-    ) -> Result<Self, TransportError> {
+    pub fn open(iface: &str, config: &Config, origin_ns: u64) -> Result<Self, TransportError> {
         config.validate()?;
         let err = |e| open_error(iface, e);
         let socket = CanSocket::open(iface).map_err(err)?;
@@ -307,7 +309,7 @@ impl SocketCanBus {
         shared.set_state(LinkState::Up);
         shared.set_bus_state(CanBusState::ErrorActive);
         add(&shared.counters.connections, 1);
-        Ok(SocketCanBus {
+        Ok(Bus {
             socket,
             shared,
             origin_ns,
@@ -368,7 +370,7 @@ impl SocketCanBus {
     }
 }
 
-impl CanBus for SocketCanBus {
+impl CanBus for Bus {
     fn transmit(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         if self.bus_off {
             return Err(BusError::BusOff);
@@ -524,27 +526,27 @@ mod tests {
 
     #[test]
     fn default_filters_pass_exactly_the_protocol_ids() {
-        let filters = SocketCanConfig::default().filters();
+        let filters = Config::default().filters();
         for id in 0u16..=0x7FF {
             let want = (0x100..=0x18F).contains(&id) || (0x200..=0x20F).contains(&id);
             assert_eq!(filters.iter().any(|f| f.matches(id)), want, "id {id:#x}");
         }
-        let moved = SocketCanConfig {
+        let moved = Config {
             netcanoem_base: 0x31,
             extra_filters: vec![CanIdFilter {
                 id: 0x7E0,
                 mask: 0x7FF,
             }],
-            ..SocketCanConfig::default()
+            ..Config::default()
         }
         .filters();
         assert!(moved.iter().any(|f| f.matches(0x31A)));
         assert!(!moved.iter().any(|f| f.matches(0x20A)));
         assert!(moved.iter().any(|f| f.matches(0x7E0)));
         assert!(
-            SocketCanConfig {
+            Config {
                 accept_all: true,
-                ..SocketCanConfig::default()
+                ..Config::default()
             }
             .filters()
             .is_empty()
@@ -553,38 +555,38 @@ mod tests {
 
     #[test]
     fn invalid_socketcan_config_names_the_field() {
-        let cases: &[(SocketCanConfig, &str)] = &[
+        let cases: &[(Config, &str)] = &[
             (
-                SocketCanConfig {
+                Config {
                     netcanoem_base: 0x80,
-                    ..SocketCanConfig::default()
+                    ..Config::default()
                 },
                 "netcanoem_base",
             ),
             (
-                SocketCanConfig {
+                Config {
                     extra_filters: vec![CanIdFilter {
                         id: 0x800,
                         mask: 0x7FF,
                     }],
-                    ..SocketCanConfig::default()
+                    ..Config::default()
                 },
                 "extra_filters",
             ),
             (
-                SocketCanConfig {
+                Config {
                     extra_filters: vec![CanIdFilter {
                         id: 0x100,
                         mask: 0xFFFF,
                     }],
-                    ..SocketCanConfig::default()
+                    ..Config::default()
                 },
                 "extra_filters",
             ),
             (
-                SocketCanConfig {
+                Config {
                     extra_filters: vec![CanIdFilter { id: 1, mask: 1 }; 17],
-                    ..SocketCanConfig::default()
+                    ..Config::default()
                 },
                 "extra_filters",
             ),
@@ -595,6 +597,6 @@ mod tests {
                 other => panic!("{field}: {other:?}"),
             }
         }
-        assert!(SocketCanConfig::default().validate().is_ok());
+        assert!(Config::default().validate().is_ok());
     }
 }

@@ -2,14 +2,14 @@
 //!
 //! | spec | backend |
 //! |---|---|
-//! | `virtual` | the in-process [`VirtualBus`](crate::VirtualBus) (simulated time) |
+//! | `virtual` | the in-process [`VirtualBus`](crate::can::virtual_bus::VirtualBus) (simulated time) |
 //! | `socketcan:IFACE` | a Linux SocketCAN interface, e.g. `socketcan:vcan0`, `socketcan:can0` |
 //! | `slcan:PORT[@BAUD]` | an SLCAN (Lawicel) USB-CAN adapter on a serial port, e.g. `slcan:/dev/ttyACM0@115200` |
 //! | `slcan-tcp:HOST:PORT` | an SLCAN adapter behind a TCP socket (python-can's `socket://HOST:PORT`) |
 //! | `cannelloni:LOCALPORT@HOST:PORT` | CAN over UDP to a cannelloni 2.x peer, e.g. `cannelloni:20000@127.0.0.1:20001` |
 //!
 //! `BAUD` is the serial line rate, not the CAN bit rate (that is the SLCAN `S` command, set
-//! from [`SlcanBusConfig`](crate::SlcanBusConfig)). It defaults to 115 200 baud, python-can's
+//! from [`BusConfig`](crate::can::slcan::transport::BusConfig)). It defaults to 115 200 baud, python-can's
 //! default: USB-CDC adapters (CANable, USBtin) ignore it, and UART adapters need whatever their
 //! firmware was built for. An IPv6 host is written in brackets: `slcan-tcp:[::1]:5000`.
 //! `LOCALPORT` 0 picks any free port (useful in tests only: the peer must know the port).
@@ -20,11 +20,17 @@ use std::str::FromStr;
 use firmware_sim::{CanFrame, SimTime};
 use serde::{Deserialize, Serialize};
 
-use crate::can::bridge::{IoConfig, LinkStatus, LinkStatusHandle, RingBus, TransportError};
-use crate::can::cannelloni::transport::{CannelloniBusConfig, open_cannelloni};
-use crate::can::slcan::transport::{SlcanBusConfig, open_slcan_serial, open_slcan_tcp};
-use crate::can::socketcan::{SocketCanBus, SocketCanConfig};
-use crate::can::{BusError, CanBus, Received};
+use crate::can::BusError;
+use crate::can::CanBus;
+use crate::can::Received;
+use crate::can::bridge::IoConfig;
+use crate::can::bridge::LinkStatus;
+use crate::can::bridge::LinkStatusHandle;
+use crate::can::bridge::RingBus;
+use crate::can::bridge::TransportError;
+use crate::can::cannelloni;
+use crate::can::slcan;
+use crate::can::socketcan;
 
 /// Default serial line rate of `slcan:PORT` without `@BAUD`, in baud.
 pub const SLCAN_DEFAULT_TTY_BAUD: u32 = 115_200;
@@ -334,11 +340,11 @@ pub struct BusOptions {
     /// The I/O thread and rings of the SLCAN and cannelloni backends.
     pub io: IoConfig,
     /// The SLCAN client (`slcan:`, `slcan-tcp:`).
-    pub slcan: SlcanBusConfig,
+    pub slcan: slcan::transport::BusConfig,
     /// The cannelloni endpoint (`cannelloni:`).
-    pub cannelloni: CannelloniBusConfig,
+    pub cannelloni: cannelloni::transport::BusConfig,
     /// The SocketCAN socket (`socketcan:`).
-    pub socketcan: SocketCanConfig,
+    pub socketcan: socketcan::Config,
 }
 
 impl BusOptions {
@@ -356,7 +362,7 @@ impl BusOptions {
 #[non_exhaustive]
 pub enum RealBus {
     /// A SocketCAN socket, read and written on the calling thread (non-blocking).
-    SocketCan(SocketCanBus),
+    SocketCan(socketcan::Bus),
     /// A serial, TCP or UDP transport behind the ring bridge.
     Bridged(RingBus),
 }
@@ -423,11 +429,11 @@ impl CanBus for RealBus {
 
 /// Opens the backend `spec` names, as the bench side (the controller's end of the bus).
 ///
-/// `origin_ns` is the run origin in `CLOCK_MONOTONIC` nanoseconds ([`monotonic_ns`](crate::monotonic_ns)
+/// `origin_ns` is the run origin in `CLOCK_MONOTONIC` nanoseconds ([`monotonic_ns`](crate::runtime::clock::monotonic_ns)
 /// at run start); receive timestamps count from it (see [`RealBus::align_to`] to line it up
 /// with the executor clock later). The device (emulator) side of the same bus opens the mirror
 /// spec: the same `socketcan:IFACE`, `cannelloni:` with the ports swapped, or an
-/// [`SlcanServer`](crate::SlcanServer) for the SLCAN specs. `virtual` has no backend:
+/// [`SlcanServer`](crate::can::slcan::transport::Server) for the SLCAN specs. `virtual` has no backend:
 /// [`TransportError::NotABackend`].
 pub fn open_bus(
     spec: &BusSpec,
@@ -438,21 +444,21 @@ pub fn open_bus(
     match spec {
         BusSpec::Virtual => Err(TransportError::NotABackend),
         BusSpec::SocketCan { iface } => {
-            SocketCanBus::open(iface, &options.socketcan, origin_ns).map(RealBus::SocketCan)
+            socketcan::Bus::open(iface, &options.socketcan, origin_ns).map(RealBus::SocketCan)
         }
         BusSpec::Slcan { port, baud } => {
-            open_slcan_serial(port, *baud, &options.slcan, &options.io, origin_ns)
+            slcan::transport::open_serial(port, *baud, &options.slcan, &options.io, origin_ns)
                 .map(RealBus::Bridged)
         }
         BusSpec::SlcanTcp { host, port } => {
-            open_slcan_tcp(host, *port, &options.slcan, &options.io, origin_ns)
+            slcan::transport::open_tcp(host, *port, &options.slcan, &options.io, origin_ns)
                 .map(RealBus::Bridged)
         }
         BusSpec::Cannelloni {
             local_port,
             remote_host,
             remote_port,
-        } => open_cannelloni(
+        } => cannelloni::transport::open(
             *local_port,
             remote_host,
             *remote_port,

@@ -3,7 +3,9 @@
 use firmware_sim::{CanFrame, SimTime};
 use serde::{Deserialize, Serialize};
 
-use crate::can::{BusError, CanBus, Received};
+use crate::can::BusError;
+use crate::can::CanBus;
+use crate::can::Received;
 
 /// Configuration of a [`VirtualBus`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -183,7 +185,7 @@ struct EndpointState {
 /// An in-process virtual CAN bus for simulated runs.
 ///
 /// [`VirtualBus`] owns every queue; endpoints are small [`EndpointId`] handles, so one
-/// executor [`System`](crate::System) struct can own the bus and hand a borrowed
+/// executor [`System`](crate::runtime::exec::System) struct can own the bus and hand a borrowed
 /// [`Endpoint`] (which implements [`CanBus`]) to the controller and another to the device side
 /// within the same tick. Everything is single-threaded and allocated in
 /// [`VirtualBus::new`]; nothing allocates afterwards.

@@ -17,7 +17,7 @@
 //! Robotiq FT 300 on a serial link ([`Controller::with_ft300`], stepped with
 //! [`Controller::step_with_serial`]): the policy, supervisor and arm client do not change.
 //! With the FT 300 the supervisor's F/T timeout is the client's stream watchdog
-//! ([`Ft300ClientConfig::stream_loss_ms`], 160 ms by default) when that is longer, since the
+//! ([`ft300::ClientConfig::stream_loss_ms`], 160 ms by default) when that is longer, since the
 //! sensor streams at 100 Hz only, and a stream the client declares lost is a fault at once.
 
 use core::time::Duration;
@@ -25,12 +25,26 @@ use core::time::Duration;
 use firmware_sim::{CanFrame, SimTime, Twist, is_arm_id};
 use serde::{Deserialize, Serialize};
 
-use crate::{
-    ArmClient, ArmClientConfig, ArmClientError, ArmInput, ArmState, BusError, ByteIo, CanBus,
-    Fault, Ft300Client, Ft300ClientConfig, FtClientError, FtClientState, FtInput, FtMeasurement,
-    GraspPolicy, NetCanOemClient, NetCanOemClientConfig, PolicyError, PolicyOutput, Supervisor,
-    SupervisorConfig, SupervisorError, Verdict,
-};
+use crate::can::BusError;
+use crate::can::CanBus;
+use crate::can::serial::ByteIo;
+use crate::control::clients::arm;
+use crate::control::clients::arm::ArmState;
+use crate::control::clients::ft300;
+use crate::control::clients::netcanoem;
+use crate::control::clients::netcanoem::FtClientError;
+use crate::control::clients::netcanoem::FtClientState;
+use crate::control::clients::netcanoem::FtMeasurement;
+use crate::control::policy::GraspPolicy;
+use crate::control::policy::PolicyError;
+use crate::control::policy::PolicyOutput;
+use crate::control::supervisor::ArmInput;
+use crate::control::supervisor::Fault;
+use crate::control::supervisor::FtInput;
+use crate::control::supervisor::Supervisor;
+use crate::control::supervisor::SupervisorConfig;
+use crate::control::supervisor::SupervisorError;
+use crate::control::supervisor::Verdict;
 
 /// Bytes moved per serial read or write call.
 const SERIAL_CHUNK: usize = 256;
@@ -45,12 +59,12 @@ pub struct ControllerConfig {
     /// `hilbench control --ft ft300:PORT`).
     pub sensor: FtSensorKind,
     /// The NETCANOEM F/T client (base id, timeouts, tare, sensor-to-tool transform).
-    pub ft: NetCanOemClientConfig,
+    pub ft: netcanoem::ClientConfig,
     /// The FT 300 client, used when the sensor is a Robotiq FT 300 on a serial port
     /// (`hilbench control --ft ft300:PORT`).
-    pub ft300: Ft300ClientConfig,
+    pub ft300: ft300::ClientConfig,
     /// The arm client (command rate, twist frame, enable at start, status timeout).
-    pub arm: ArmClientConfig,
+    pub arm: arm::ClientConfig,
 }
 
 /// Which F/T sensor the controller reads.
@@ -73,7 +87,7 @@ pub enum ControllerError {
     Ft(#[from] FtClientError),
     /// The arm client's configuration.
     #[error("controller.arm: {0}")]
-    Arm(#[from] ArmClientError),
+    Arm(#[from] arm::ClientError),
     /// The policy's parameters.
     #[error("policy: {0}")]
     Policy(#[from] PolicyError),
@@ -120,7 +134,7 @@ impl ByteIo for NoSerial {
 }
 
 /// Moves the FT 300 client's queued bytes to the link; what the link refuses is counted.
-fn flush_serial<S: ByteIo>(c: &mut Ft300Client, link: &mut S, counters: &mut ControllerCounters) {
+fn flush_serial<S: ByteIo>(c: &mut ft300::Client, link: &mut S, counters: &mut ControllerCounters) {
     let mut buf = [0u8; SERIAL_CHUNK];
     while c.tx_pending() > 0 {
         let n = c.poll_tx(&mut buf);
@@ -150,8 +164,8 @@ pub struct ControllerCounters {
 /// The F/T sensor's client.
 #[derive(Debug)]
 enum FtSource {
-    NetCanOem(Box<NetCanOemClient>),
-    Ft300(Box<Ft300Client>),
+    NetCanOem(Box<netcanoem::Client>),
+    Ft300(Box<ft300::Client>),
 }
 
 impl FtSource {
@@ -174,7 +188,7 @@ impl FtSource {
 #[derive(Debug)]
 pub struct Controller {
     ft: FtSource,
-    arm: ArmClient,
+    arm: arm::Client,
     policy: GraspPolicy,
     supervisor: Supervisor,
     ft_ids: (u16, u16),
@@ -210,7 +224,7 @@ impl Controller {
         supervisor: &SupervisorConfig,
         period: Duration,
     ) -> Result<Controller, ControllerError> {
-        let ft = FtSource::NetCanOem(Box::new(NetCanOemClient::new(&config.ft)?));
+        let ft = FtSource::NetCanOem(Box::new(netcanoem::Client::new(&config.ft)?));
         Self::build(config, ft, policy, supervisor.clone(), period)
     }
 
@@ -222,7 +236,7 @@ impl Controller {
         supervisor: &SupervisorConfig,
         period: Duration,
     ) -> Result<Controller, ControllerError> {
-        let ft = FtSource::Ft300(Box::new(Ft300Client::new(&config.ft300)?));
+        let ft = FtSource::Ft300(Box::new(ft300::Client::new(&config.ft300)?));
         let mut sup = supervisor.clone();
         sup.ft_timeout_s = sup
             .ft_timeout_s
@@ -237,7 +251,7 @@ impl Controller {
         supervisor: SupervisorConfig,
         period: Duration,
     ) -> Result<Controller, ControllerError> {
-        let arm = ArmClient::new(config.arm.clone(), period)?;
+        let arm = arm::Client::new(config.arm.clone(), period)?;
         let supervisor = Supervisor::new(supervisor)?;
         let base = u16::from(config.ft.base_id) << 4;
         let last = ControllerTick {
@@ -445,7 +459,8 @@ impl Controller {
 
     /// Latches a bus failure in the supervisor: every later command is zero.
     pub fn latch_bus_fault(&mut self, now: SimTime) {
-        self.supervisor.latch(crate::FaultCause::BusFault, now);
+        self.supervisor
+            .latch(crate::control::supervisor::FaultCause::BusFault, now);
         self.arm.command_zero();
     }
 
@@ -460,7 +475,7 @@ impl Controller {
     }
 
     /// The NETCANOEM F/T client (state, counters, calibration), if that is the sensor.
-    pub fn netcanoem(&self) -> Option<&NetCanOemClient> {
+    pub fn netcanoem(&self) -> Option<&netcanoem::Client> {
         match &self.ft {
             FtSource::NetCanOem(c) => Some(c),
             FtSource::Ft300(_) => None,
@@ -468,7 +483,7 @@ impl Controller {
     }
 
     /// The FT 300 client (state, counters, firmware version), if that is the sensor.
-    pub fn ft300(&self) -> Option<&Ft300Client> {
+    pub fn ft300(&self) -> Option<&ft300::Client> {
         match &self.ft {
             FtSource::Ft300(c) => Some(c),
             FtSource::NetCanOem(_) => None,
@@ -489,7 +504,7 @@ impl Controller {
     }
 
     /// The arm client (state, counters).
-    pub fn arm(&self) -> &ArmClient {
+    pub fn arm(&self) -> &arm::Client {
         &self.arm
     }
 

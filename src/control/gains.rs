@@ -5,7 +5,10 @@ use core::fmt;
 use nalgebra::{Matrix6, Schur, Vector6};
 use serde::{Deserialize, Serialize};
 
-use crate::control::policy::{PolicyAxis, PolicyError, PolicyParams, filter_gain};
+use crate::control::policy::PolicyAxis;
+use crate::control::policy::PolicyError;
+use crate::control::policy::PolicyParams;
+use crate::control::policy::filter_gain;
 
 /// Linear model of the loop the policy closes, used to check gains before a run.
 ///
@@ -13,7 +16,7 @@ use crate::control::policy::{PolicyAxis, PolicyError, PolicyParams, filter_gain}
 ///
 /// 1. the sensor samples the contact: `f = k p` (`p` the tool displacement into the contact,
 ///    `k` the stiffness of that axis), and the optional low-pass updates `w <- w + l (f - w)`;
-/// 2. the policy steps its velocity exactly as [`GraspPolicy`](crate::GraspPolicy) does:
+/// 2. the policy steps its velocity exactly as [`GraspPolicy`](crate::control::policy::GraspPolicy) does:
 ///    `v <- a v - (1 - a) (B_f / B_d) w`, `a = exp(-B_d dt / M_d)` (the force error is `-w` plus a
 ///    constant, which does not affect stability);
 /// 3. every `command_every_ticks` ticks the controller sends `v`, which the arm holds as `u`;

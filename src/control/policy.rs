@@ -108,7 +108,7 @@ pub const GATE_LEAK_TARGET: f64 = 0.01;
 /// They were tuned in closed loop against the bench's virtual rig (velocity-mode arm with a 50 ms
 /// joint lag and a 10 ms DSP cycle, physical contact at 3000 N/m, 35 mm plate): a bottle approached
 /// 12 degrees off is touched after about 1 s and aligned to under 1 degree less than 2 s later, and
-/// the gains stay below the stable bounds of [`GainCheck`](crate::GainCheck)'s default model by a
+/// the gains stay below the stable bounds of [`GainCheck`](crate::control::gains::GainCheck)'s default model by a
 /// factor of at least 1.8 on every axis.
 /// All values are checked by [`PolicyParams::validate`], which [`GraspPolicy::new`] calls.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

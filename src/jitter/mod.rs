@@ -1,14 +1,14 @@
 //! The jitter bench: how precisely the real executor keeps time on this machine.
 //!
-//! [`run_jitter`] runs the same [`Executor`] on the same [`RealClock`] with the same
+//! [`run`] runs the same [`Executor`] on the same [`RealClock`] with the same
 //! [`RtSetup`] as a real-time bench run, for a fixed span, and reports the wake-up latency
 //! (actual wake minus the tick's deadline, what cyclictest measures) and the per-tick
 //! execution time as percentiles and as a histogram, with the real-time set-up the kernel
 //! actually granted, so a figure cannot silently come from a degraded set-up.
 //!
-//! What runs in each tick is a [`JitterLoad`]: [`EmptyLoad`] (one task that does nothing: the
+//! What runs in each tick is a [`Workload`]: [`EmptyLoad`] (one task that does nothing: the
 //! executor's own overhead) or any [`System`] that can name its schedule, such as the bench
-//! loop, passed to [`run_jitter_with`].
+//! loop, passed to [`run_with`].
 //!
 //! Optionally a CPU hog ([`Hog`]) busy-loops on the other core or on the measured core for the
 //! length of the run, as `stress-ng --cpu 1` would.
@@ -41,13 +41,25 @@ use firmware_sim::SimTime;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
-use crate::runtime::clock::{
-    ClockError, RealClock, RealClockConfig, RtReport, RtSetup, SchedPolicy, WaitMode, monotonic_ns,
-};
-use crate::runtime::exec::{
-    ExecConfig, ExecConfigError, Executor, OverrunPolicy, Percentiles, Schedule, StopReason,
-    StopWhen, System, TaskId, TaskWallReport,
-};
+use crate::runtime::clock::ClockError;
+use crate::runtime::clock::RealClock;
+use crate::runtime::clock::RealClockConfig;
+use crate::runtime::clock::RtReport;
+use crate::runtime::clock::RtSetup;
+use crate::runtime::clock::SchedPolicy;
+use crate::runtime::clock::WaitMode;
+use crate::runtime::clock::monotonic_ns;
+use crate::runtime::exec::ExecConfig;
+use crate::runtime::exec::ExecConfigError;
+use crate::runtime::exec::Executor;
+use crate::runtime::exec::OverrunPolicy;
+use crate::runtime::exec::Percentiles;
+use crate::runtime::exec::Schedule;
+use crate::runtime::exec::StopReason;
+use crate::runtime::exec::StopWhen;
+use crate::runtime::exec::System;
+use crate::runtime::exec::TaskId;
+use crate::runtime::exec::TaskWallReport;
 
 /// Lowest value the jitter histograms resolve, ns.
 const HIST_LOW_NS: u64 = 1;
@@ -76,11 +88,11 @@ const HOG_SAFETY_MARGIN: Duration = Duration::from_secs(30);
 /// Errors of the jitter bench.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
-pub enum JitterError {
+pub enum Error {
     /// An option is out of its bounds.
     #[error("invalid jitter option `{field}` = {value}: {reason}")]
     InvalidOption {
-        /// The option's name, as spelled in [`JitterOptions`] (and, with dashes, on the
+        /// The option's name, as spelled in [`Options`] (and, with dashes, on the
         /// command line).
         field: &'static str,
         /// The rejected value, printed.
@@ -104,9 +116,9 @@ pub enum JitterError {
     /// The executor rejected its configuration or the load's schedule.
     #[error("executor: {0}")]
     Exec(#[from] ExecConfigError),
-    /// `tasks = control` was asked of [`run_jitter`], which only has the empty load.
+    /// `tasks = control` was asked of [`run`], which only has the empty load.
     #[error(
-        "`tasks = control` needs the bench loop: call `run_jitter_with` with a constructor of \
+        "`tasks = control` needs the bench loop: call `run_with` with a constructor of \
          the loop, or use `tasks = none`"
     )]
     NoControlLoop,
@@ -152,23 +164,23 @@ pub enum Load {
 /// What runs in each tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum JitterTasks {
+pub enum Tasks {
     /// One empty task ([`EmptyLoad`]): the executor's own overhead.
     #[default]
     None,
     /// The full control loop (controller and rig on the in-process bus), passed in by the
-    /// caller of [`run_jitter_with`].
+    /// caller of [`run_with`].
     Control,
 }
 
 macro_rules! keyword_enum {
     ($ty:ty, $what:literal, $expected:literal, { $($text:literal => $value:expr),+ $(,)? }) => {
         impl FromStr for $ty {
-            type Err = JitterError;
-            fn from_str(text: &str) -> Result<Self, JitterError> {
+            type Err = Error;
+            fn from_str(text: &str) -> Result<Self, Error> {
                 match text.trim() {
                     $($text => Ok($value),)+
-                    _ => Err(JitterError::Parse { what: $what, text: text.to_string(), expected: $expected }),
+                    _ => Err(Error::Parse { what: $what, text: text.to_string(), expected: $expected }),
                 }
             }
         }
@@ -178,8 +190,8 @@ macro_rules! keyword_enum {
 keyword_enum!(Load, "a load", "none, other-core or same-core", {
     "none" => Load::None, "other-core" => Load::OtherCore, "same-core" => Load::SameCore,
 });
-keyword_enum!(JitterTasks, "a task set", "none or control", {
-    "none" => JitterTasks::None, "control" => JitterTasks::Control,
+keyword_enum!(Tasks, "a task set", "none or control", {
+    "none" => Tasks::None, "control" => Tasks::Control,
 });
 
 impl fmt::Display for Load {
@@ -192,11 +204,11 @@ impl fmt::Display for Load {
     }
 }
 
-impl fmt::Display for JitterTasks {
+impl fmt::Display for Tasks {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
-            JitterTasks::None => "none",
-            JitterTasks::Control => "control",
+            Tasks::None => "none",
+            Tasks::Control => "control",
         })
     }
 }
@@ -206,8 +218,8 @@ impl fmt::Display for JitterTasks {
 /// The number is a non-negative decimal; the unit is required (`us`, `ms` or `s`) so that
 /// `1000` cannot be mistaken for microseconds or seconds. The result is rounded to whole
 /// nanoseconds; values above 1e6 s are refused.
-pub fn parse_duration(text: &str) -> Result<Duration, JitterError> {
-    let err = || JitterError::Parse {
+pub fn parse_duration(text: &str) -> Result<Duration, Error> {
+    let err = || Error::Parse {
         what: "a duration",
         text: text.to_string(),
         expected: "a number with a unit: us, ms or s (e.g. 50us, 1ms, 1.5ms, 20s)",
@@ -272,7 +284,7 @@ mod duration_text {
 /// In a file (TOML or JSON) durations are text with a unit: `period = "1ms"`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct JitterOptions {
+pub struct Options {
     /// Tick period. Default 1 ms (1 kHz); bounds 10 us..=1 s in whole microseconds (the
     /// executor's resolution).
     #[serde(with = "duration_text")]
@@ -296,7 +308,7 @@ pub struct JitterOptions {
     /// CPU hog alongside the loop. Default `none`. `other-core` and `same-core` need `cpu`.
     pub load: Load,
     /// What runs in each tick. Default `none` (an empty task).
-    pub tasks: JitterTasks,
+    pub tasks: Tasks,
     /// `mlockall(MCL_CURRENT | MCL_FUTURE)` for the process. Default true.
     pub mlock_all: bool,
     /// Hold `/dev/cpu_dma_latency` at 0 for the run (machine-wide; cyclictest does the same by
@@ -307,9 +319,9 @@ pub struct JitterOptions {
     pub strict: bool,
 }
 
-impl Default for JitterOptions {
+impl Default for Options {
     fn default() -> Self {
-        JitterOptions {
+        Options {
             period: Duration::from_millis(1),
             duration: Duration::from_secs(20),
             cpu: Some(1),
@@ -317,7 +329,7 @@ impl Default for JitterOptions {
             mode: WaitMode::Sleep,
             spin_us: 50,
             load: Load::None,
-            tasks: JitterTasks::None,
+            tasks: Tasks::None,
             mlock_all: true,
             hold_dma_latency: true,
             strict: false,
@@ -325,7 +337,7 @@ impl Default for JitterOptions {
     }
 }
 
-impl JitterOptions {
+impl Options {
     /// Shortest period, 10 us.
     pub const MIN_PERIOD: Duration = Duration::from_micros(10);
     /// Longest period, 1 s.
@@ -334,9 +346,9 @@ impl JitterOptions {
     pub const MAX_DURATION: Duration = Duration::from_secs(3600);
 
     /// Reject out-of-bounds values, naming the field.
-    pub fn validate(&self) -> Result<(), JitterError> {
+    pub fn validate(&self) -> Result<(), Error> {
         let bad = |field, value: String, reason| {
-            Err(JitterError::InvalidOption {
+            Err(Error::InvalidOption {
                 field,
                 value,
                 reason,
@@ -437,7 +449,7 @@ impl JitterOptions {
 ///
 /// The bench loop implements it by returning the schedule it was built with; [`EmptyLoad`]
 /// has a single empty task.
-pub trait JitterLoad: System {
+pub trait Workload: System {
     /// The tasks to run, in order; their [`TaskId`]s must be the ones the system expects.
     fn schedule(&self) -> Result<Schedule, ExecConfigError>;
 }
@@ -456,7 +468,7 @@ impl System for EmptyLoad {
     }
 }
 
-impl JitterLoad for EmptyLoad {
+impl Workload for EmptyLoad {
     fn schedule(&self) -> Result<Schedule, ExecConfigError> {
         Schedule::new().with("empty", 1, 0)
     }
@@ -464,7 +476,7 @@ impl JitterLoad for EmptyLoad {
 
 /// A progress snapshot, handed to the progress callback about four times a second.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct JitterProgress {
+pub struct Progress {
     /// Nominal time covered so far (`ticks * period`).
     pub elapsed: Duration,
     /// The run's nominal length.
@@ -563,9 +575,9 @@ pub struct HogReport {
 
 /// Everything a jitter run measured.
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct JitterReport {
+pub struct Report {
     /// The options the run was started with.
-    pub options: JitterOptions,
+    pub options: Options,
     /// The real-time set-up the loop thread actually got, read back from the kernel.
     pub setup: RtReport,
     /// Whether the set-up fell short of what was asked (a refused request, a wrong policy or
@@ -676,16 +688,13 @@ fn percentiles_of(h: &Histogram<u64>, min_ns: u64, max_ns: u64) -> Percentiles {
 /// Run the jitter bench with the empty load (`tasks = none`).
 ///
 /// Blocks for the run's duration; `progress` is called on the calling thread about four times
-/// a second. Returns [`JitterError::NoControlLoop`] for `tasks = control`: use
-/// [`run_jitter_with`] and pass the bench loop.
-pub fn run_jitter(
-    opts: &JitterOptions,
-    progress: impl FnMut(&JitterProgress),
-) -> Result<JitterReport, JitterError> {
-    if opts.tasks == JitterTasks::Control {
-        return Err(JitterError::NoControlLoop);
+/// a second. Returns [`Error::NoControlLoop`] for `tasks = control`: use
+/// [`run_with`] and pass the bench loop.
+pub fn run(opts: &Options, progress: impl FnMut(&Progress)) -> Result<Report, Error> {
+    if opts.tasks == Tasks::Control {
+        return Err(Error::NoControlLoop);
     }
-    run_jitter_with(opts, || Ok(EmptyLoad), None, progress)
+    run_with(opts, || Ok(EmptyLoad), None, progress)
 }
 
 /// Run the jitter bench with any load, built by `make_load` on the loop thread after the
@@ -695,14 +704,14 @@ pub fn run_jitter(
 /// then says `stopped_early`. Blocks for the run's duration; `progress` is called on the
 /// calling thread about four times a second. The hog, if any, is started before the loop and
 /// joined after it.
-pub fn run_jitter_with<L, F>(
-    opts: &JitterOptions,
+pub fn run_with<L, F>(
+    opts: &Options,
     make_load: F,
     stop: Option<&AtomicBool>,
-    mut progress: impl FnMut(&JitterProgress),
-) -> Result<JitterReport, JitterError>
+    mut progress: impl FnMut(&Progress),
+) -> Result<Report, Error>
 where
-    L: JitterLoad,
+    L: Workload,
     F: FnOnce() -> Result<L, String> + Send,
 {
     opts.validate()?;
@@ -734,7 +743,7 @@ where
             .spawn_scoped(scope, move || {
                 measure(opts, make_load, stop, producer, &counters)
             })
-            .map_err(|e| JitterError::Thread {
+            .map_err(|e| Error::Thread {
                 what: "starting the loop thread",
                 reason: e.to_string(),
             })?;
@@ -749,7 +758,7 @@ where
             if finished || now.saturating_sub(last_progress) >= PROGRESS_EVERY.as_nanos() as u64 {
                 last_progress = now;
                 let ticks = shared.ticks.load(Ordering::Relaxed);
-                progress(&JitterProgress {
+                progress(&Progress {
                     elapsed: opts
                         .period
                         .saturating_mul(u32::try_from(ticks).unwrap_or(u32::MAX)),
@@ -769,7 +778,7 @@ where
             }
             thread::sleep(POLL_EVERY);
         }
-        handle.join().map_err(|_| JitterError::Thread {
+        handle.join().map_err(|_| Error::Thread {
             what: "the loop thread",
             reason: "panicked".into(),
         })?
@@ -807,20 +816,20 @@ struct LoopCounters {
 
 /// The loop thread: set up, build the load, run the executor, summarise.
 fn measure<L, F>(
-    opts: &JitterOptions,
+    opts: &Options,
     make_load: F,
     stop: Option<&AtomicBool>,
     mut ring: rtrb::Producer<u64>,
     counters: &LoopCounters,
-) -> Result<JitterReport, JitterError>
+) -> Result<Report, Error>
 where
-    L: JitterLoad,
+    L: Workload,
     F: FnOnce() -> Result<L, String>,
 {
     let session = opts.rt_setup().apply()?;
     let setup = session.report().clone();
     let clock = RealClock::new(&opts.clock_config())?;
-    let mut load = make_load().map_err(JitterError::Load)?;
+    let mut load = make_load().map_err(Error::Load)?;
     let schedule = load.schedule()?;
     let mut exec = Executor::new(clock, schedule, opts.exec_config())?;
 
@@ -864,7 +873,7 @@ where
     let stopped_early = match result {
         Ok(StopReason::Flag) => true,
         Ok(_) => false,
-        Err(e) => return Err(JitterError::Task(e.to_string())),
+        Err(e) => return Err(Error::Task(e.to_string())),
     };
     drop(session);
 
@@ -882,7 +891,7 @@ where
             period_us.saturating_sub(runtime_us) / 1000
         ));
     }
-    Ok(JitterReport {
+    Ok(Report {
         options: opts.clone(),
         setup,
         degraded,
@@ -912,7 +921,7 @@ where
 }
 
 /// Whether the granted set-up falls short of the requested one.
-fn is_degraded(opts: &JitterOptions, got: &RtReport) -> bool {
+fn is_degraded(opts: &Options, got: &RtReport) -> bool {
     let policy_ok = if opts.priority > 0 {
         got.policy == SchedPolicy::Fifo && got.priority == i32::from(opts.priority)
     } else {
@@ -991,7 +1000,7 @@ impl Hog {
         load: Load,
         loop_cpu: Option<usize>,
         max_run: Duration,
-    ) -> Result<Option<Hog>, JitterError> {
+    ) -> Result<Option<Hog>, Error> {
         let target = match (load, loop_cpu) {
             (Load::None, _) => return Ok(None),
             (_, None) => None,
@@ -1004,7 +1013,7 @@ impl Hog {
         let handle = thread::Builder::new()
             .name("hilbench-hog".into())
             .spawn(move || hog_main(load, target, max_run, &thread_stop, &thread_rounds))
-            .map_err(|e| JitterError::Thread {
+            .map_err(|e| Error::Thread {
                 what: "starting the hog thread",
                 reason: e.to_string(),
             })?;
@@ -1040,15 +1049,15 @@ impl Hog {
     }
 
     /// Stop the hog, join its thread and report what it did.
-    pub fn stop(mut self) -> Result<HogReport, JitterError> {
+    pub fn stop(mut self) -> Result<HogReport, Error> {
         self.stop.store(true, Ordering::Relaxed);
         let load = self.load;
         match self.handle.take() {
-            Some(h) => h.join().map_err(|_| JitterError::Thread {
+            Some(h) => h.join().map_err(|_| Error::Thread {
                 what: "the hog thread",
                 reason: format!("the {load} hog panicked"),
             }),
-            None => Err(JitterError::Thread {
+            None => Err(Error::Thread {
                 what: "the hog thread",
                 reason: "already joined".into(),
             }),
@@ -1151,7 +1160,7 @@ mod tests {
         ];
         for text in bad {
             assert!(
-                matches!(parse_duration(text), Err(JitterError::Parse { .. })),
+                matches!(parse_duration(text), Err(Error::Parse { .. })),
                 "{text:?} parsed"
             );
         }
@@ -1176,82 +1185,82 @@ mod tests {
         for load in [Load::None, Load::OtherCore, Load::SameCore] {
             assert_eq!(load.to_string().parse::<Load>().unwrap(), load);
         }
-        for tasks in [JitterTasks::None, JitterTasks::Control] {
-            assert_eq!(tasks.to_string().parse::<JitterTasks>().unwrap(), tasks);
+        for tasks in [Tasks::None, Tasks::Control] {
+            assert_eq!(tasks.to_string().parse::<Tasks>().unwrap(), tasks);
         }
         assert!("other".parse::<Load>().is_err());
-        assert!("all".parse::<JitterTasks>().is_err());
+        assert!("all".parse::<Tasks>().is_err());
     }
 
     #[test]
     fn options_reject_out_of_bounds_values() {
-        let d = JitterOptions::default;
+        let d = Options::default;
         let cases = [
             (
-                JitterOptions {
+                Options {
                     period: Duration::ZERO,
                     ..d()
                 },
                 "period",
             ),
             (
-                JitterOptions {
+                Options {
                     period: Duration::from_micros(9),
                     ..d()
                 },
                 "period",
             ),
             (
-                JitterOptions {
+                Options {
                     period: Duration::from_nanos(1_000_500),
                     ..d()
                 },
                 "period",
             ),
             (
-                JitterOptions {
+                Options {
                     period: Duration::from_millis(1001),
                     ..d()
                 },
                 "period",
             ),
             (
-                JitterOptions {
+                Options {
                     duration: Duration::from_micros(999),
                     ..d()
                 },
                 "duration",
             ),
             (
-                JitterOptions {
+                Options {
                     duration: Duration::from_secs(3601),
                     ..d()
                 },
                 "duration",
             ),
             (
-                JitterOptions {
+                Options {
                     cpu: Some(1024),
                     ..d()
                 },
                 "cpu",
             ),
             (
-                JitterOptions {
+                Options {
                     priority: 100,
                     ..d()
                 },
                 "priority",
             ),
             (
-                JitterOptions {
+                Options {
                     spin_us: 1001,
                     ..d()
                 },
                 "spin_us",
             ),
             (
-                JitterOptions {
+                Options {
                     cpu: None,
                     load: Load::OtherCore,
                     ..d()
@@ -1259,7 +1268,7 @@ mod tests {
                 "load",
             ),
             (
-                JitterOptions {
+                Options {
                     cpu: None,
                     load: Load::SameCore,
                     ..d()
@@ -1269,13 +1278,13 @@ mod tests {
         ];
         for (opts, field) in cases {
             match opts.validate() {
-                Err(JitterError::InvalidOption { field: f, .. }) => assert_eq!(f, field),
+                Err(Error::InvalidOption { field: f, .. }) => assert_eq!(f, field),
                 other => panic!("{opts:?}: expected InvalidOption({field}), got {other:?}"),
             }
         }
         assert!(d().validate().is_ok());
         assert!(
-            JitterOptions {
+            Options {
                 priority: 0,
                 cpu: None,
                 ..d()
@@ -1287,7 +1296,7 @@ mod tests {
 
     #[test]
     fn options_read_from_toml_with_durations_as_text() {
-        let o: JitterOptions = toml::from_str(
+        let o: Options = toml::from_str(
             "period = \"500us\"\nduration = \"3s\"\nmode = \"hybrid\"\nload = \"other-core\"",
         )
         .unwrap();
@@ -1296,16 +1305,15 @@ mod tests {
         assert_eq!(o.mode, WaitMode::Hybrid);
         assert_eq!(o.load, Load::OtherCore);
         assert_eq!(o.expected_ticks(), 6000);
-        assert!(toml::from_str::<JitterOptions>("period = \"1\"").is_err());
-        assert!(toml::from_str::<JitterOptions>("perod = \"1ms\"").is_err());
-        let back: JitterOptions =
-            serde_json::from_str(&serde_json::to_string(&o).unwrap()).unwrap();
+        assert!(toml::from_str::<Options>("period = \"1\"").is_err());
+        assert!(toml::from_str::<Options>("perod = \"1ms\"").is_err());
+        let back: Options = serde_json::from_str(&serde_json::to_string(&o).unwrap()).unwrap();
         assert_eq!(back, o);
     }
 
     #[test]
     fn options_map_to_the_setup_clock_and_executor() {
-        let o = JitterOptions {
+        let o = Options {
             priority: 0,
             spin_us: 20,
             mode: WaitMode::Hybrid,
@@ -1325,7 +1333,7 @@ mod tests {
             (e.period_us, e.overrun, e.grace_ticks),
             (1000, OverrunPolicy::LogOnly, 0)
         );
-        assert_eq!(JitterOptions::default().rt_setup().fifo_priority, Some(80));
+        assert_eq!(Options::default().rt_setup().fifo_priority, Some(80));
     }
 
     #[test]
@@ -1389,13 +1397,13 @@ mod tests {
     /// Ticks, histogram and percentiles agree. No timing assertion: only counts and order.
     #[test]
     fn a_short_real_clock_run_reports_consistent_figures_and_its_setup() {
-        let opts = JitterOptions {
+        let opts = Options {
             duration: Duration::from_millis(200),
             mlock_all: false,
-            ..JitterOptions::default()
+            ..Options::default()
         };
         let mut calls = 0;
-        let r = run_jitter(&opts, |p| {
+        let r = run(&opts, |p| {
             calls += 1;
             assert!(p.ticks <= opts.expected_ticks());
         })
@@ -1435,16 +1443,16 @@ mod tests {
 
     #[test]
     fn a_run_stops_early_on_the_flag() {
-        let opts = JitterOptions {
+        let opts = Options {
             duration: Duration::from_secs(3600),
             priority: 0,
             cpu: None,
             mlock_all: false,
             hold_dma_latency: false,
-            ..JitterOptions::default()
+            ..Options::default()
         };
         let stop = AtomicBool::new(true);
-        let r = run_jitter_with(&opts, || Ok(EmptyLoad), Some(&stop), |_| {}).unwrap();
+        let r = run_with(&opts, || Ok(EmptyLoad), Some(&stop), |_| {}).unwrap();
         assert!(r.stopped_early);
         assert_eq!(r.ticks, 0);
         assert!(r.histogram.is_empty());
@@ -1453,27 +1461,24 @@ mod tests {
 
     #[test]
     fn control_tasks_need_a_load_and_a_failing_load_is_reported() {
-        let opts = JitterOptions {
-            tasks: JitterTasks::Control,
-            ..JitterOptions::default()
+        let opts = Options {
+            tasks: Tasks::Control,
+            ..Options::default()
         };
-        assert!(matches!(
-            run_jitter(&opts, |_| {}),
-            Err(JitterError::NoControlLoop)
-        ));
-        let opts = JitterOptions {
+        assert!(matches!(run(&opts, |_| {}), Err(Error::NoControlLoop)));
+        let opts = Options {
             priority: 0,
             cpu: None,
             mlock_all: false,
-            ..JitterOptions::default()
+            ..Options::default()
         };
-        let r = run_jitter_with(
+        let r = run_with(
             &opts,
             || Err::<EmptyLoad, _>("no scenario".into()),
             None,
             |_| {},
         );
-        assert!(matches!(r, Err(JitterError::Load(m)) if m == "no scenario"));
+        assert!(matches!(r, Err(Error::Load(m)) if m == "no scenario"));
     }
 
     #[test]

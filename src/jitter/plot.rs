@@ -1,4 +1,4 @@
-//! A picture of a [`JitterReport`]: log-log histograms of the wake-up latency and of the
+//! A picture of a [`Report`]: log-log histograms of the wake-up latency and of the
 //! per-tick execution time, with the wake-up percentiles marked.
 
 use std::path::Path;
@@ -6,7 +6,9 @@ use std::path::Path;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::jitter::{HistogramBucket, JitterError, JitterReport};
+use crate::jitter::Error;
+use crate::jitter::HistogramBucket;
+use crate::jitter::Report;
 
 /// Picture size in pixels.
 const SIZE: (u32, u32) = (1100, 650);
@@ -17,8 +19,8 @@ const SIZE: (u32, u32) = (1100, 650);
 /// both logarithmic (the buckets are 20 per decade, so bars have equal widths). Vertical lines
 /// mark the wake-up latency's p50, p99, p99.9 and maximum. Text needs the system's fonts
 /// (fontconfig and a TrueType font such as DejaVu).
-pub fn write_jitter_plot(report: &JitterReport, path: &Path) -> Result<(), JitterError> {
-    let fail = |reason: String| JitterError::Output {
+pub fn write_plot(report: &Report, path: &Path) -> Result<(), Error> {
+    let fail = |reason: String| Error::Output {
         path: path.display().to_string(),
         reason,
     };
@@ -38,10 +40,7 @@ fn us(ns: u64) -> f64 {
     ns as f64 / 1e3
 }
 
-fn draw<DB: DrawingBackend>(
-    root: DrawingArea<DB, Shift>,
-    report: &JitterReport,
-) -> Result<(), String> {
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, report: &Report) -> Result<(), String> {
     let e = |err: DrawingAreaErrorKind<DB::ErrorType>| err.to_string();
     root.fill(&WHITE).map_err(e)?;
 
@@ -68,7 +67,7 @@ fn draw<DB: DrawingBackend>(
     let s = &report.setup;
     let title = format!(
         "hilbench jitter: {} period, {} ticks, {} wait, load {}, tasks {}",
-        crate::format_duration(o.period),
+        crate::jitter::format_duration(o.period),
         report.ticks,
         o.mode,
         o.load,
@@ -173,9 +172,12 @@ fn draw<DB: DrawingBackend>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{JitterOptions, Percentiles, RtReport, SchedPolicy};
+    use crate::jitter::Options;
+    use crate::runtime::clock::RtReport;
+    use crate::runtime::clock::SchedPolicy;
+    use crate::runtime::exec::Percentiles;
 
-    fn report() -> JitterReport {
+    fn report() -> Report {
         let b = |lower_ns, upper_ns, count| HistogramBucket {
             lower_ns,
             upper_ns,
@@ -190,8 +192,8 @@ mod tests {
             p999_ns: 400_000,
             max_ns: 4_500_000,
         };
-        JitterReport {
-            options: JitterOptions::default(),
+        Report {
+            options: Options::default(),
             setup: RtReport {
                 policy: SchedPolicy::Fifo,
                 priority: 80,
@@ -232,14 +234,14 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("hilbench-jitterplot-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let svg = dir.join("j.svg");
-        write_jitter_plot(&report(), &svg).unwrap();
+        write_plot(&report(), &svg).unwrap();
         let text = std::fs::read_to_string(&svg).unwrap();
         assert!(text.starts_with("<svg"), "{}", &text[..40.min(text.len())]);
         assert!(text.contains("p99.9 400.0 us") && text.contains("wake-up latency"));
         let png = dir.join("j.png");
-        write_jitter_plot(&report(), &png).unwrap();
+        write_plot(&report(), &png).unwrap();
         assert_eq!(&std::fs::read(&png).unwrap()[..4], b"\x89PNG");
-        let err = write_jitter_plot(&report(), &dir.join("j.pdf")).unwrap_err();
+        let err = write_plot(&report(), &dir.join("j.pdf")).unwrap_err();
         assert!(err.to_string().contains(".svg or .png"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }

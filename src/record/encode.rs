@@ -318,7 +318,8 @@ impl JsonBuf {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::record::payload::{EventKind, FrameId};
+    use crate::record::payload::EventKind;
+    use crate::record::payload::FrameId;
     use firmware_sim::CanFrame;
     use serde_json::{Value, json};
 

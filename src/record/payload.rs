@@ -37,7 +37,7 @@ pub enum Topic {
     Stats,
     /// `/estimate/contact`: the contact state a controller without ground truth estimates
     /// (`hilbench control`: the scenario's model at the arm's reported pose, or the measured
-    /// force above [`CONTACT_FORCE_N`](crate::CONTACT_FORCE_N)).
+    /// force above [`CONTACT_FORCE_N`](crate::session::split::CONTACT_FORCE_N)).
     ContactEstimate,
 }
 

@@ -33,17 +33,17 @@ const BATCH: usize = 1024;
 ///
 /// - Header profile `""`, library `hilbench/<version> (mcap-rust/<version>)`.
 /// - One schema (encoding `jsonschema`) and one channel (message encoding `json`) per
-///   [`Topic`](crate::Topic), added in [`Topic::ALL`](crate::Topic::ALL) order, so channel ids are fixed: `index + 1`.
+///   [`Topic`](crate::record::Topic), added in [`Topic::ALL`](crate::record::Topic::ALL) order, so channel ids are fixed: `index + 1`.
 /// - A Metadata record named `hilbench` right after the channels, with the keys
 ///   `scenario` (the scenario TOML text), `scenario_name`, `seed` (decimal) and
-///   `hilbench_version`, plus the caller's extra keys ([`RunMetadata::extra`](crate::RunMetadata::extra)).
+///   `hilbench_version`, plus the caller's extra keys ([`RunMetadata::extra`](crate::record::RunMetadata::extra)).
 /// - Messages in push order; log time = publish time = the record's [`SimTime`](firmware_sim::SimTime) in ns;
 ///   sequence numbers count per channel from 1.
 /// - One `/stats` message at the end, stamped with the latest record time.
 /// - A Metadata record named [`TRAILER_METADATA`] after it, with what the caller gave
 ///   [`RecorderHandle::set_trailer`]; the bench puts its timing report there (see
-///   [`WAKE_LATENCY_HISTOGRAM_KEY`](crate::WAKE_LATENCY_HISTOGRAM_KEY)).
-/// - Zstd chunks at [`RecorderOptions::zstd_level`](crate::RecorderOptions::zstd_level)
+///   [`WAKE_LATENCY_HISTOGRAM_KEY`](crate::session::bench::WAKE_LATENCY_HISTOGRAM_KEY)).
+/// - Zstd chunks at [`RecorderOptions::zstd_level`](crate::record::RecorderOptions::zstd_level)
 ///   (or none) compressed on the writer thread itself (`compression_threads(0)`),
 ///   so the output depends only on the records: nothing from the wall clock goes in, and the
 ///   same records give a byte-identical file.
@@ -66,7 +66,7 @@ const BATCH: usize = 1024;
 /// | `/estimate/contact` | `hilbench.Contact` | the same, estimated by `hilbench control` (no ground truth there) |
 /// | `/exec/timing` | `hilbench.ExecTiming` | `tick`, `wake_latency_ns`, `task_exec_ns[]`, `overrun` |
 /// | `/can/rx`, `/can/tx` | `hilbench.CanFrame` | `bus`, `direction`, `id`, `extended`, `rtr`, `dlc`, `data[]` (bytes), `data_hex` |
-/// | `/events` | `hilbench.Event` | `kind` ([`EventKind::as_str`](crate::EventKind::as_str)), `code`, `value`, `detail` |
+/// | `/events` | `hilbench.Event` | `kind` ([`EventKind::as_str`](crate::record::EventKind::as_str)), `code`, `value`, `detail` |
 /// | `/stats` | `hilbench.RecorderStats` | `dropped_records`, `records_written`, `messages.<topic key>` |
 ///
 /// # Finishing

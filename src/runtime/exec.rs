@@ -7,7 +7,8 @@ use firmware_sim::SimTime;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
-use crate::runtime::clock::{Clock, monotonic_ns};
+use crate::runtime::clock::Clock;
+use crate::runtime::clock::monotonic_ns;
 
 /// Most tasks a [`Schedule`] can hold (size of the per-tick arrays).
 pub const MAX_TASKS: usize = 16;
@@ -594,7 +595,7 @@ pub struct TimingReport {
 /// # Two kinds of timing
 ///
 /// Everything in [`ClockTick`] and [`ClockReport`] is measured on the executor's clock: on a
-/// [`SimClock`](crate::SimClock) it is simulated time and reproducible bit for bit (a task
+/// [`SimClock`](crate::runtime::clock::SimClock) it is simulated time and reproducible bit for bit (a task
 /// "takes" time only if it moves the clock). Task execution times measured with the real
 /// `CLOCK_MONOTONIC` are in [`WallTick`] and [`WallReport`], kept apart because they differ from
 /// run to run whatever the clock.
@@ -965,7 +966,10 @@ impl<C: Clock> Executor<C> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::runtime::clock::{RealClock, RealClockConfig, SimClock, SimClockHandle};
+    use crate::runtime::clock::RealClock;
+    use crate::runtime::clock::RealClockConfig;
+    use crate::runtime::clock::SimClock;
+    use crate::runtime::clock::SimClockHandle;
     use std::convert::Infallible;
     use std::time::Duration;
 

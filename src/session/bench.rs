@@ -23,18 +23,58 @@ use std::time::Duration;
 use firmware_sim::{Device, Rig, SimTime};
 use serde::Serialize;
 
-use crate::{
-    BusError, ByteIo, BytePipe, CanBus, CanRecord, Clock, ContactRecord, Controller,
-    ControllerError, ControllerTick, EndpointId, EventKind, EventRecord, Executor, FrameId,
-    FtSensorKind, GainCheck, GraspPolicy, JointStateRecord, LoadedScenario, Observation,
-    PolicyTermsRecord, PoseRecord, RealClock, RealClockConfig, Received, Record, RecordError,
-    RecordSink, RecordStats, Recorder, RecorderHandle, RecorderOptions, RtReport, RtSetup,
-    RunCounts, RunMetadata, Schedule, SimClock, Summary, SummaryBuilder, System, TaskId,
-    TickTiming, TimingRecord, TimingReport, TwistRecord, VirtualBus, VirtualBusConfig,
-    WrenchRecord,
-};
+use crate::can::BusError;
+use crate::can::CanBus;
+use crate::can::Received;
+use crate::can::serial::ByteIo;
+use crate::can::serial::BytePipe;
+use crate::can::virtual_bus::EndpointId;
+use crate::can::virtual_bus::VirtualBus;
+use crate::can::virtual_bus::VirtualBusConfig;
+use crate::control::controller::Controller;
+use crate::control::controller::ControllerError;
+use crate::control::controller::ControllerTick;
+use crate::control::controller::FtSensorKind;
+use crate::control::gains::GainCheck;
+use crate::control::policy::GraspPolicy;
+use crate::record::CanRecord;
+use crate::record::ContactRecord;
+use crate::record::EventKind;
+use crate::record::EventRecord;
+use crate::record::FrameId;
+use crate::record::JointStateRecord;
+use crate::record::PolicyTermsRecord;
+use crate::record::PoseRecord;
+use crate::record::Record;
+use crate::record::RecordError;
+use crate::record::RecordSink;
+use crate::record::RecordStats;
+use crate::record::Recorder;
+use crate::record::RecorderHandle;
+use crate::record::RecorderOptions;
+use crate::record::RunMetadata;
+use crate::record::TimingRecord;
+use crate::record::TwistRecord;
+use crate::record::WrenchRecord;
+use crate::runtime::clock::Clock;
+use crate::runtime::clock::RealClock;
+use crate::runtime::clock::RealClockConfig;
+use crate::runtime::clock::RtReport;
+use crate::runtime::clock::RtSetup;
+use crate::runtime::clock::SimClock;
+use crate::runtime::exec::Executor;
+use crate::runtime::exec::Schedule;
+use crate::runtime::exec::System;
+use crate::runtime::exec::TaskId;
+use crate::runtime::exec::TickTiming;
+use crate::runtime::exec::TimingReport;
+use crate::session::scenario::LoadedScenario;
+use crate::session::summary::Observation;
+use crate::session::summary::RunCounts;
+use crate::session::summary::Summary;
+use crate::session::summary::SummaryBuilder;
 
-/// Key of the recording's end-of-run Metadata record ([`crate::TRAILER_METADATA`]) that holds
+/// Key of the recording's end-of-run Metadata record ([`crate::record::TRAILER_METADATA`]) that holds
 /// the executor's wake-up latency histogram: a JSON list of `[value_ns, count]` pairs, one
 /// per non-empty HdrHistogram bucket in increasing order, `value_ns` being the bucket's upper
 /// edge (3 significant digits). The counts add up to the run's ticks. Measured on the
@@ -79,13 +119,16 @@ pub struct RunOptions<'a> {
     pub recorder: Option<RecorderOptions>,
     /// Override the scenario's `[executor] overrun` policy (recorded in the metadata as
     /// `overrun_override`).
-    pub overrun: Option<crate::OverrunPolicy>,
+    pub overrun: Option<crate::runtime::exec::OverrunPolicy>,
 }
 
 impl RunOptions<'_> {
     /// The scenario's executor configuration with this run's overrides applied.
-    pub fn exec_config(&self, sc: &crate::Scenario) -> crate::ExecConfig {
-        crate::ExecConfig {
+    pub fn exec_config(
+        &self,
+        sc: &crate::session::scenario::Scenario,
+    ) -> crate::runtime::exec::ExecConfig {
+        crate::runtime::exec::ExecConfig {
             overrun: self.overrun.unwrap_or(sc.executor.overrun),
             ..sc.executor
         }
@@ -148,19 +191,19 @@ pub struct RunReport {
     /// Largest joint speed at the end of the stop window (rad/s): the arm really stopped.
     pub final_joint_speed_radps: f64,
     /// The supervisor's latched fault, if any: its cause and when.
-    pub fault: Option<crate::Fault>,
+    pub fault: Option<crate::control::supervisor::Fault>,
     /// The real bus backend's state and counters at the end (`hilbench control` only): what
     /// the transport moved, and what it refused (garbage bytes, bad lines or packets, error
     /// frames).
-    pub link: Option<crate::LinkStatus>,
+    pub link: Option<crate::can::bridge::LinkStatus>,
     /// The FT 300 client's counters, when the sensor is an FT 300.
-    pub ft300: Option<crate::Ft300ClientCounters>,
+    pub ft300: Option<crate::control::clients::ft300::ClientCounters>,
     /// The FT 300 serial link's byte counters (`hilbench control --ft` only).
-    pub serial: Option<crate::SerialLinkCounters>,
+    pub serial: Option<crate::can::serial::LinkCounters>,
     /// How the run ended.
     pub ended_by: &'static str,
     /// The overrun policy the executor ran with (the scenario's, or `--overrun`'s).
-    pub overrun_policy: crate::OverrunPolicy,
+    pub overrun_policy: crate::runtime::exec::OverrunPolicy,
 }
 
 /// The state of one run: everything the two tasks touch.
@@ -180,7 +223,7 @@ struct Loop {
     controller_task: TaskId,
     scenario: String,
     f_dz_n: f64,
-    acceptance: crate::Acceptance,
+    acceptance: crate::session::scenario::Acceptance,
     out: Option<PathBuf>,
 }
 
@@ -347,7 +390,7 @@ pub(crate) fn observe_tick(
     now: SimTime,
     t: &ControllerTick,
     view: &TickView,
-    fault: Option<crate::Fault>,
+    fault: Option<crate::control::supervisor::Fault>,
     summary: &mut SummaryBuilder,
     events: &mut EventState,
     sink: Option<&mut RecordSink>,
@@ -425,7 +468,7 @@ pub(crate) fn observe_tick(
     );
     // Events on transitions.
     let aligned = view.in_contact && view.misalignment_rad < 1f64.to_radians();
-    let gated = gate < crate::GATED_BELOW;
+    let gated = gate < crate::session::summary::GATED_BELOW;
     let e = events;
     let mut ev = |kind: EventKind, value: f64| {
         sink.push(
@@ -706,7 +749,7 @@ fn build(
         .add("controller", 1, 0)
         .map_err(|e| BenchError::Exec(e.to_string()))?;
     let serial = (sc.controller.sensor == FtSensorKind::Ft300)
-        .then(|| BytePipe::pair(crate::SERIAL_RING_BYTES));
+        .then(|| BytePipe::pair(crate::can::serial::RING_BYTES));
     let sys = Loop {
         bus,
         serial,
@@ -744,7 +787,7 @@ pub struct Bench<C: Clock> {
     seed: u64,
     realtime: Option<RtReport>,
     /// Holds the real-time guards (cpu_dma_latency) for the bench's lifetime.
-    _session: Option<crate::RtSession>,
+    _session: Option<crate::runtime::clock::RtSession>,
 }
 
 impl<C: Clock> std::fmt::Debug for Bench<C> {
@@ -782,8 +825,8 @@ pub(crate) fn realtime_executor(
     setup: &RtSetup,
     clock: &RealClockConfig,
     schedule: Schedule,
-    config: crate::ExecConfig,
-) -> Result<(Executor<RealClock>, crate::RtSession), BenchError> {
+    config: crate::runtime::exec::ExecConfig,
+) -> Result<(Executor<RealClock>, crate::runtime::clock::RtSession), BenchError> {
     let session = setup
         .apply()
         .map_err(|e| BenchError::Realtime(e.to_string()))?;
@@ -834,8 +877,8 @@ impl<C: Clock> Bench<C> {
         &mut self,
         t: SimTime,
         stop: Option<&AtomicBool>,
-    ) -> Result<crate::StopReason, BenchError> {
-        let mut when = crate::StopWhen::before(t);
+    ) -> Result<crate::runtime::exec::StopReason, BenchError> {
+        let mut when = crate::runtime::exec::StopWhen::before(t);
         if let Some(flag) = stop {
             when = when.or_flag(flag);
         }
@@ -877,7 +920,7 @@ impl<C: Clock> Bench<C> {
     /// Commands zero velocity, runs the stop window so the arm executes it, finishes the
     /// recording and reports. Every run ends here, whatever ended it.
     ///
-    /// The recording ends with the Metadata record [`crate::TRAILER_METADATA`]: key
+    /// The recording ends with the Metadata record [`crate::record::TRAILER_METADATA`]: key
     /// `timing_clock` (the executor-clock part of the timing report, JSON) and
     /// [`WAKE_LATENCY_HISTOGRAM_KEY`]; on the real-time clock also `timing_wall` and
     /// [`TASK_WALL_HISTOGRAM_KEY`].
@@ -891,12 +934,14 @@ impl<C: Clock> Bench<C> {
         let period_ns = self.exec.config().period_ns();
         let stop_ticks = (STOP_WINDOW_S * 1e9 / period_ns as f64).ceil() as u64;
         if self.exec.halted_at().is_none() {
-            let _ =
-                self.exec
-                    .run_until(&mut self.sys, crate::StopWhen::ticks(stop_ticks), |s, t| {
-                        s.record_timing(t);
-                        ControlFlow::Continue(())
-                    });
+            let _ = self.exec.run_until(
+                &mut self.sys,
+                crate::runtime::exec::StopWhen::ticks(stop_ticks),
+                |s, t| {
+                    s.record_timing(t);
+                    ControlFlow::Continue(())
+                },
+            );
         }
         if self.exec.halted_at().is_some() {
             // The executor refuses ticks after a halt: stop the arm by hand, lockstep.
@@ -965,7 +1010,7 @@ impl<C: Clock> Bench<C> {
     fn run_to_end(mut self, stop: Option<&AtomicBool>) -> Result<RunReport, BenchError> {
         let end = self.end;
         let ended_by = match self.run_until(end, stop) {
-            Ok(crate::StopReason::Flag) => "stop requested (signal)",
+            Ok(crate::runtime::exec::StopReason::Flag) => "stop requested (signal)",
             Ok(_) => "end of scenario",
             Err(e) => {
                 // Stop the arm and finish the file before reporting the error.
@@ -1004,8 +1049,8 @@ impl System for ControlLoad {
     }
 }
 
-impl crate::JitterLoad for ControlLoad {
-    fn schedule(&self) -> Result<Schedule, crate::ExecConfigError> {
+impl crate::jitter::Workload for ControlLoad {
+    fn schedule(&self) -> Result<Schedule, crate::runtime::exec::ExecConfigError> {
         Ok(self.schedule.clone())
     }
 }

@@ -4,23 +4,50 @@
 use super::split::{
     CONTACT_FORCE_N, FT300_BAUD, STARTUP_TIMEOUT_S, SplitError, io_off_rt_core, spec_err,
 };
-use crate::session::bench::{
-    EventState, RecordingBus, TickView, controller_for, finish_recording, observe_tick,
-    realtime_executor, recording_for,
-};
-use crate::{
-    BenchError, BusError, BusOptions, BusSpec, CanBusState, Controller, EventKind, EventRecord,
-    FtClientState, FtSensorKind, LinkState, LinkStatusHandle, LoadedScenario, RealBus,
-    RealClockConfig, Record, RecordSink, RtSetup, RunCounts, RunOptions, RunReport, Schedule,
-    SerialLink, SerialTarget, SummaryBuilder, System, TaskId, TickTiming, monotonic_ns, open_bus,
-};
+use crate::can::BusError;
+use crate::can::bridge::CanBusState;
+use crate::can::bridge::LinkState;
+use crate::can::bridge::LinkStatusHandle;
+use crate::can::serial;
+use crate::can::spec::BusOptions;
+use crate::can::spec::BusSpec;
+use crate::can::spec::RealBus;
+use crate::can::spec::open_bus;
+use crate::control::clients::netcanoem::FtClientState;
+use crate::control::controller::Controller;
+use crate::control::controller::FtSensorKind;
+use crate::record::EventKind;
+use crate::record::EventRecord;
+use crate::record::Record;
+use crate::record::RecordSink;
+use crate::runtime::clock::RealClockConfig;
+use crate::runtime::clock::RtSetup;
+use crate::runtime::clock::monotonic_ns;
+use crate::runtime::exec::Schedule;
+use crate::runtime::exec::System;
+use crate::runtime::exec::TaskId;
+use crate::runtime::exec::TickTiming;
+use crate::session::bench::BenchError;
+use crate::session::bench::EventState;
+use crate::session::bench::RecordingBus;
+use crate::session::bench::RunOptions;
+use crate::session::bench::RunReport;
+use crate::session::bench::TickView;
+use crate::session::bench::controller_for;
+use crate::session::bench::finish_recording;
+use crate::session::bench::observe_tick;
+use crate::session::bench::realtime_executor;
+use crate::session::bench::recording_for;
+use crate::session::scenario::LoadedScenario;
+use crate::session::summary::RunCounts;
+use crate::session::summary::SummaryBuilder;
 use firmware_sim::{ContactModel, SimTime, Surface, Twist};
 use std::ops::ControlFlow;
 use std::time::Duration;
 
 /// How to run the controller against a real bus.
 #[derive(Debug, Default)]
-pub struct ControlOptions<'a> {
+pub struct Options<'a> {
     /// The bus (`virtual` runs the in-process rig on the real-time clock, as `hilbench run
     /// --realtime` does).
     pub can: Option<BusSpec>,
@@ -36,7 +63,7 @@ pub struct ControlOptions<'a> {
 struct ControlLoop {
     bus: RealBus,
     status: LinkStatusHandle,
-    serial: Option<SerialLink>,
+    serial: Option<serial::Link>,
     ctrl: Controller,
     sink: Option<RecordSink>,
     summary: SummaryBuilder,
@@ -91,7 +118,7 @@ impl ControlLoop {
         self.bus_failed = true;
         self.ctrl.latch_bus_fault(now);
         self.events.faulted = true;
-        let f = crate::FaultCause::BusFault;
+        let f = crate::control::supervisor::FaultCause::BusFault;
         self.event(now, EventKind::Fault, f.code(), f.name());
     }
 
@@ -181,10 +208,7 @@ impl System for ControlLoop {
 
 /// Runs the scenario's controller against whatever answers on `opts.can`, on the real-time
 /// clock, and reports as `hilbench run` does. See the module docs.
-pub fn control(
-    loaded: &LoadedScenario,
-    opts: &ControlOptions<'_>,
-) -> Result<RunReport, SplitError> {
+pub fn run(loaded: &LoadedScenario, opts: &Options<'_>) -> Result<RunReport, SplitError> {
     let sc = &loaded.scenario;
     let Some(spec) = &opts.can else {
         return Err(SplitError::Spec {
@@ -216,7 +240,7 @@ pub fn control(
             recorder: opts.run.recorder,
             overrun: opts.run.overrun,
         };
-        return Ok(crate::run(loaded, &run)?);
+        return Ok(crate::session::bench::run(loaded, &run)?);
     }
     let seed = opts.run.seed.unwrap_or(sc.seed);
     let duration_s = opts.run.duration_s.unwrap_or(sc.duration_s);
@@ -254,7 +278,7 @@ pub fn control(
     let status = bus.status_handle();
     let serial = match &opts.ft300_port {
         Some(port) => Some(
-            SerialLink::open(&SerialTarget::Port {
+            serial::Link::open(&serial::Target::Port {
                 path: port.clone(),
                 baud: FT300_BAUD,
             })
@@ -300,7 +324,7 @@ pub fn control(
         realtime_executor(&setup, &clock, schedule, opts.run.exec_config(sc))?;
     let realtime = session.report().clone();
     let end = SimTime::from_nanos((duration_s * 1e9).round() as u64);
-    let mut when = crate::StopWhen::before(end);
+    let mut when = crate::runtime::exec::StopWhen::before(end);
     if let Some(flag) = opts.run.stop {
         when = when.or_flag(flag);
     }
@@ -318,7 +342,7 @@ pub fn control(
     let ended_by = match &ran {
         _ if startup_failure.is_some() => "start-up failed",
         _ if exec.halted_at().is_some() => "overrun policy halted the executor",
-        Ok(crate::StopReason::Flag) => "stop requested (signal)",
+        Ok(crate::runtime::exec::StopReason::Flag) => "stop requested (signal)",
         Ok(_) => "end of scenario",
         Err(_) => "error",
     };
@@ -334,12 +358,16 @@ pub fn control(
         },
     );
     let period_ns = exec.config().period_ns();
-    let stop_ticks = (crate::STOP_WINDOW_S * 1e9 / period_ns as f64).ceil() as u64;
+    let stop_ticks = (crate::session::bench::STOP_WINDOW_S * 1e9 / period_ns as f64).ceil() as u64;
     if exec.halted_at().is_none() {
-        let _ = exec.run_until(&mut sys, crate::StopWhen::ticks(stop_ticks), |s, t| {
-            s.record_timing(t);
-            ControlFlow::Continue(())
-        });
+        let _ = exec.run_until(
+            &mut sys,
+            crate::runtime::exec::StopWhen::ticks(stop_ticks),
+            |s, t| {
+                s.record_timing(t);
+                ControlFlow::Continue(())
+            },
+        );
     } else {
         // The executor refuses ticks after a halt: deliver the stop by hand, once a period.
         let t0 = std::time::Instant::now();

@@ -2,13 +2,33 @@
 //! real time on a real bus, as the device side of a two-process session.
 
 use super::split::{SplitError, io_off_rt_core, spec_err};
-use crate::session::bench::{ft300_receive, ft300_transmit, realtime_executor};
-use crate::{
-    BenchError, BusError, BusOptions, BusSpec, CanBus, ExecConfig, Executor, LoadedScenario,
-    OverrunPolicy, RealBus, RealClock, RealClockConfig, Received, RtReport, RtSetup, Schedule,
-    SerialLink, SerialLinkCounters, SerialTarget, SlcanAdapterConfig, SlcanServer, System, TaskId,
-    TickTiming, TimingReport, monotonic_ns, open_bus,
-};
+use crate::can::BusError;
+use crate::can::CanBus;
+use crate::can::Received;
+use crate::can::serial;
+use crate::can::slcan;
+use crate::can::spec::BusOptions;
+use crate::can::spec::BusSpec;
+use crate::can::spec::RealBus;
+use crate::can::spec::open_bus;
+use crate::runtime::clock::RealClock;
+use crate::runtime::clock::RealClockConfig;
+use crate::runtime::clock::RtReport;
+use crate::runtime::clock::RtSetup;
+use crate::runtime::clock::monotonic_ns;
+use crate::runtime::exec::ExecConfig;
+use crate::runtime::exec::Executor;
+use crate::runtime::exec::OverrunPolicy;
+use crate::runtime::exec::Schedule;
+use crate::runtime::exec::System;
+use crate::runtime::exec::TaskId;
+use crate::runtime::exec::TickTiming;
+use crate::runtime::exec::TimingReport;
+use crate::session::bench::BenchError;
+use crate::session::bench::ft300_receive;
+use crate::session::bench::ft300_transmit;
+use crate::session::bench::realtime_executor;
+use crate::session::scenario::LoadedScenario;
 use firmware_sim::{Device, Rig, SimTime};
 use serde::Serialize;
 use std::ops::ControlFlow;
@@ -17,7 +37,7 @@ use std::time::Duration;
 
 /// One way to reach the emulator, printed when it starts.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct EmulatorEndpoint {
+pub struct Endpoint {
     /// What it carries (`CAN`, `FT 300`).
     pub what: &'static str,
     /// Where: an interface, a pty path, an address.
@@ -28,12 +48,12 @@ pub struct EmulatorEndpoint {
 
 /// How to run the emulator.
 #[derive(Debug, Clone, Default)]
-pub struct EmulateOptions {
+pub struct Options {
     /// The CAN side: `socketcan:IFACE`, `slcan:pty`, `slcan-tcp:HOST:PORT`,
     /// `cannelloni:LOCALPORT@HOST:PORT`.
     pub can: Option<BusSpec>,
     /// Serve the FT 300's stream here (a new pty, or an existing port at 19 200 baud).
-    pub ft300: Option<SerialTarget>,
+    pub ft300: Option<serial::Target>,
     /// Accept hosts from other machines (SLCAN over TCP on every interface, cannelloni
     /// peers that are not on this machine).
     pub allow_remote: bool,
@@ -53,12 +73,12 @@ pub struct EmulateOptions {
 #[derive(Debug)]
 enum DeviceBus {
     Real(RealBus),
-    Slcan(SlcanServer),
+    Slcan(slcan::transport::Server),
 }
 
 impl DeviceBus {
     /// The link's state and counters (ring overflows, I/O errors, frames each way).
-    fn status(&mut self) -> crate::LinkStatus {
+    fn status(&mut self) -> crate::can::bridge::LinkStatus {
         match self {
             DeviceBus::Real(b) => b.status(),
             DeviceBus::Slcan(s) => s.bus().status(),
@@ -98,7 +118,7 @@ fn open_device_bus(
     allow_remote: bool,
     options: &BusOptions,
     origin_ns: u64,
-) -> Result<(DeviceBus, EmulatorEndpoint), SplitError> {
+) -> Result<(DeviceBus, Endpoint), SplitError> {
     let open_err = |source| SplitError::Open {
         what: format!("--can {spec}"),
         source,
@@ -114,7 +134,7 @@ fn open_device_bus(
             let bus = open_bus(spec, options, origin_ns).map_err(open_err)?;
             Ok((
                 DeviceBus::Real(bus),
-                EmulatorEndpoint {
+                Endpoint {
                     what: "CAN",
                     address: format!("SocketCAN interface {iface}"),
                     connect_with: format!("--can socketcan:{iface}"),
@@ -122,15 +142,19 @@ fn open_device_bus(
             ))
         }
         BusSpec::Slcan { port, .. } if port == "pty" => {
-            let server = SlcanServer::pty(&SlcanAdapterConfig::default(), &options.io, origin_ns)
-                .map_err(open_err)?;
+            let server = slcan::transport::Server::pty(
+                &slcan::AdapterConfig::default(),
+                &options.io,
+                origin_ns,
+            )
+            .map_err(open_err)?;
             let path = server
                 .pty_path()
                 .map(|p| p.display().to_string())
                 .unwrap_or_default();
             Ok((
                 DeviceBus::Slcan(server),
-                EmulatorEndpoint {
+                Endpoint {
                     what: "CAN",
                     address: format!("SLCAN adapter on pty {path}"),
                     connect_with: format!("--can slcan:{path}"),
@@ -161,10 +185,10 @@ fn open_device_bus(
                      --allow-remote, or use 127.0.0.1",
                 ));
             }
-            let server = SlcanServer::tcp(
+            let server = slcan::transport::Server::tcp(
                 *port,
                 any,
-                &SlcanAdapterConfig::default(),
+                &slcan::AdapterConfig::default(),
                 &options.io,
                 origin_ns,
             )
@@ -173,7 +197,7 @@ fn open_device_bus(
             let addr = spec.strip_prefix("slcan-tcp:").unwrap_or(&spec).to_string();
             Ok((
                 DeviceBus::Slcan(server),
-                EmulatorEndpoint {
+                Endpoint {
                     what: "CAN",
                     address: format!("SLCAN adapter on tcp {addr} (python-can: socket://{addr})"),
                     connect_with: format!("--can {spec}"),
@@ -190,7 +214,7 @@ fn open_device_bus(
             let bus = open_bus(spec, &options, origin_ns).map_err(open_err)?;
             Ok((
                 DeviceBus::Real(bus),
-                EmulatorEndpoint {
+                Endpoint {
                     what: "CAN",
                     address: format!("cannelloni peer {remote_host}:{remote_port}"),
                     connect_with: format!("--can cannelloni:{remote_port}@THIS_HOST:{local_port}"),
@@ -202,7 +226,7 @@ fn open_device_bus(
 
 /// Counters of the emulator's device task.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
-pub struct EmulateCounters {
+pub struct Counters {
     /// Frames taken off the bus and handed to the rig.
     pub frames_received: u64,
     /// Frames the rig sent.
@@ -217,10 +241,10 @@ pub struct EmulateCounters {
 
 struct EmuLoop {
     bus: DeviceBus,
-    serial: Option<SerialLink>,
+    serial: Option<serial::Link>,
     rig: Rig,
     aligned: bool,
-    counters: EmulateCounters,
+    counters: Counters,
 }
 
 impl EmuLoop {
@@ -275,7 +299,7 @@ impl System for EmuLoop {
 
 /// What an emulator run did.
 #[derive(Debug, Serialize)]
-pub struct EmulateReport {
+pub struct Report {
     /// Scenario name.
     pub scenario: String,
     /// Seed used.
@@ -285,12 +309,12 @@ pub struct EmulateReport {
     /// How long it ran (s).
     pub duration_s: f64,
     /// Frame counters.
-    pub counters: EmulateCounters,
+    pub counters: Counters,
     /// The FT 300 link's byte counters, when served.
-    pub serial: Option<SerialLinkCounters>,
+    pub serial: Option<serial::LinkCounters>,
     /// The CAN link's state and counters: among them frames the real-time loop did not take
     /// in time (`rx_ring_overflows`) and frames it could not queue (`tx_ring_full`).
-    pub link: crate::LinkStatus,
+    pub link: crate::can::bridge::LinkStatus,
     /// Frames the arm firmware refused (CRC, alive counter, format).
     pub arm_rejected: u64,
     /// Frames the NETCANOEM firmware refused.
@@ -313,12 +337,12 @@ pub struct EmulateReport {
 pub struct Emulator {
     exec: Executor<RealClock>,
     sys: EmuLoop,
-    endpoints: Vec<EmulatorEndpoint>,
+    endpoints: Vec<Endpoint>,
     scenario: String,
     seed: u64,
     end: Option<SimTime>,
     realtime: RtReport,
-    _session: crate::RtSession,
+    _session: crate::runtime::clock::RtSession,
 }
 
 impl std::fmt::Debug for Emulator {
@@ -333,7 +357,7 @@ impl std::fmt::Debug for Emulator {
 impl Emulator {
     /// Builds the rig, opens the bus (and the FT 300 link) and applies the real-time set-up
     /// to the calling thread. The endpoints are ready when this returns.
-    pub fn open(loaded: &LoadedScenario, opts: &EmulateOptions) -> Result<Emulator, SplitError> {
+    pub fn open(loaded: &LoadedScenario, opts: &Options) -> Result<Emulator, SplitError> {
         let sc = &loaded.scenario;
         let Some(spec) = &opts.can else {
             return Err(SplitError::Spec {
@@ -365,16 +389,16 @@ impl Emulator {
         let mut endpoints = vec![can_ep];
         let serial = match &opts.ft300 {
             Some(t) => {
-                let link = SerialLink::open(t).map_err(|source| SplitError::Open {
+                let link = serial::Link::open(t).map_err(|source| SplitError::Open {
                     what: "--ft300".into(),
                     source,
                 })?;
                 let (address, connect) = match (t, link.pty_path()) {
                     (_, Some(p)) => (format!("pty {}", p.display()), p.display().to_string()),
-                    (SerialTarget::Port { path, .. }, None) => (path.clone(), path.clone()),
-                    (SerialTarget::Pty, None) => (String::new(), String::new()),
+                    (serial::Target::Port { path, .. }, None) => (path.clone(), path.clone()),
+                    (serial::Target::Pty, None) => (String::new(), String::new()),
                 };
-                endpoints.push(EmulatorEndpoint {
+                endpoints.push(Endpoint {
                     what: "FT 300",
                     address,
                     connect_with: format!("--ft ft300:{connect}"),
@@ -401,7 +425,7 @@ impl Emulator {
                 serial,
                 rig,
                 aligned: false,
-                counters: EmulateCounters::default(),
+                counters: Counters::default(),
             },
             endpoints,
             scenario: sc.name.clone(),
@@ -415,7 +439,7 @@ impl Emulator {
     }
 
     /// Where hosts reach the emulator.
-    pub fn endpoints(&self) -> &[EmulatorEndpoint] {
+    pub fn endpoints(&self) -> &[Endpoint] {
         &self.endpoints
     }
 
@@ -424,11 +448,11 @@ impl Emulator {
     pub fn run(
         mut self,
         stop: Option<&AtomicBool>,
-        mut progress: impl FnMut(SimTime, &EmulateCounters),
-    ) -> Result<EmulateReport, SplitError> {
+        mut progress: impl FnMut(SimTime, &Counters),
+    ) -> Result<Report, SplitError> {
         let mut when = match self.end {
-            Some(t) => crate::StopWhen::before(t),
-            None => crate::StopWhen::never(),
+            Some(t) => crate::runtime::exec::StopWhen::before(t),
+            None => crate::runtime::exec::StopWhen::never(),
         };
         if let Some(flag) = stop {
             when = when.or_flag(flag);
@@ -447,14 +471,14 @@ impl Emulator {
         let timing = self.exec.report();
         let truth = *self.sys.rig.truth();
         let c = truth.contact;
-        Ok(EmulateReport {
+        Ok(Report {
             scenario: self.scenario,
             seed: self.seed,
             ended_by: match reason {
-                crate::StopReason::Flag => "stop requested (signal)",
+                crate::runtime::exec::StopReason::Flag => "stop requested (signal)",
                 _ => "end of duration",
             },
-            duration_s: crate::Clock::now(self.exec.clock()).as_secs_f64(),
+            duration_s: crate::runtime::clock::Clock::now(self.exec.clock()).as_secs_f64(),
             counters: self.sys.counters,
             serial: self.sys.serial.as_ref().map(|l| l.counters()),
             link: self.sys.bus.status(),

@@ -1,13 +1,13 @@
 //! Split-process operation: the virtual device and the controller in two processes, on a
 //! real bus, each on the real-time clock.
 //!
-//! - [`Emulator`] (`hilbench emulate`): the scenario's [`Rig`] (arm, NETCANOEM, optionally
+//! - [`Emulator`](super::emulate::Emulator) (`hilbench emulate`): the scenario's [`Rig`](firmware_sim::Rig) (arm, NETCANOEM, optionally
 //!   the FT 300) ticking in real time on a real bus. For SocketCAN and cannelloni it opens
 //!   the same backend the controller does; for SLCAN it *is* the adapter: an
-//!   [`SlcanServer`] on a new pseudo-terminal (`slcan:pty`) or a TCP port
+//!   [`slcan::transport::Server`](crate::can::slcan::transport::Server) on a new pseudo-terminal (`slcan:pty`) or a TCP port
 //!   (`slcan-tcp:HOST:PORT`). With an FT 300 it serves the sensor's byte stream on a pty or
 //!   an existing port. It runs until stopped (Ctrl-C, SIGTERM) or for `--duration`.
-//! - [`control`] (`hilbench control`): the scenario's controller against whatever answers on
+//! - [`control::run`](super::control::run) (`hilbench control`): the scenario's controller against whatever answers on
 //!   the bus (the emulator or real hardware), recorded as `hilbench run` records, judged by
 //!   the same acceptance criteria.
 //!
@@ -23,12 +23,15 @@
 //!
 //! Every exit path of the controller (end of the scenario, Ctrl-C, SIGTERM, a fault, a bus
 //! failure) commands zero velocity first and keeps the loop running for
-//! [`STOP_WINDOW_S`](crate::STOP_WINDOW_S) so the command is delivered, then stops the FT 300's
+//! [`STOP_WINDOW_S`](crate::session::bench::STOP_WINDOW_S) so the command is delivered, then stops the FT 300's
 //! stream and finishes the recording. A bus that fails (bus-off, a link that goes down)
-//! latches [`FaultCause::BusFault`](crate::FaultCause::BusFault); if nothing can be sent any
+//! latches [`FaultCause::BusFault`](crate::control::supervisor::FaultCause::BusFault); if nothing can be sent any
 //! more, the arm's own watchdog stops it.
 
-use crate::{BenchError, BusOptions, BusSpec, RtSetup};
+use crate::can::spec::BusOptions;
+use crate::can::spec::BusSpec;
+use crate::runtime::clock::RtSetup;
+use crate::session::bench::BenchError;
 
 /// Measured contact force (N, pressing) above which the controller process counts the tool
 /// as in contact: five standard deviations of the default sensor noise (0.1 N).
@@ -60,7 +63,7 @@ pub enum SplitError {
         what: String,
         /// The cause.
         #[source]
-        source: crate::TransportError,
+        source: crate::can::bridge::TransportError,
     },
     /// Nothing (or not the expected device) answered on the bus; the run was stopped with
     /// zero velocity and its recording finished.

@@ -1,15 +1,15 @@
 //! Batching frames into packets: by count, by size and by a flush timeout.
 
-use super::packet::CannelloniEncoder;
-use super::{CannelloniConfigError, CannelloniError, cannelloni_udp_payload_len};
+use super::packet::Encoder;
+use super::{ConfigError, Error, udp_payload_len};
 use core::time::Duration;
 use firmware_sim::{CanFrame, SimTime};
 use serde::{Deserialize, Serialize};
 
-/// Configuration of a [`CannelloniBatcher`].
+/// Configuration of a [`Batcher`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct CannelloniConfig {
+pub struct Config {
     /// Link MTU in bytes; the packet payload is the MTU minus IP and UDP headers. Default
     /// 1500 (1472 payload bytes over IPv4), bounds 576..=65535.
     pub mtu_bytes: u16,
@@ -25,9 +25,9 @@ pub struct CannelloniConfig {
     pub max_frames_per_packet: u16,
 }
 
-impl Default for CannelloniConfig {
+impl Default for Config {
     fn default() -> Self {
-        CannelloniConfig {
+        Config {
             mtu_bytes: 1500,
             ipv6: false,
             flush_timeout_us: 200,
@@ -36,9 +36,9 @@ impl Default for CannelloniConfig {
     }
 }
 
-impl CannelloniConfig {
+impl Config {
     /// Checks every field against its bounds.
-    pub fn validate(&self) -> Result<(), CannelloniConfigError> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let checks = [
             ("mtu_bytes", u64::from(self.mtu_bytes), 576, 65_535),
             (
@@ -56,7 +56,7 @@ impl CannelloniConfig {
         ];
         for (field, value, min, max) in checks {
             if !(min..=max).contains(&value) {
-                return Err(CannelloniConfigError::OutOfRange {
+                return Err(ConfigError::OutOfRange {
                     field,
                     value,
                     min,
@@ -69,17 +69,17 @@ impl CannelloniConfig {
 
     /// The UDP payload bytes per packet.
     pub fn payload_bytes(&self) -> usize {
-        cannelloni_udp_payload_len(self.mtu_bytes, self.ipv6)
+        udp_payload_len(self.mtu_bytes, self.ipv6)
     }
 }
 
 /// Whether a batch should be sent now.
 #[must_use]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CannelloniFlush {
+pub enum Flush {
     /// Keep collecting.
     Later,
-    /// Call [`CannelloniBatcher::flush`] and send the packet.
+    /// Call [`Batcher::flush`] and send the packet.
     Now,
 }
 
@@ -87,31 +87,30 @@ pub enum CannelloniFlush {
 /// holds `max_frames_per_packet` frames, or its oldest frame has waited `flush_timeout_us`.
 ///
 /// Call [`push`](Self::push) per frame and [`poll`](Self::poll) on each tick (or at
-/// [`deadline`](Self::deadline)); on [`CannelloniFlush::Now`] call [`flush`](Self::flush) and
+/// [`deadline`](Self::deadline)); on [`Flush::Now`] call [`flush`](Self::flush) and
 /// send the bytes. Because a batch is declared due while one more classic frame still fits,
 /// a push after `Later` never fails.
 #[derive(Debug, Clone)]
-pub struct CannelloniBatcher {
-    encoder: CannelloniEncoder,
+pub struct Batcher {
+    encoder: Encoder,
     max_frames: u16,
     timeout: Duration,
     first_at: Option<SimTime>,
     dropped: u64,
 }
 
-impl CannelloniBatcher {
+impl Batcher {
     /// A batcher for `config`; fails when it does not validate.
-    pub fn new(config: &CannelloniConfig) -> Result<Self, CannelloniConfigError> {
+    pub fn new(config: &Config) -> Result<Self, ConfigError> {
         config.validate()?;
         let payload = config.payload_bytes();
-        let encoder =
-            CannelloniEncoder::new(payload).map_err(|_| CannelloniConfigError::OutOfRange {
-                field: "mtu_bytes",
-                value: u64::from(config.mtu_bytes),
-                min: 576,
-                max: 65_535,
-            })?;
-        Ok(CannelloniBatcher {
+        let encoder = Encoder::new(payload).map_err(|_| ConfigError::OutOfRange {
+            field: "mtu_bytes",
+            value: u64::from(config.mtu_bytes),
+            min: 576,
+            max: 65_535,
+        })?;
+        Ok(Batcher {
             encoder,
             max_frames: config.max_frames_per_packet,
             timeout: Duration::from_micros(u64::from(config.flush_timeout_us)),
@@ -122,14 +121,10 @@ impl CannelloniBatcher {
 
     /// Adds `frame` received at `now`. Fails (and counts the frame as dropped) only when the
     /// caller ignored an earlier `Now`.
-    pub fn push(
-        &mut self,
-        now: SimTime,
-        frame: &CanFrame,
-    ) -> Result<CannelloniFlush, CannelloniError> {
+    pub fn push(&mut self, now: SimTime, frame: &CanFrame) -> Result<Flush, Error> {
         if !self.encoder.push(frame) {
             self.dropped += 1;
-            return Err(CannelloniError::PacketFull {
+            return Err(Error::PacketFull {
                 frames: self.encoder.frames(),
                 len: self.encoder.len(),
             });
@@ -139,16 +134,12 @@ impl CannelloniBatcher {
     }
 
     /// Whether the batch is due at `now`.
-    pub fn poll(&self, now: SimTime) -> CannelloniFlush {
+    pub fn poll(&self, now: SimTime) -> Flush {
         let due = !self.encoder.is_empty()
             && (self.encoder.is_full()
                 || self.encoder.frames() >= self.max_frames
                 || self.deadline().is_some_and(|d| now >= d));
-        if due {
-            CannelloniFlush::Now
-        } else {
-            CannelloniFlush::Later
-        }
+        if due { Flush::Now } else { Flush::Later }
     }
 
     /// When the current batch becomes due by time; `None` when empty.

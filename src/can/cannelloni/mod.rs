@@ -26,7 +26,7 @@
 //! In TCP mode each peer first sends the 12 bytes `CANNELLONIv1` (no terminator); after that
 //! frames follow back to back in the same encoding, with no header and no delimiter.
 //!
-//! Only classic frames map onto [`CanFrame`]: FD and error frames are recognised, skipped and
+//! Only classic frames map onto [`CanFrame`](firmware_sim::CanFrame): FD and error frames are recognised, skipped and
 //! reported as errors so a receiver can count them.
 
 pub mod transport;
@@ -37,53 +37,53 @@ mod packet;
 mod receiver;
 mod stream;
 
-pub use batch::{CannelloniBatcher, CannelloniConfig, CannelloniFlush};
-pub use frame::{cannelloni_can_id, cannelloni_encode_frame, cannelloni_frame_len};
-pub use packet::{CannelloniEncoder, CannelloniFrames, CannelloniPacket, cannelloni_encode_packet};
-pub use receiver::{CannelloniReceiver, CannelloniRxStatus};
-pub use stream::{CannelloniStreamDecoder, CannelloniStreamStatus};
+pub use batch::{Batcher, Config, Flush};
+pub use frame::{can_id, encode_frame, frame_len};
+pub use packet::{Encoder, Frames, Packet, encode_packet};
+pub use receiver::{Receiver, RxStatus};
+pub use stream::{StreamDecoder, StreamStatus};
 
 /// Packet format version in the header.
-pub const CANNELLONI_VERSION: u8 = 2;
+pub const VERSION: u8 = 2;
 /// Op code of a data packet (the only kind sent).
-pub const CANNELLONI_OP_DATA: u8 = 0;
+pub const OP_DATA: u8 = 0;
 /// Header length in bytes.
-pub const CANNELLONI_HEADER_LEN: usize = 5;
+pub const HEADER_LEN: usize = 5;
 /// Default UDP port of both peers.
-pub const CANNELLONI_DEFAULT_PORT: u16 = 20_000;
+pub const DEFAULT_PORT: u16 = 20_000;
 /// The TCP handshake each peer sends first.
-pub const CANNELLONI_TCP_HANDSHAKE: &[u8; 12] = b"CANNELLONIv1";
+pub const TCP_HANDSHAKE: &[u8; 12] = b"CANNELLONIv1";
 /// `can_id` flag: 29-bit identifier.
-pub const CANNELLONI_EFF_FLAG: u32 = 0x8000_0000;
+pub const EFF_FLAG: u32 = 0x8000_0000;
 /// `can_id` flag: remote frame.
-pub const CANNELLONI_RTR_FLAG: u32 = 0x4000_0000;
+pub const RTR_FLAG: u32 = 0x4000_0000;
 /// `can_id` flag: error frame.
-pub const CANNELLONI_ERR_FLAG: u32 = 0x2000_0000;
+pub const ERR_FLAG: u32 = 0x2000_0000;
 /// `len` flag: CAN FD frame (a flags byte follows).
-pub const CANNELLONI_FD_FLAG: u8 = 0x80;
+pub const FD_FLAG: u8 = 0x80;
 /// Largest CAN FD payload.
-pub const CANNELLONI_FD_MAX_LEN: usize = 64;
+pub const FD_MAX_LEN: usize = 64;
 /// Largest encoded classic frame: id, len and 8 data bytes.
-pub const CANNELLONI_MAX_CLASSIC_FRAME_LEN: usize = 13;
+pub const MAX_CLASSIC_FRAME_LEN: usize = 13;
 /// Largest UDP payload over IPv4.
-pub const CANNELLONI_MAX_UDP_PAYLOAD: usize = 65_507;
+pub const MAX_UDP_PAYLOAD: usize = 65_507;
 
-const MAX_WIRE_FRAME: usize = 4 + 1 + 1 + CANNELLONI_FD_MAX_LEN;
+const MAX_WIRE_FRAME: usize = 4 + 1 + 1 + FD_MAX_LEN;
 const ID_MASK: u32 = 0x1FFF_FFFF;
 
 /// UDP payload bytes for an MTU: MTU minus the IP header (20 bytes IPv4, 40 bytes IPv6) minus
-/// the 8-byte UDP header, at most [`CANNELLONI_MAX_UDP_PAYLOAD`].
-pub fn cannelloni_udp_payload_len(mtu_bytes: u16, ipv6: bool) -> usize {
+/// the 8-byte UDP header, at most [`MAX_UDP_PAYLOAD`].
+pub fn udp_payload_len(mtu_bytes: u16, ipv6: bool) -> usize {
     let ip = if ipv6 { 40 } else { 20 };
     usize::from(mtu_bytes)
         .saturating_sub(ip + 8)
-        .min(CANNELLONI_MAX_UDP_PAYLOAD)
+        .min(MAX_UDP_PAYLOAD)
 }
 
 /// What was wrong with a cannelloni packet, stream or request.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 #[non_exhaustive]
-pub enum CannelloniError {
+pub enum Error {
     /// The bytes end inside a field.
     #[error(
         "cannelloni data truncated in the {what} of frame {frame} at byte {offset}: {needed} bytes needed, {available} left"
@@ -112,7 +112,7 @@ pub enum CannelloniError {
         /// The op code byte.
         got: u8,
     },
-    /// A CAN FD frame, which [`CanFrame`] cannot hold; it was skipped.
+    /// A CAN FD frame, which [`CanFrame`](firmware_sim::CanFrame) cannot hold; it was skipped.
     #[error(
         "cannelloni frame {frame} (id {can_id:#010X}) is CAN FD with {len} bytes, flags {flags:#04x}; only classic frames are supported, it was skipped"
     )]
@@ -218,16 +218,16 @@ pub enum CannelloniError {
     },
 }
 
-impl CannelloniError {
+impl Error {
     /// True for errors after which the following frames can still be read (a skipped FD,
     /// error, over-long or out-of-range frame); false when the data cannot be framed further.
     pub fn is_skipped_frame(&self) -> bool {
         matches!(
             self,
-            CannelloniError::FdFrame { .. }
-                | CannelloniError::ErrorFrame { .. }
-                | CannelloniError::BadLength { .. }
-                | CannelloniError::IdOutOfRange { .. }
+            Error::FdFrame { .. }
+                | Error::ErrorFrame { .. }
+                | Error::BadLength { .. }
+                | Error::IdOutOfRange { .. }
         )
     }
 }
@@ -235,7 +235,7 @@ impl CannelloniError {
 /// What was wrong with a cannelloni configuration.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[non_exhaustive]
-pub enum CannelloniConfigError {
+pub enum ConfigError {
     /// A number outside its bounds.
     #[error("cannelloni config `{field}` = {value} is out of range; allowed {min}..={max}")]
     OutOfRange {

@@ -1,48 +1,45 @@
 //! UDP packets: the 5-byte header and the frames after it, encoded and decoded.
 
-use super::frame::{Parsed, cannelloni_encode_frame, cannelloni_frame_len, parse_frame};
-use super::{
-    CANNELLONI_HEADER_LEN, CANNELLONI_MAX_CLASSIC_FRAME_LEN, CANNELLONI_MAX_UDP_PAYLOAD,
-    CANNELLONI_OP_DATA, CANNELLONI_VERSION, CannelloniError,
-};
+use super::frame::{Parsed, encode_frame, frame_len, parse_frame};
+use super::{Error, HEADER_LEN, MAX_CLASSIC_FRAME_LEN, MAX_UDP_PAYLOAD, OP_DATA, VERSION};
 use firmware_sim::CanFrame;
 
 /// A data packet whose header checked out; iterate its frames with
 /// [`frames`](Self::frames).
 #[derive(Debug, Clone, Copy)]
-pub struct CannelloniPacket<'a> {
+pub struct Packet<'a> {
     bytes: &'a [u8],
     seq: u8,
     count: u16,
 }
 
-impl<'a> CannelloniPacket<'a> {
+impl<'a> Packet<'a> {
     /// Checks the header: length, version 2, op code DATA.
     ///
     /// ```
-    /// # use hilbench::CannelloniPacket;
-    /// let p = CannelloniPacket::parse(&[2, 0, 7, 0, 1, 0, 0, 1, 0x23, 1, 0xAB]).unwrap();
+    /// # use hilbench::can::cannelloni::Packet;
+    /// let p = Packet::parse(&[2, 0, 7, 0, 1, 0, 0, 1, 0x23, 1, 0xAB]).unwrap();
     /// let frames: Vec<_> = p.frames().collect();
     /// assert_eq!(frames.len(), 1);
     /// assert_eq!(frames[0].unwrap().data(), &[0xAB]);
     /// ```
-    pub fn parse(bytes: &'a [u8]) -> Result<Self, CannelloniError> {
-        if bytes.len() < CANNELLONI_HEADER_LEN {
-            return Err(CannelloniError::Truncated {
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, Error> {
+        if bytes.len() < HEADER_LEN {
+            return Err(Error::Truncated {
                 what: "header",
                 frame: 0,
                 offset: 0,
-                needed: CANNELLONI_HEADER_LEN,
+                needed: HEADER_LEN,
                 available: bytes.len(),
             });
         }
-        if bytes[0] != CANNELLONI_VERSION {
-            return Err(CannelloniError::WrongVersion { got: bytes[0] });
+        if bytes[0] != VERSION {
+            return Err(Error::WrongVersion { got: bytes[0] });
         }
-        if bytes[1] != CANNELLONI_OP_DATA {
-            return Err(CannelloniError::WrongOpCode { got: bytes[1] });
+        if bytes[1] != OP_DATA {
+            return Err(Error::WrongOpCode { got: bytes[1] });
         }
-        Ok(CannelloniPacket {
+        Ok(Packet {
             bytes,
             seq: bytes[2],
             count: u16::from_be_bytes([bytes[3], bytes[4]]),
@@ -61,12 +58,12 @@ impl<'a> CannelloniPacket<'a> {
 
     /// The frames in order. A skipped frame (FD, error, bad length, bad id) yields an `Err`
     /// and iteration continues; truncation or an impossible length yields a last `Err`; bytes
-    /// after the last frame yield a final [`CannelloniError::TrailingBytes`]. A packet with
+    /// after the last frame yield a final [`Error::TrailingBytes`]. A packet with
     /// count 0 yields nothing, whatever follows its header.
-    pub fn frames(&self) -> CannelloniFrames<'a> {
-        CannelloniFrames {
+    pub fn frames(&self) -> Frames<'a> {
+        Frames {
             bytes: self.bytes,
-            pos: CANNELLONI_HEADER_LEN,
+            pos: HEADER_LEN,
             index: 0,
             count: self.count,
             done: self.count == 0,
@@ -74,9 +71,9 @@ impl<'a> CannelloniPacket<'a> {
     }
 }
 
-/// Iterator over the frames of a [`CannelloniPacket`].
+/// Iterator over the frames of a [`Packet`].
 #[derive(Debug, Clone)]
-pub struct CannelloniFrames<'a> {
+pub struct Frames<'a> {
     bytes: &'a [u8],
     pos: usize,
     index: u16,
@@ -84,8 +81,8 @@ pub struct CannelloniFrames<'a> {
     done: bool,
 }
 
-impl Iterator for CannelloniFrames<'_> {
-    type Item = Result<CanFrame, CannelloniError>;
+impl Iterator for Frames<'_> {
+    type Item = Result<CanFrame, Error>;
 
     fn next(&mut self) -> Option<Self::Item> {
         if self.done {
@@ -94,7 +91,7 @@ impl Iterator for CannelloniFrames<'_> {
         if self.index == self.count {
             self.done = true;
             let extra = self.bytes.len() - self.pos;
-            return (extra > 0).then_some(Err(CannelloniError::TrailingBytes {
+            return (extra > 0).then_some(Err(Error::TrailingBytes {
                 offset: self.pos as u64,
                 extra,
             }));
@@ -116,66 +113,56 @@ impl Iterator for CannelloniFrames<'_> {
 
 /// Encodes a whole packet (header with `seq` and the count, then `frames`) into `out`;
 /// returns the bytes written.
-pub fn cannelloni_encode_packet(
-    seq: u8,
-    frames: &[CanFrame],
-    out: &mut [u8],
-) -> Result<usize, CannelloniError> {
-    let count = u16::try_from(frames.len()).map_err(|_| CannelloniError::TooManyFrames {
+pub fn encode_packet(seq: u8, frames: &[CanFrame], out: &mut [u8]) -> Result<usize, Error> {
+    let count = u16::try_from(frames.len()).map_err(|_| Error::TooManyFrames {
         count: frames.len(),
     })?;
-    let needed = CANNELLONI_HEADER_LEN + frames.iter().map(cannelloni_frame_len).sum::<usize>();
+    let needed = HEADER_LEN + frames.iter().map(frame_len).sum::<usize>();
     if out.len() < needed {
-        return Err(CannelloniError::BufferTooSmall {
+        return Err(Error::BufferTooSmall {
             needed,
             got: out.len(),
         });
     }
     write_header(out, seq, count);
-    let mut n = CANNELLONI_HEADER_LEN;
+    let mut n = HEADER_LEN;
     for f in frames {
-        n += cannelloni_encode_frame(f, &mut out[n..])?;
+        n += encode_frame(f, &mut out[n..])?;
     }
     Ok(n)
 }
 
 fn write_header(out: &mut [u8], seq: u8, count: u16) {
     let c = count.to_be_bytes();
-    out[..CANNELLONI_HEADER_LEN].copy_from_slice(&[
-        CANNELLONI_VERSION,
-        CANNELLONI_OP_DATA,
-        seq,
-        c[0],
-        c[1],
-    ]);
+    out[..HEADER_LEN].copy_from_slice(&[VERSION, OP_DATA, seq, c[0], c[1]]);
 }
 
 /// Packs frames into one packet buffer of a fixed payload size, allocated once.
 #[derive(Debug, Clone)]
-pub struct CannelloniEncoder {
+pub struct Encoder {
     buf: Box<[u8]>,
     len: usize,
     count: u16,
     seq: u8,
 }
 
-impl CannelloniEncoder {
+impl Encoder {
     /// Smallest usable payload: the header and one classic frame.
-    pub const MIN_PAYLOAD: usize = CANNELLONI_HEADER_LEN + CANNELLONI_MAX_CLASSIC_FRAME_LEN;
+    pub const MIN_PAYLOAD: usize = HEADER_LEN + MAX_CLASSIC_FRAME_LEN;
 
     /// An empty encoder for packets of at most `max_payload_bytes` (1472 for a 1500-byte
-    /// IPv4 MTU, see [`cannelloni_udp_payload_len`]); the first packet has sequence number 0.
-    pub fn new(max_payload_bytes: usize) -> Result<Self, CannelloniError> {
-        if !(Self::MIN_PAYLOAD..=CANNELLONI_MAX_UDP_PAYLOAD).contains(&max_payload_bytes) {
-            return Err(CannelloniError::PayloadSize {
+    /// IPv4 MTU, see [`udp_payload_len`](super::udp_payload_len)); the first packet has sequence number 0.
+    pub fn new(max_payload_bytes: usize) -> Result<Self, Error> {
+        if !(Self::MIN_PAYLOAD..=MAX_UDP_PAYLOAD).contains(&max_payload_bytes) {
+            return Err(Error::PayloadSize {
                 got: max_payload_bytes,
                 min: Self::MIN_PAYLOAD,
-                max: CANNELLONI_MAX_UDP_PAYLOAD,
+                max: MAX_UDP_PAYLOAD,
             });
         }
-        Ok(CannelloniEncoder {
+        Ok(Encoder {
             buf: vec![0u8; max_payload_bytes].into_boxed_slice(),
-            len: CANNELLONI_HEADER_LEN,
+            len: HEADER_LEN,
             count: 0,
             seq: 0,
         })
@@ -183,12 +170,12 @@ impl CannelloniEncoder {
 
     /// True when `frame` fits in the current packet.
     pub fn has_room_for(&self, frame: &CanFrame) -> bool {
-        self.count < u16::MAX && self.len + cannelloni_frame_len(frame) <= self.buf.len()
+        self.count < u16::MAX && self.len + frame_len(frame) <= self.buf.len()
     }
 
     /// True when not even a full 8-byte classic frame fits any more.
     pub fn is_full(&self) -> bool {
-        self.count == u16::MAX || self.len + CANNELLONI_MAX_CLASSIC_FRAME_LEN > self.buf.len()
+        self.count == u16::MAX || self.len + MAX_CLASSIC_FRAME_LEN > self.buf.len()
     }
 
     /// Appends `frame`; false (and nothing changes) when it does not fit: finish the packet
@@ -198,7 +185,7 @@ impl CannelloniEncoder {
             return false;
         }
         // Cannot fail: room was checked above.
-        match cannelloni_encode_frame(frame, &mut self.buf[self.len..]) {
+        match encode_frame(frame, &mut self.buf[self.len..]) {
             Ok(n) => {
                 self.len += n;
                 self.count += 1;
@@ -248,7 +235,7 @@ impl CannelloniEncoder {
         let n = self.len;
         write_header(&mut self.buf, self.seq, self.count);
         self.seq = self.seq.wrapping_add(1);
-        self.len = CANNELLONI_HEADER_LEN;
+        self.len = HEADER_LEN;
         self.count = 0;
         Some(&self.buf[..n])
     }

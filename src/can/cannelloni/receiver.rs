@@ -1,12 +1,12 @@
 //! Receiving packets with counters: lost, reordered, duplicated and malformed ones.
 
-use super::CannelloniError;
-use super::packet::CannelloniPacket;
+use super::Error;
+use super::packet::Packet;
 use firmware_sim::CanFrame;
 
-/// Counters of a [`CannelloniReceiver`].
+/// Counters of a [`Receiver`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct CannelloniRxStatus {
+pub struct RxStatus {
     /// Packets with a valid header (empty ones included).
     pub packets: u64,
     /// Packets with count 0 (ignored).
@@ -29,21 +29,21 @@ pub struct CannelloniRxStatus {
     /// counts, so this is an estimate).
     pub seq_gaps: u64,
     /// The last error seen.
-    pub last_error: Option<CannelloniError>,
+    pub last_error: Option<Error>,
 }
 
-impl CannelloniRxStatus {
-    fn count(&mut self, e: CannelloniError) {
+impl RxStatus {
+    fn count(&mut self, e: Error) {
         match e {
-            CannelloniError::FdFrame { .. } => self.fd_frames += 1,
-            CannelloniError::ErrorFrame { .. } => self.error_frames += 1,
-            CannelloniError::BadLength { .. } | CannelloniError::IdOutOfRange { .. } => {
+            Error::FdFrame { .. } => self.fd_frames += 1,
+            Error::ErrorFrame { .. } => self.error_frames += 1,
+            Error::BadLength { .. } | Error::IdOutOfRange { .. } => {
                 self.bad_frames += 1;
             }
-            CannelloniError::TrailingBytes { .. } => self.trailing_bytes_packets += 1,
-            CannelloniError::WrongVersion { .. }
-            | CannelloniError::WrongOpCode { .. }
-            | CannelloniError::Truncated { what: "header", .. } => self.bad_headers += 1,
+            Error::TrailingBytes { .. } => self.trailing_bytes_packets += 1,
+            Error::WrongVersion { .. }
+            | Error::WrongOpCode { .. }
+            | Error::Truncated { what: "header", .. } => self.bad_headers += 1,
             _ => self.truncated_packets += 1,
         }
         self.last_error = Some(e);
@@ -52,12 +52,12 @@ impl CannelloniRxStatus {
 
 /// Reads UDP packets, hands out their classic frames and counts everything else.
 #[derive(Debug, Clone, Default)]
-pub struct CannelloniReceiver {
+pub struct Receiver {
     last_seq: Option<u8>,
-    status: CannelloniRxStatus,
+    status: RxStatus,
 }
 
-impl CannelloniReceiver {
+impl Receiver {
     /// A receiver that has seen nothing.
     pub fn new() -> Self {
         Self::default()
@@ -71,8 +71,8 @@ impl CannelloniReceiver {
         &mut self,
         bytes: &[u8],
         mut on_frame: impl FnMut(CanFrame),
-    ) -> Result<u16, CannelloniError> {
-        let packet = match CannelloniPacket::parse(bytes) {
+    ) -> Result<u16, Error> {
+        let packet = match Packet::parse(bytes) {
             Ok(p) => p,
             Err(e) => {
                 self.status.count(e);
@@ -104,7 +104,7 @@ impl CannelloniReceiver {
     }
 
     /// The counters.
-    pub fn status(&self) -> CannelloniRxStatus {
+    pub fn status(&self) -> RxStatus {
         self.status
     }
 }

@@ -1,12 +1,12 @@
 //! The TCP stream variant: a handshake, then frames back to back with no packet header.
 
 use super::frame::{Parsed, parse_frame, wire_len};
-use super::{CANNELLONI_TCP_HANDSHAKE, CannelloniError, MAX_WIRE_FRAME};
+use super::{Error, MAX_WIRE_FRAME, TCP_HANDSHAKE};
 use firmware_sim::CanFrame;
 
-/// Counters of a [`CannelloniStreamDecoder`].
+/// Counters of a [`StreamDecoder`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct CannelloniStreamStatus {
+pub struct StreamStatus {
     /// Bytes taken in.
     pub bytes: u64,
     /// Classic frames delivered.
@@ -32,39 +32,39 @@ enum StreamState {
 /// to back. Bytes may arrive split anywhere. A wrong handshake or an impossible length fails
 /// the stream for good (there is no delimiter to resynchronise on): close the connection.
 #[derive(Debug, Clone)]
-pub struct CannelloniStreamDecoder {
+pub struct StreamDecoder {
     state: StreamState,
     buf: [u8; MAX_WIRE_FRAME],
     len: usize,
     need: usize,
     frame_index: u64,
     frame_offset: u64,
-    status: CannelloniStreamStatus,
+    status: StreamStatus,
 }
 
-impl Default for CannelloniStreamDecoder {
+impl Default for StreamDecoder {
     fn default() -> Self {
         Self::new()
     }
 }
 
-impl CannelloniStreamDecoder {
+impl StreamDecoder {
     /// A decoder that expects the handshake first.
     pub fn new() -> Self {
-        CannelloniStreamDecoder {
+        StreamDecoder {
             state: StreamState::Handshake,
             buf: [0; MAX_WIRE_FRAME],
             len: 0,
-            need: CANNELLONI_TCP_HANDSHAKE.len(),
+            need: TCP_HANDSHAKE.len(),
             frame_index: 0,
-            frame_offset: CANNELLONI_TCP_HANDSHAKE.len() as u64,
-            status: CannelloniStreamStatus::default(),
+            frame_offset: TCP_HANDSHAKE.len() as u64,
+            status: StreamStatus::default(),
         }
     }
 
     /// A decoder for a stream whose handshake was already consumed.
     pub fn without_handshake() -> Self {
-        CannelloniStreamDecoder {
+        StreamDecoder {
             state: StreamState::Frames,
             need: 5,
             frame_offset: 0,
@@ -73,7 +73,7 @@ impl CannelloniStreamDecoder {
     }
 
     /// Takes one byte; returns a frame or an error when `byte` completed one.
-    pub fn push(&mut self, byte: u8) -> Option<Result<CanFrame, CannelloniError>> {
+    pub fn push(&mut self, byte: u8) -> Option<Result<CanFrame, Error>> {
         self.status.bytes += 1;
         if self.state == StreamState::Failed {
             self.status.bytes_after_failure += 1;
@@ -88,14 +88,14 @@ impl CannelloniStreamDecoder {
             StreamState::Handshake => {
                 self.len = 0;
                 self.need = 5;
-                if &self.buf[..12] == CANNELLONI_TCP_HANDSHAKE {
+                if &self.buf[..12] == TCP_HANDSHAKE {
                     self.state = StreamState::Frames;
                     None
                 } else {
                     self.state = StreamState::Failed;
                     let mut got = [0u8; 12];
                     got.copy_from_slice(&self.buf[..12]);
-                    Some(Err(CannelloniError::BadHandshake { got }))
+                    Some(Err(Error::BadHandshake { got }))
                 }
             }
             StreamState::Frames if self.len == 5 => {
@@ -114,7 +114,7 @@ impl CannelloniStreamDecoder {
                     Ok(_) => self.complete(),
                     Err(len) => {
                         self.state = StreamState::Failed;
-                        Some(Err(CannelloniError::LengthTooLarge {
+                        Some(Err(Error::LengthTooLarge {
                             frame: self.frame_index,
                             offset: self.frame_offset,
                             len,
@@ -127,7 +127,7 @@ impl CannelloniStreamDecoder {
         }
     }
 
-    fn complete(&mut self) -> Option<Result<CanFrame, CannelloniError>> {
+    fn complete(&mut self) -> Option<Result<CanFrame, Error>> {
         let n = self.len;
         let parsed = parse_frame(&self.buf[..n], self.frame_offset, self.frame_index);
         self.frame_index += 1;
@@ -143,15 +143,15 @@ impl CannelloniStreamDecoder {
         };
         match &result {
             Ok(_) => self.status.frames += 1,
-            Err(CannelloniError::FdFrame { .. }) => self.status.fd_frames += 1,
-            Err(CannelloniError::ErrorFrame { .. }) => self.status.error_frames += 1,
+            Err(Error::FdFrame { .. }) => self.status.fd_frames += 1,
+            Err(Error::ErrorFrame { .. }) => self.status.error_frames += 1,
             Err(_) => self.status.bad_frames += 1,
         }
         Some(result)
     }
 
     /// Feeds `bytes`, handing each completed frame or error to `f`.
-    pub fn feed(&mut self, bytes: &[u8], mut f: impl FnMut(Result<CanFrame, CannelloniError>)) {
+    pub fn feed(&mut self, bytes: &[u8], mut f: impl FnMut(Result<CanFrame, Error>)) {
         for &b in bytes {
             if let Some(r) = self.push(b) {
                 f(r);
@@ -175,7 +175,7 @@ impl CannelloniStreamDecoder {
     }
 
     /// The counters.
-    pub fn status(&self) -> CannelloniStreamStatus {
+    pub fn status(&self) -> StreamStatus {
         self.status
     }
 }

@@ -23,7 +23,7 @@ fn classic_pair() -> [CanFrame; 2] {
 
 #[test]
 fn decodes_the_documented_example_and_reports_the_fd_frame() {
-    let p = CannelloniPacket::parse(EXAMPLE).unwrap();
+    let p = Packet::parse(EXAMPLE).unwrap();
     assert_eq!((p.seq(), p.count()), (7, 3));
     let items: Vec<_> = p.frames().collect();
     let [a, b] = classic_pair();
@@ -32,7 +32,7 @@ fn decodes_the_documented_example_and_reports_the_fd_frame() {
         vec![
             Ok(a),
             Ok(b),
-            Err(CannelloniError::FdFrame {
+            Err(Error::FdFrame {
                 frame: 2,
                 can_id: 0x456,
                 len: 12,
@@ -42,7 +42,7 @@ fn decodes_the_documented_example_and_reports_the_fd_frame() {
     );
     assert!(items[2].unwrap_err().is_skipped_frame());
     assert!(items[2].unwrap_err().to_string().contains("CAN FD"));
-    let mut rx = CannelloniReceiver::new();
+    let mut rx = Receiver::new();
     let mut got = Vec::new();
     assert_eq!(rx.handle_packet(EXAMPLE, |f| got.push(f)), Ok(2));
     assert_eq!(got, classic_pair());
@@ -56,11 +56,11 @@ fn decodes_the_documented_example_and_reports_the_fd_frame() {
 #[test]
 fn encodes_the_documented_classic_frames() {
     let mut out = [0u8; 64];
-    let n = cannelloni_encode_packet(7, &classic_pair(), &mut out).unwrap();
+    let n = encode_packet(7, &classic_pair(), &mut out).unwrap();
     let mut want = EXAMPLE[..19].to_vec();
     want[4] = 2; // two frames instead of three
     assert_eq!(&out[..n], &want[..]);
-    let mut e = CannelloniEncoder::new(1472).unwrap();
+    let mut e = Encoder::new(1472).unwrap();
     e.set_next_seq(7);
     for f in classic_pair() {
         assert!(e.push(&f));
@@ -74,26 +74,23 @@ fn encodes_the_documented_classic_frames() {
 fn remote_frames_keep_the_dlc_and_omit_data() {
     let r = CanFrame::new_remote(ExtendedId::new(0x1ABC).unwrap(), 4).unwrap();
     let mut out = [0u8; 16];
-    let n = cannelloni_encode_frame(&r, &mut out).unwrap();
+    let n = encode_frame(&r, &mut out).unwrap();
     assert_eq!(&out[..n], &[0xC0, 0x00, 0x1A, 0xBC, 0x04]);
     let mut pkt = vec![2, 0, 0, 0, 1];
     pkt.extend_from_slice(&out[..n]);
-    let got: Vec<_> = CannelloniPacket::parse(&pkt).unwrap().frames().collect();
+    let got: Vec<_> = Packet::parse(&pkt).unwrap().frames().collect();
     assert_eq!(got, vec![Ok(r)]);
 }
 
 #[test]
 fn truncation_names_the_field_and_offset() {
-    let cut = |n: usize| -> Vec<Result<CanFrame, CannelloniError>> {
-        CannelloniPacket::parse(&EXAMPLE[..n])
-            .unwrap()
-            .frames()
-            .collect()
+    let cut = |n: usize| -> Vec<Result<CanFrame, Error>> {
+        Packet::parse(&EXAMPLE[..n]).unwrap().frames().collect()
     };
     // Inside the first frame's data.
     assert_eq!(
         cut(11),
-        vec![Err(CannelloniError::Truncated {
+        vec![Err(Error::Truncated {
             what: "data",
             frame: 0,
             offset: 10,
@@ -106,7 +103,7 @@ fn truncation_names_the_field_and_offset() {
     assert_eq!(items[0], Ok(classic_pair()[0]));
     assert_eq!(
         items[1],
-        Err(CannelloniError::Truncated {
+        Err(Error::Truncated {
             what: "can_id",
             frame: 1,
             offset: 13,
@@ -117,7 +114,7 @@ fn truncation_names_the_field_and_offset() {
     // Missing the FD flags byte and the len byte.
     assert!(matches!(
         cut(24).last(),
-        Some(Err(CannelloniError::Truncated {
+        Some(Err(Error::Truncated {
             what: "CAN FD flags",
             offset: 24,
             ..
@@ -125,15 +122,15 @@ fn truncation_names_the_field_and_offset() {
     ));
     assert!(matches!(
         cut(23).last(),
-        Some(Err(CannelloniError::Truncated {
+        Some(Err(Error::Truncated {
             what: "len",
             offset: 23,
             ..
         }))
     ));
     assert_eq!(
-        CannelloniPacket::parse(&EXAMPLE[..4]).unwrap_err(),
-        CannelloniError::Truncated {
+        Packet::parse(&EXAMPLE[..4]).unwrap_err(),
+        Error::Truncated {
             what: "header",
             frame: 0,
             offset: 0,
@@ -146,7 +143,7 @@ fn truncation_names_the_field_and_offset() {
         msg.contains("data") && msg.contains("frame 0") && msg.contains("byte 10"),
         "{msg}"
     );
-    let mut rx = CannelloniReceiver::new();
+    let mut rx = Receiver::new();
     assert_eq!(rx.handle_packet(&EXAMPLE[..15], |_| {}), Ok(1));
     assert_eq!(rx.status().truncated_packets, 1);
 }
@@ -156,16 +153,16 @@ fn wrong_version_and_op_code_are_rejected() {
     let mut p = EXAMPLE.to_vec();
     p[0] = 1;
     assert_eq!(
-        CannelloniPacket::parse(&p).unwrap_err(),
-        CannelloniError::WrongVersion { got: 1 }
+        Packet::parse(&p).unwrap_err(),
+        Error::WrongVersion { got: 1 }
     );
     p[0] = 2;
     p[1] = 1; // ACK
     assert_eq!(
-        CannelloniPacket::parse(&p).unwrap_err(),
-        CannelloniError::WrongOpCode { got: 1 }
+        Packet::parse(&p).unwrap_err(),
+        Error::WrongOpCode { got: 1 }
     );
-    let mut rx = CannelloniReceiver::new();
+    let mut rx = Receiver::new();
     let mut n = 0;
     assert!(rx.handle_packet(&p, |_| n += 1).is_err());
     assert_eq!((n, rx.status().bad_headers, rx.status().packets), (0, 1, 0));
@@ -174,8 +171,8 @@ fn wrong_version_and_op_code_are_rejected() {
 #[test]
 fn count_zero_is_ignored_whatever_follows() {
     let p = [2, 0, 9, 0, 0, 0xFF, 0xFF];
-    assert_eq!(CannelloniPacket::parse(&p).unwrap().frames().count(), 0);
-    let mut rx = CannelloniReceiver::new();
+    assert_eq!(Packet::parse(&p).unwrap().frames().count(), 0);
+    let mut rx = Receiver::new();
     assert_eq!(rx.handle_packet(&p, |_| panic!("no frame expected")), Ok(0));
     assert_eq!(rx.status().empty_packets, 1);
     assert_eq!(rx.status().last_error, None);
@@ -189,21 +186,21 @@ fn skipped_and_trailing_frames_are_reported() {
     p.extend_from_slice(&[0, 0, 0, 1, 9, 0, 0, 0, 0, 0, 0, 0, 0, 0]); // classic len 9
     p.extend_from_slice(&[0, 0, 0, 2, 1, 0x42]); // good
     p.extend_from_slice(&[0xEE, 0xEE]); // trailing
-    let items: Vec<_> = CannelloniPacket::parse(&p).unwrap().frames().collect();
+    let items: Vec<_> = Packet::parse(&p).unwrap().frames().collect();
     assert_eq!(
         items,
         vec![
-            Err(CannelloniError::ErrorFrame {
+            Err(Error::ErrorFrame {
                 frame: 0,
                 can_id: 0x2000_0004
             }),
-            Err(CannelloniError::IdOutOfRange {
+            Err(Error::IdOutOfRange {
                 frame: 1,
                 can_id: 0x800
             }),
-            Err(CannelloniError::BadLength { frame: 2, len: 9 }),
+            Err(Error::BadLength { frame: 2, len: 9 }),
             Ok(CanFrame::standard(2, &[0x42]).unwrap()),
-            Err(CannelloniError::TrailingBytes {
+            Err(Error::TrailingBytes {
                 offset: 43,
                 extra: 2
             }),
@@ -211,10 +208,10 @@ fn skipped_and_trailing_frames_are_reported() {
     );
     // A length above 64 stops the packet.
     let p = [2, 0, 0, 0, 2, 0, 0, 0, 1, 0xC1, 0, 0, 0, 0];
-    let items: Vec<_> = CannelloniPacket::parse(&p).unwrap().frames().collect();
+    let items: Vec<_> = Packet::parse(&p).unwrap().frames().collect();
     assert_eq!(
         items,
-        vec![Err(CannelloniError::LengthTooLarge {
+        vec![Err(Error::LengthTooLarge {
             frame: 0,
             offset: 5,
             len: 65
@@ -224,10 +221,10 @@ fn skipped_and_trailing_frames_are_reported() {
 
 #[test]
 fn receiver_counts_sequence_gaps_across_the_wrap() {
-    let mut rx = CannelloniReceiver::new();
+    let mut rx = Receiver::new();
     for seq in [254u8, 255, 0, 2] {
         let mut out = [0u8; 32];
-        let n = cannelloni_encode_packet(seq, &classic_pair()[..1], &mut out).unwrap();
+        let n = encode_packet(seq, &classic_pair()[..1], &mut out).unwrap();
         rx.handle_packet(&out[..n], |_| {}).unwrap();
     }
     assert_eq!(rx.status().seq_gaps, 1);
@@ -236,9 +233,9 @@ fn receiver_counts_sequence_gaps_across_the_wrap() {
 
 #[test]
 fn encoder_fills_to_the_mtu_payload_and_wraps_seq() {
-    assert_eq!(cannelloni_udp_payload_len(1500, false), 1472);
-    assert_eq!(cannelloni_udp_payload_len(1500, true), 1452);
-    let mut e = CannelloniEncoder::new(1472).unwrap();
+    assert_eq!(udp_payload_len(1500, false), 1472);
+    assert_eq!(udp_payload_len(1500, true), 1452);
+    let mut e = Encoder::new(1472).unwrap();
     let f = CanFrame::standard(0x7FF, &[0xFF; 8]).unwrap();
     let mut n = 0;
     while e.push(&f) {
@@ -259,11 +256,11 @@ fn encoder_fills_to_the_mtu_payload_and_wraps_seq() {
     assert_eq!(e.next_seq(), 0);
     assert!(e.is_empty());
     assert!(matches!(
-        CannelloniEncoder::new(17),
-        Err(CannelloniError::PayloadSize { got: 17, .. })
+        Encoder::new(17),
+        Err(Error::PayloadSize { got: 17, .. })
     ));
-    assert!(CannelloniEncoder::new(18).is_ok());
-    assert!(CannelloniEncoder::new(65_508).is_err());
+    assert!(Encoder::new(18).is_ok());
+    assert!(Encoder::new(65_508).is_err());
 }
 
 fn ms(m: u64) -> SimTime {
@@ -272,27 +269,21 @@ fn ms(m: u64) -> SimTime {
 
 #[test]
 fn batcher_flushes_on_timeout() {
-    let cfg = CannelloniConfig {
+    let cfg = Config {
         flush_timeout_us: 1000,
-        ..CannelloniConfig::default()
+        ..Config::default()
     };
-    let mut b = CannelloniBatcher::new(&cfg).unwrap();
+    let mut b = Batcher::new(&cfg).unwrap();
     let f = classic_pair()[0];
-    assert_eq!(b.poll(ms(0)), CannelloniFlush::Later);
+    assert_eq!(b.poll(ms(0)), Flush::Later);
     assert_eq!(b.deadline(), None);
-    assert_eq!(
-        b.push(SimTime::from_micros(100), &f),
-        Ok(CannelloniFlush::Later)
-    );
-    assert_eq!(
-        b.push(SimTime::from_micros(900), &f),
-        Ok(CannelloniFlush::Later)
-    );
+    assert_eq!(b.push(SimTime::from_micros(100), &f), Ok(Flush::Later));
+    assert_eq!(b.push(SimTime::from_micros(900), &f), Ok(Flush::Later));
     assert_eq!(b.deadline(), Some(SimTime::from_micros(1_100)));
-    assert_eq!(b.poll(SimTime::from_micros(1_099)), CannelloniFlush::Later);
-    assert_eq!(b.poll(SimTime::from_micros(1_100)), CannelloniFlush::Now);
+    assert_eq!(b.poll(SimTime::from_micros(1_099)), Flush::Later);
+    assert_eq!(b.poll(SimTime::from_micros(1_100)), Flush::Now);
     let pkt = b.flush().unwrap().to_vec();
-    let got: Vec<_> = CannelloniPacket::parse(&pkt).unwrap().frames().collect();
+    let got: Vec<_> = Packet::parse(&pkt).unwrap().frames().collect();
     assert_eq!(got, vec![Ok(f), Ok(f)]);
     assert_eq!(b.deadline(), None);
     assert_eq!(b.flush(), None);
@@ -301,28 +292,28 @@ fn batcher_flushes_on_timeout() {
 
 #[test]
 fn batcher_flushes_on_count_and_size() {
-    let cfg = CannelloniConfig {
+    let cfg = Config {
         max_frames_per_packet: 3,
         ..Default::default()
     };
-    let mut b = CannelloniBatcher::new(&cfg).unwrap();
+    let mut b = Batcher::new(&cfg).unwrap();
     let f = classic_pair()[1];
-    assert_eq!(b.push(ms(0), &f), Ok(CannelloniFlush::Later));
-    assert_eq!(b.push(ms(0), &f), Ok(CannelloniFlush::Later));
-    assert_eq!(b.push(ms(0), &f), Ok(CannelloniFlush::Now));
+    assert_eq!(b.push(ms(0), &f), Ok(Flush::Later));
+    assert_eq!(b.push(ms(0), &f), Ok(Flush::Later));
+    assert_eq!(b.push(ms(0), &f), Ok(Flush::Now));
     assert_eq!(b.flush().map(|p| p[4]), Some(3));
     // By size: a 576-byte MTU holds (548 - 5) / 13 = 41 full frames.
-    let cfg = CannelloniConfig {
+    let cfg = Config {
         mtu_bytes: 576,
         flush_timeout_us: 10_000_000,
         ..Default::default()
     };
-    let mut b = CannelloniBatcher::new(&cfg).unwrap();
+    let mut b = Batcher::new(&cfg).unwrap();
     let full = CanFrame::extended(1, &[0; 8]).unwrap();
     for _ in 0..40 {
-        assert_eq!(b.push(ms(0), &full), Ok(CannelloniFlush::Later));
+        assert_eq!(b.push(ms(0), &full), Ok(Flush::Later));
     }
-    assert_eq!(b.push(ms(0), &full), Ok(CannelloniFlush::Now));
+    assert_eq!(b.push(ms(0), &full), Ok(Flush::Now));
     // Ignoring Now until the frame no longer fits drops it.
     let mut dropped = 0;
     for _ in 0..2 {
@@ -338,40 +329,40 @@ fn batcher_flushes_on_count_and_size() {
 
 #[test]
 fn batcher_with_zero_timeout_is_due_at_once() {
-    let cfg = CannelloniConfig {
+    let cfg = Config {
         flush_timeout_us: 0,
         ..Default::default()
     };
-    let mut b = CannelloniBatcher::new(&cfg).unwrap();
-    assert_eq!(b.push(ms(5), &classic_pair()[0]), Ok(CannelloniFlush::Now));
+    let mut b = Batcher::new(&cfg).unwrap();
+    assert_eq!(b.push(ms(5), &classic_pair()[0]), Ok(Flush::Now));
 }
 
 #[test]
 fn config_rejects_invalid_values() {
     let cases = [
         (
-            CannelloniConfig {
+            Config {
                 mtu_bytes: 575,
                 ..Default::default()
             },
             "mtu_bytes",
         ),
         (
-            CannelloniConfig {
+            Config {
                 mtu_bytes: 0,
                 ..Default::default()
             },
             "mtu_bytes",
         ),
         (
-            CannelloniConfig {
+            Config {
                 flush_timeout_us: 10_000_001,
                 ..Default::default()
             },
             "flush_timeout_us",
         ),
         (
-            CannelloniConfig {
+            Config {
                 max_frames_per_packet: 0,
                 ..Default::default()
             },
@@ -379,21 +370,21 @@ fn config_rejects_invalid_values() {
         ),
     ];
     for (cfg, field) in cases {
-        let err = CannelloniBatcher::new(&cfg).unwrap_err();
+        let err = Batcher::new(&cfg).unwrap_err();
         assert!(err.to_string().contains(field), "{field}: {err}");
     }
-    let cfg: CannelloniConfig = toml::from_str("mtu_bytes = 9000\nipv6 = true").unwrap();
+    let cfg: Config = toml::from_str("mtu_bytes = 9000\nipv6 = true").unwrap();
     assert_eq!(cfg.payload_bytes(), 8952);
     assert_eq!(cfg.flush_timeout_us, 200);
-    assert!(toml::from_str::<CannelloniConfig>("mtu = 1500").is_err());
+    assert!(toml::from_str::<Config>("mtu = 1500").is_err());
 }
 
 #[test]
 fn tcp_stream_decodes_across_arbitrary_splits() {
-    let mut stream = CANNELLONI_TCP_HANDSHAKE.to_vec();
+    let mut stream = TCP_HANDSHAKE.to_vec();
     stream.extend_from_slice(&EXAMPLE[5..]);
     for split in 1..stream.len() {
-        let mut d = CannelloniStreamDecoder::new();
+        let mut d = StreamDecoder::new();
         let mut got = Vec::new();
         d.feed(&stream[..split], |r| got.push(r));
         d.feed(&stream[split..], |r| got.push(r));
@@ -402,7 +393,7 @@ fn tcp_stream_decodes_across_arbitrary_splits() {
         assert_eq!((got[0], got[1]), (Ok(a), Ok(b)));
         assert!(matches!(
             got[2],
-            Err(CannelloniError::FdFrame {
+            Err(Error::FdFrame {
                 frame: 2,
                 len: 12,
                 ..
@@ -416,18 +407,18 @@ fn tcp_stream_decodes_across_arbitrary_splits() {
 
 #[test]
 fn tcp_stream_fails_on_a_bad_handshake_or_length() {
-    let mut d = CannelloniStreamDecoder::new();
+    let mut d = StreamDecoder::new();
     let mut got = Vec::new();
     d.feed(b"CANNELLONIv2\x00\x00\x00\x01\x00", |r| got.push(r));
     assert_eq!(
         got,
-        vec![Err(CannelloniError::BadHandshake {
+        vec![Err(Error::BadHandshake {
             got: *b"CANNELLONIv2"
         })]
     );
     assert!(d.is_failed());
     assert_eq!(d.status().bytes_after_failure, 5);
-    let mut d = CannelloniStreamDecoder::without_handshake();
+    let mut d = StreamDecoder::without_handshake();
     let mut got = Vec::new();
     d.feed(&[0, 0, 0, 1, 1, 0x55, 0, 0, 0, 2, 0x7F, 0, 0], |r| {
         got.push(r)
@@ -436,7 +427,7 @@ fn tcp_stream_fails_on_a_bad_handshake_or_length() {
         got,
         vec![
             Ok(CanFrame::standard(1, &[0x55]).unwrap()),
-            Err(CannelloniError::LengthTooLarge {
+            Err(Error::LengthTooLarge {
                 frame: 1,
                 offset: 6,
                 len: 127
@@ -473,16 +464,16 @@ proptest! {
     #[test]
     fn packet_round_trip(seq in any::<u8>(), frames in proptest::collection::vec(any_frame(), 0..40)) {
         let mut out = vec![0u8; 1024];
-        let n = cannelloni_encode_packet(seq, &frames, &mut out).unwrap();
-        let p = CannelloniPacket::parse(&out[..n]).unwrap();
+        let n = encode_packet(seq, &frames, &mut out).unwrap();
+        let p = Packet::parse(&out[..n]).unwrap();
         prop_assert_eq!(p.seq(), seq);
         prop_assert_eq!(usize::from(p.count()), frames.len());
         let got: Result<Vec<_>, _> = p.frames().collect();
         prop_assert_eq!(got.unwrap(), frames.clone());
         // The same frames through the TCP stream decoder.
-        let mut d = CannelloniStreamDecoder::without_handshake();
+        let mut d = StreamDecoder::without_handshake();
         let mut streamed = Vec::new();
-        d.feed(&out[CANNELLONI_HEADER_LEN..n], |r| streamed.push(r.unwrap()));
+        d.feed(&out[HEADER_LEN..n], |r| streamed.push(r.unwrap()));
         prop_assert_eq!(streamed, frames);
     }
 
@@ -491,21 +482,21 @@ proptest! {
         payload in 18usize..400,
         frames in proptest::collection::vec(any_frame(), 0..80),
     ) {
-        let mut e = CannelloniEncoder::new(payload).unwrap();
+        let mut e = Encoder::new(payload).unwrap();
         let mut sent = Vec::new();
         let mut decoded = Vec::new();
         for f in &frames {
             if !e.push(f) {
                 let pkt = e.finish().unwrap();
                 prop_assert!(pkt.len() <= payload);
-                decoded.extend(CannelloniPacket::parse(pkt).unwrap().frames().map(Result::unwrap));
+                decoded.extend(Packet::parse(pkt).unwrap().frames().map(Result::unwrap));
                 prop_assert!(e.push(f));
             }
             sent.push(*f);
         }
         if let Some(pkt) = e.finish() {
             prop_assert!(pkt.len() <= payload);
-            decoded.extend(CannelloniPacket::parse(pkt).unwrap().frames().map(Result::unwrap));
+            decoded.extend(Packet::parse(pkt).unwrap().frames().map(Result::unwrap));
         }
         prop_assert_eq!(decoded, sent);
     }
@@ -517,14 +508,14 @@ proptest! {
             bytes[0] = 2;
             bytes[1] = 0;
         }
-        let mut rx = CannelloniReceiver::new();
+        let mut rx = Receiver::new();
         let _ = rx.handle_packet(&bytes, |_| {});
-        if let Ok(p) = CannelloniPacket::parse(&bytes) {
+        if let Ok(p) = Packet::parse(&bytes) {
             prop_assert!(p.frames().count() <= usize::from(p.count()) + 1);
         }
-        let mut d = CannelloniStreamDecoder::new();
+        let mut d = StreamDecoder::new();
         d.feed(&bytes, |_| {});
-        let mut d = CannelloniStreamDecoder::without_handshake();
+        let mut d = StreamDecoder::without_handshake();
         d.feed(&bytes, |_| {});
         prop_assert_eq!(d.status().bytes, bytes.len() as u64);
         prop_assert!(d.pending() < MAX_WIRE_FRAME);

@@ -1,18 +1,18 @@
 //! The cannelloni backend: CAN frames tunnelled over UDP to a cannelloni 2.x peer
 //! (`cannelloni:LOCALPORT@HOST:PORT`), wire compatible with `cannelloni -I vcan0 -R HOST`.
 //!
-//! A thin shell over the sans-IO codec in [`cannelloni`](crate::CannelloniBatcher): frames the
-//! real-time side sends are batched by a [`CannelloniBatcher`] (a packet goes out when it is
-//! full or its oldest frame has waited [`CannelloniConfig::flush_timeout_us`], 200 µs by
+//! A thin shell over the sans-IO codec in [`cannelloni`](crate::can::cannelloni::Batcher): frames the
+//! real-time side sends are batched by a [`Batcher`] (a packet goes out when it is
+//! full or its oldest frame has waited [`Config::flush_timeout_us`], 200 µs by
 //! default, timed by a `timerfd` so the wait is not rounded to tokio's millisecond timer);
 //! each packet carries the next sequence number. Received datagrams go through a
-//! [`CannelloniReceiver`], which counts what it cannot use instead of failing: a truncated
+//! [`Receiver`], which counts what it cannot use instead of failing: a truncated
 //! or malformed datagram only bumps `bad_packets`.
 //!
 //! ## Addresses and peer checking
 //!
 //! The socket binds 127.0.0.1 (or ::1 for an IPv6 peer) unless
-//! [`CannelloniBusConfig::allow_remote`] is set, so a bench does not accept CAN traffic from
+//! [`BusConfig::allow_remote`] is set, so a bench does not accept CAN traffic from
 //! the network by accident; a non-loopback peer without `allow_remote` is refused at open.
 //! Like cannelloni (without its `-p`), datagrams whose source address is not the peer's are
 //! dropped and counted (`foreign_packets`); as in cannelloni only the address is compared,
@@ -24,21 +24,28 @@ use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 use firmware_sim::SimTime;
 use serde::{Deserialize, Serialize};
 
-use crate::can::bridge::{
-    FdSignal, IoConfig, IoSide, LinkState, Mirror, RingBus, TransportError, add, spawn_bridge,
-};
-use crate::can::cannelloni::{
-    CANNELLONI_MAX_UDP_PAYLOAD, CannelloniBatcher, CannelloniConfig, CannelloniFlush,
-    CannelloniReceiver,
-};
+use crate::can::bridge::FdSignal;
+use crate::can::bridge::IoConfig;
+use crate::can::bridge::IoSide;
+use crate::can::bridge::LinkState;
+use crate::can::bridge::Mirror;
+use crate::can::bridge::RingBus;
+use crate::can::bridge::TransportError;
+use crate::can::bridge::add;
+use crate::can::bridge::spawn_bridge;
+use crate::can::cannelloni::Batcher;
+use crate::can::cannelloni::Config;
+use crate::can::cannelloni::Flush;
+use crate::can::cannelloni::MAX_UDP_PAYLOAD;
+use crate::can::cannelloni::Receiver;
 use crate::runtime::clock::monotonic_ns;
 
 /// Configuration of a cannelloni backend.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct CannelloniBusConfig {
+pub struct BusConfig {
     /// Batching: MTU, flush timeout (default 200 us), frames per packet.
-    pub batch: CannelloniConfig,
+    pub batch: Config,
     /// Bind every interface instead of loopback only, and accept a non-loopback peer.
     /// Default false.
     pub allow_remote: bool,
@@ -47,17 +54,17 @@ pub struct CannelloniBusConfig {
     pub peer_check: bool,
 }
 
-impl Default for CannelloniBusConfig {
+impl Default for BusConfig {
     fn default() -> Self {
-        CannelloniBusConfig {
-            batch: CannelloniConfig::default(),
+        BusConfig {
+            batch: Config::default(),
             allow_remote: false,
             peer_check: true,
         }
     }
 }
 
-impl CannelloniBusConfig {
+impl BusConfig {
     /// Checks every field against its bounds.
     pub fn validate(&self) -> Result<(), TransportError> {
         self.batch.validate()?;
@@ -72,11 +79,11 @@ impl CannelloniBusConfig {
 /// [`RingBus::set_origin_ns`]). UDP has no connection, so the link is `up` from the start
 /// and never goes down; a peer that is not running shows as `io_errors` (ICMP port
 /// unreachable) and no received frames.
-pub fn open_cannelloni(
+pub fn open(
     local_port: u16,
     remote_host: &str,
     remote_port: u16,
-    config: &CannelloniBusConfig,
+    config: &BusConfig,
     io: &IoConfig,
     origin_ns: u64,
 ) -> Result<(RingBus, SocketAddr), TransportError> {
@@ -134,7 +141,7 @@ pub fn open_cannelloni(
             Ok(t) => t,
             Err(e) => return ready.send(Err(TransportError::IoThread(e))),
         };
-        let batcher = match CannelloniBatcher::new(&config.batch) {
+        let batcher = match Batcher::new(&config.batch) {
             Ok(b) => b,
             Err(e) => return ready.send(Err(e.into())),
         };
@@ -155,12 +162,12 @@ async fn run(
     socket: tokio::net::UdpSocket,
     remote: SocketAddr,
     peer_check: bool,
-    mut batcher: CannelloniBatcher,
+    mut batcher: Batcher,
     timer: FdSignal,
 ) {
-    let mut receiver = CannelloniReceiver::new();
+    let mut receiver = Receiver::new();
     let mut mirrors = RxMirrors::default();
-    let mut buf = vec![0u8; CANNELLONI_MAX_UDP_PAYLOAD];
+    let mut buf = vec![0u8; MAX_UDP_PAYLOAD];
     while !io.stopping() {
         tokio::select! {
             r = socket.recv_from(&mut buf) => match r {
@@ -197,8 +204,8 @@ async fn run(
         while let Some(frame) = io.pop_tx() {
             let now = SimTime::from_nanos(monotonic_ns());
             match batcher.push(now, &frame) {
-                Ok(CannelloniFlush::Later) => {}
-                Ok(CannelloniFlush::Now) => send(&io, &socket, remote, &mut batcher).await,
+                Ok(Flush::Later) => {}
+                Ok(Flush::Now) => send(&io, &socket, remote, &mut batcher).await,
                 Err(_) => {
                     // Only after an ignored `Now`, which this loop never does; send what
                     // there is so the next frame fits.
@@ -208,7 +215,7 @@ async fn run(
             }
         }
         let now = SimTime::from_nanos(monotonic_ns());
-        if batcher.poll(now) == CannelloniFlush::Now {
+        if batcher.poll(now) == Flush::Now {
             send(&io, &socket, remote, &mut batcher).await;
         }
         let armed = match batcher.deadline() {
@@ -228,7 +235,7 @@ async fn send(
     io: &IoSide,
     socket: &tokio::net::UdpSocket,
     remote: SocketAddr,
-    batcher: &mut CannelloniBatcher,
+    batcher: &mut Batcher,
 ) {
     let frames = u64::from(batcher.pending_frames());
     let Some(packet) = batcher.flush() else {

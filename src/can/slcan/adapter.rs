@@ -1,19 +1,17 @@
 //! The adapter (device) side: what a USB-CAN adapter does with the host's command lines.
 
-use super::codec::{
-    SlcanFrame, parse_hex, slcan_decode_frame, slcan_encode_frame, slcan_timestamp_ms,
-};
-use super::line::{SlcanLineEnd, SlcanLineReader};
+use super::codec::{Frame, decode_frame, encode_frame, parse_hex, timestamp_ms};
+use super::line::{LineEnd, LineReader};
 use super::ring::Ring;
-use super::timing::{SlcanBitrateCode, SlcanCustomTiming, SlcanS7, SlcanStatusFlags, SlcanTiming};
-use super::{BEL, CR, HEX_UPPER, SlcanConfigError};
+use super::timing::{BitrateCode, CustomTiming, S7, StatusFlags, Timing};
+use super::{BEL, CR, ConfigError, HEX_UPPER};
 use firmware_sim::{CanFrame, SimTime};
 use serde::{Deserialize, Serialize};
 
 /// How the adapter acknowledges a frame the host sent.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum SlcanAckStyle {
+pub enum AckStyle {
     /// `z\r` for 11-bit, `Z\r` for 29-bit frames (Lawicel, USBtin, CANable 2).
     #[default]
     Lawicel,
@@ -21,10 +19,10 @@ pub enum SlcanAckStyle {
     Canable1,
 }
 
-/// Configuration of an [`SlcanAdapter`].
+/// Configuration of an [`Adapter`].
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct SlcanAdapterConfig {
+pub struct AdapterConfig {
     /// Hardware version reported by `V` as two decimal digits. Default 10, bounds 0..=99.
     pub hardware_version: u8,
     /// Software version reported by `V` as two decimal digits. Default 13, bounds 0..=99.
@@ -37,28 +35,28 @@ pub struct SlcanAdapterConfig {
     /// Serial number reported by `N`: exactly 4 ASCII letters or digits. Default `"A123"`.
     pub serial_number: String,
     /// Acknowledgement of host sends. Default `lawicel` (`z\r` / `Z\r`).
-    pub ack_style: SlcanAckStyle,
-    /// How [`SlcanAdapter::bitrate_bps`] reads `S7`. Default `lawicel800k`.
-    pub s7: SlcanS7,
+    pub ack_style: AckStyle,
+    /// How [`Adapter::bitrate_bps`] reads `S7`. Default `lawicel800k`.
+    pub s7: S7,
 }
 
-impl Default for SlcanAdapterConfig {
+impl Default for AdapterConfig {
     fn default() -> Self {
-        SlcanAdapterConfig {
+        AdapterConfig {
             hardware_version: 10,
             software_version: 13,
             firmware_major: 1,
             firmware_minor: 0,
             serial_number: "A123".to_owned(),
-            ack_style: SlcanAckStyle::Lawicel,
-            s7: SlcanS7::Lawicel800k,
+            ack_style: AckStyle::Lawicel,
+            s7: S7::Lawicel800k,
         }
     }
 }
 
-impl SlcanAdapterConfig {
+impl AdapterConfig {
     /// Checks every field against its bounds.
-    pub fn validate(&self) -> Result<(), SlcanConfigError> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         for (field, value) in [
             ("hardware_version", self.hardware_version),
             ("software_version", self.software_version),
@@ -66,7 +64,7 @@ impl SlcanAdapterConfig {
             ("firmware_minor", self.firmware_minor),
         ] {
             if value > 99 {
-                return Err(SlcanConfigError::OutOfRange {
+                return Err(ConfigError::OutOfRange {
                     field,
                     value: u64::from(value),
                     min: 0,
@@ -76,7 +74,7 @@ impl SlcanAdapterConfig {
         }
         let s = self.serial_number.as_bytes();
         if s.len() != 4 || !s.iter().all(u8::is_ascii_alphanumeric) {
-            return Err(SlcanConfigError::SerialNumber {
+            return Err(ConfigError::SerialNumber {
                 value: self.serial_number.clone(),
             });
         }
@@ -86,7 +84,7 @@ impl SlcanAdapterConfig {
 
 /// The adapter's channel state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum SlcanAdapterState {
+pub enum AdapterState {
     /// Closed: configuration commands allowed, no traffic.
     #[default]
     Closed,
@@ -96,17 +94,17 @@ pub enum SlcanAdapterState {
     ListenOnly,
 }
 
-/// Counters of an [`SlcanAdapter`]. Every terminated line is answered exactly once, so
+/// Counters of an [`Adapter`]. Every terminated line is answered exactly once, so
 /// `ok_replies + bel_replies == lines`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct SlcanAdapterStatus {
+pub struct AdapterStatus {
     /// Lines terminated by CR or BEL, overlong ones included.
     pub lines: u64,
     /// Lines answered with CR, `z`/`Z` or a text reply.
     pub ok_replies: u64,
     /// Lines refused with BEL.
     pub bel_replies: u64,
-    /// Lines discarded for exceeding [`SLCAN_LINE_CAPACITY`] (refused with BEL).
+    /// Lines discarded for exceeding [`LINE_CAPACITY`](super::LINE_CAPACITY) (refused with BEL).
     pub overlong_lines: u64,
     /// LF/NUL bytes and bytes of discarded lines.
     pub garbage_bytes: u64,
@@ -116,7 +114,7 @@ pub struct SlcanAdapterStatus {
     pub frames_from_host: u64,
     /// Host sends refused because the bus queue was full.
     pub tx_queue_overflows: u64,
-    /// Replies dropped because [`SlcanAdapter::poll_reply`] was not drained.
+    /// Replies dropped because [`Adapter::poll_reply`] was not drained.
     pub reply_overflows: u64,
     /// Bus frames encoded for the host.
     pub frames_to_host: u64,
@@ -127,9 +125,9 @@ pub struct SlcanAdapterStatus {
 }
 
 /// Capacity of the host-to-bus frame queue.
-pub const SLCAN_ADAPTER_TX_QUEUE: usize = 32;
+pub const ADAPTER_TX_QUEUE: usize = 32;
 /// Capacity of the reply byte queue.
-pub const SLCAN_ADAPTER_REPLY_QUEUE: usize = 256;
+pub const ADAPTER_REPLY_QUEUE: usize = 256;
 
 /// One reply, at most `Nxxxx\r` / `Vhhss\r` long.
 #[derive(Clone, Copy)]
@@ -182,34 +180,34 @@ impl Reply {
 /// acceptance code and mask are stored and reported but not applied: every bus frame reaches
 /// the host. Timestamps (after `Z1`) count milliseconds since the channel was opened.
 #[derive(Debug, Clone)]
-pub struct SlcanAdapter {
+pub struct Adapter {
     hw_version: u8,
     sw_version: u8,
     fw_major: u8,
     fw_minor: u8,
     serial: [u8; 4],
-    ack_style: SlcanAckStyle,
-    s7: SlcanS7,
-    reader: SlcanLineReader,
-    state: SlcanAdapterState,
-    timing: Option<SlcanTiming>,
+    ack_style: AckStyle,
+    s7: S7,
+    reader: LineReader,
+    state: AdapterState,
+    timing: Option<Timing>,
     timestamps: bool,
     opened_at: SimTime,
-    flags: SlcanStatusFlags,
+    flags: StatusFlags,
     acceptance_code: u32,
     acceptance_mask: u32,
-    replies: Ring<u8, SLCAN_ADAPTER_REPLY_QUEUE>,
-    to_bus: Ring<CanFrame, SLCAN_ADAPTER_TX_QUEUE>,
-    status: SlcanAdapterStatus,
+    replies: Ring<u8, ADAPTER_REPLY_QUEUE>,
+    to_bus: Ring<CanFrame, ADAPTER_TX_QUEUE>,
+    status: AdapterStatus,
 }
 
-impl SlcanAdapter {
+impl Adapter {
     /// A closed adapter; fails when `config` does not validate.
-    pub fn new(config: &SlcanAdapterConfig) -> Result<Self, SlcanConfigError> {
+    pub fn new(config: &AdapterConfig) -> Result<Self, ConfigError> {
         config.validate()?;
         let mut serial = [0u8; 4];
         serial.copy_from_slice(config.serial_number.as_bytes());
-        Ok(SlcanAdapter {
+        Ok(Adapter {
             hw_version: config.hardware_version,
             sw_version: config.software_version,
             fw_major: config.firmware_major,
@@ -217,17 +215,17 @@ impl SlcanAdapter {
             serial,
             ack_style: config.ack_style,
             s7: config.s7,
-            reader: SlcanLineReader::new(),
-            state: SlcanAdapterState::Closed,
+            reader: LineReader::new(),
+            state: AdapterState::Closed,
             timing: None,
             timestamps: false,
             opened_at: SimTime::ZERO,
-            flags: SlcanStatusFlags::empty(),
+            flags: StatusFlags::empty(),
             acceptance_code: 0,
             acceptance_mask: 0xFFFF_FFFF,
             replies: Ring::new(),
             to_bus: Ring::new(),
-            status: SlcanAdapterStatus::default(),
+            status: AdapterStatus::default(),
         })
     }
 
@@ -236,8 +234,8 @@ impl SlcanAdapter {
         let mut reader = core::mem::take(&mut self.reader);
         reader.feed(bytes, |end, line| {
             let reply = match end {
-                SlcanLineEnd::Overlong => Reply::bel(),
-                SlcanLineEnd::Cr | SlcanLineEnd::Bel => self.execute(now, line),
+                LineEnd::Overlong => Reply::bel(),
+                LineEnd::Cr | LineEnd::Bel => self.execute(now, line),
             };
             self.status.lines += 1;
             if reply.ok {
@@ -247,14 +245,14 @@ impl SlcanAdapter {
             }
             if !self.replies.push_all(&reply.buf[..reply.len]) {
                 self.status.reply_overflows += 1;
-                self.flags |= SlcanStatusFlags::RX_OVERFLOW;
+                self.flags |= StatusFlags::RX_OVERFLOW;
             }
         });
         self.reader = reader;
     }
 
     fn closed(&self) -> bool {
-        self.state == SlcanAdapterState::Closed
+        self.state == AdapterState::Closed
     }
 
     fn execute(&mut self, now: SimTime, line: &[u8]) -> Reply {
@@ -263,7 +261,7 @@ impl SlcanAdapter {
         };
         match (cmd, args) {
             (b'S', &[d]) if self.closed() && (b'0'..=b'8').contains(&d) => {
-                self.timing = SlcanBitrateCode::new(d - b'0').map(SlcanTiming::Standard);
+                self.timing = BitrateCode::new(d - b'0').map(Timing::Standard);
                 Reply::ok()
             }
             (b's', hex) if self.closed() && matches!(hex.len(), 4 | 6 | 8) => {
@@ -274,24 +272,24 @@ impl SlcanAdapter {
                         Err(_) => return Reply::bel(),
                     }
                 }
-                match SlcanCustomTiming::new(&regs[..hex.len() / 2]) {
+                match CustomTiming::new(&regs[..hex.len() / 2]) {
                     Some(t) => {
-                        self.timing = Some(SlcanTiming::Custom(t));
+                        self.timing = Some(Timing::Custom(t));
                         Reply::ok()
                     }
                     None => Reply::bel(),
                 }
             }
-            (b'O', []) => self.open(now, SlcanAdapterState::Open),
-            (b'L', []) => self.open(now, SlcanAdapterState::ListenOnly),
+            (b'O', []) => self.open(now, AdapterState::Open),
+            (b'L', []) => self.open(now, AdapterState::ListenOnly),
             (b'C', []) => {
-                self.state = SlcanAdapterState::Closed;
+                self.state = AdapterState::Closed;
                 Reply::ok()
             }
             (b't' | b'T' | b'r' | b'R', _) => self.host_send(line),
             (b'F', []) => {
                 let f = self.flags.0;
-                self.flags = SlcanStatusFlags::empty();
+                self.flags = StatusFlags::empty();
                 Reply::bytes(
                     &[
                         b'F',
@@ -327,7 +325,7 @@ impl SlcanAdapter {
         }
     }
 
-    fn open(&mut self, now: SimTime, mode: SlcanAdapterState) -> Reply {
+    fn open(&mut self, now: SimTime, mode: AdapterState) -> Reply {
         if self.state == mode {
             Reply::ok() // python-can opens twice
         } else if self.closed() {
@@ -340,11 +338,11 @@ impl SlcanAdapter {
     }
 
     fn host_send(&mut self, line: &[u8]) -> Reply {
-        if self.state != SlcanAdapterState::Open {
+        if self.state != AdapterState::Open {
             return Reply::bel();
         }
-        let decoded = match slcan_decode_frame(line) {
-            Ok(SlcanFrame {
+        let decoded = match decode_frame(line) {
+            Ok(Frame {
                 timestamp_ms: Some(_),
                 ..
             })
@@ -356,14 +354,14 @@ impl SlcanAdapter {
         };
         if !self.to_bus.push(decoded) {
             self.status.tx_queue_overflows += 1;
-            self.flags |= SlcanStatusFlags::TX_OVERFLOW;
+            self.flags |= StatusFlags::TX_OVERFLOW;
             return Reply::bel();
         }
         self.status.frames_from_host += 1;
         match (self.ack_style, decoded.is_extended()) {
-            (SlcanAckStyle::Canable1, _) => Reply::ok(),
-            (SlcanAckStyle::Lawicel, false) => Reply::bytes(b"z\r", true),
-            (SlcanAckStyle::Lawicel, true) => Reply::bytes(b"Z\r", true),
+            (AckStyle::Canable1, _) => Reply::ok(),
+            (AckStyle::Lawicel, false) => Reply::bytes(b"z\r", true),
+            (AckStyle::Lawicel, true) => Reply::bytes(b"Z\r", true),
         }
     }
 
@@ -380,7 +378,7 @@ impl SlcanAdapter {
     /// Encodes a frame received from the bus for the host, with a timestamp when `Z1` is in
     /// force. Returns the bytes written; 0 when the channel is closed (the frame is dropped)
     /// or `out` is shorter than the line (the frame is dropped and the `RX_OVERFLOW` flag
-    /// set). [`SLCAN_MAX_FRAME_LEN`] bytes always suffice.
+    /// set). [`MAX_FRAME_LEN`](super::MAX_FRAME_LEN) bytes always suffice.
     pub fn encode_rx_frame(&mut self, now: SimTime, frame: &CanFrame, out: &mut [u8]) -> usize {
         if self.closed() {
             self.status.frames_dropped_closed += 1;
@@ -388,15 +386,15 @@ impl SlcanAdapter {
         }
         let ts = self
             .timestamps
-            .then(|| slcan_timestamp_ms(now.saturating_since(self.opened_at)));
-        match slcan_encode_frame(frame, ts, out) {
+            .then(|| timestamp_ms(now.saturating_since(self.opened_at)));
+        match encode_frame(frame, ts, out) {
             Ok(n) => {
                 self.status.frames_to_host += 1;
                 n
             }
             Err(_) => {
                 self.status.frames_dropped_buffer += 1;
-                self.flags |= SlcanStatusFlags::RX_OVERFLOW;
+                self.flags |= StatusFlags::RX_OVERFLOW;
                 0
             }
         }
@@ -404,22 +402,22 @@ impl SlcanAdapter {
 
     /// Sets status flags from the bus side (error warning, passive, bus error, overrun); the
     /// host reads and clears them with `F`.
-    pub fn raise_flags(&mut self, flags: SlcanStatusFlags) {
+    pub fn raise_flags(&mut self, flags: StatusFlags) {
         self.flags |= flags;
     }
 
     /// The flags the next `F` will report (not cleared by this call).
-    pub fn flags(&self) -> SlcanStatusFlags {
+    pub fn flags(&self) -> StatusFlags {
         self.flags
     }
 
     /// The channel state.
-    pub fn state(&self) -> SlcanAdapterState {
+    pub fn state(&self) -> AdapterState {
         self.state
     }
 
     /// The timing the host selected, `None` before any `S`/`s`.
-    pub fn timing(&self) -> Option<SlcanTiming> {
+    pub fn timing(&self) -> Option<Timing> {
         self.timing
     }
 
@@ -427,7 +425,7 @@ impl SlcanAdapter {
     /// before any `S` or after a custom `s` timing.
     pub fn bitrate_bps(&self) -> Option<u32> {
         match self.timing {
-            Some(SlcanTiming::Standard(c)) => Some(c.bitrate_bps(self.s7)),
+            Some(Timing::Standard(c)) => Some(c.bitrate_bps(self.s7)),
             _ => None,
         }
     }
@@ -448,8 +446,8 @@ impl SlcanAdapter {
     }
 
     /// The counters.
-    pub fn status(&self) -> SlcanAdapterStatus {
-        SlcanAdapterStatus {
+    pub fn status(&self) -> AdapterStatus {
+        AdapterStatus {
             overlong_lines: self.reader.overlong_lines(),
             garbage_bytes: self.reader.garbage_bytes(),
             ..self.status

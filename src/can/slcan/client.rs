@@ -1,22 +1,22 @@
 //! The client (host) side: opening the adapter, sending frames, parsing what it sends back.
 
-use super::codec::{hex_value, slcan_decode_frame, slcan_encode_frame};
-use super::line::{SlcanLineEnd, SlcanLineReader};
+use super::codec::{decode_frame, encode_frame, hex_value};
+use super::line::{LineEnd, LineReader};
 use super::ring::Ring;
-use super::timing::{SlcanBitrateCode, SlcanS7, SlcanStatusFlags};
-use super::{SLCAN_MAX_FRAME_LEN, SlcanConfigError, SlcanError};
+use super::timing::{BitrateCode, S7, StatusFlags};
+use super::{ConfigError, Error, MAX_FRAME_LEN};
 use firmware_sim::{CanFrame, SimTime};
 use serde::{Deserialize, Serialize};
 
-/// Configuration of an [`SlcanClient`].
+/// Configuration of an [`Client`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct SlcanClientConfig {
+pub struct ClientConfig {
     /// CAN bit rate in bit/s sent as `Sn` on open; 0 sends no `S` and keeps the adapter's
     /// stored rate. Default 500 000. Must be 0 or one of the `S0`-`S8` rates under `s7`.
     pub bitrate_bps: u32,
     /// What the adapter takes `S7` to mean. Default `lawicel800k`.
-    pub s7: SlcanS7,
+    pub s7: S7,
     /// Send `Z1` on open so received frames carry the adapter's millisecond timestamp.
     /// Default false (no `Z` command is sent).
     pub timestamps: bool,
@@ -24,26 +24,26 @@ pub struct SlcanClientConfig {
     pub listen_only: bool,
 }
 
-impl Default for SlcanClientConfig {
+impl Default for ClientConfig {
     fn default() -> Self {
-        SlcanClientConfig {
+        ClientConfig {
             bitrate_bps: 500_000,
-            s7: SlcanS7::Lawicel800k,
+            s7: S7::Lawicel800k,
             timestamps: false,
             listen_only: false,
         }
     }
 }
 
-impl SlcanClientConfig {
+impl ClientConfig {
     /// Checks every field; returns the `S` code to send (`None` for `bitrate_bps = 0`).
-    pub fn validate(&self) -> Result<Option<SlcanBitrateCode>, SlcanConfigError> {
+    pub fn validate(&self) -> Result<Option<BitrateCode>, ConfigError> {
         if self.bitrate_bps == 0 {
             return Ok(None);
         }
-        SlcanBitrateCode::from_bitrate_bps(self.bitrate_bps, self.s7)
+        BitrateCode::from_bitrate_bps(self.bitrate_bps, self.s7)
             .map(Some)
-            .ok_or(SlcanConfigError::Bitrate {
+            .ok_or(ConfigError::Bitrate {
                 bitrate_bps: self.bitrate_bps,
                 s7: self.s7,
                 s7_bps: self.s7.bitrate_bps(),
@@ -53,7 +53,7 @@ impl SlcanClientConfig {
 
 /// The client's view of the channel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum SlcanClientState {
+pub enum ClientState {
     /// Closed (initially, after `close`, or after the adapter refused to open).
     #[default]
     Closed,
@@ -65,8 +65,8 @@ pub enum SlcanClientState {
 
 /// A frame received from the adapter.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct SlcanReceived {
-    /// When the line was handed to [`SlcanClient::handle_bytes`].
+pub struct Received {
+    /// When the line was handed to [`Client::handle_bytes`].
     pub at: SimTime,
     /// The frame.
     pub frame: CanFrame,
@@ -74,10 +74,10 @@ pub struct SlcanReceived {
     pub timestamp_ms: Option<u16>,
 }
 
-/// Counters of an [`SlcanClient`]. Every terminated line is either handled or bad:
+/// Counters of an [`Client`]. Every terminated line is either handled or bad:
 /// `lines == lines_handled + bad_lines`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct SlcanClientStatus {
+pub struct ClientStatus {
     /// Lines terminated by CR or BEL, overlong ones included.
     pub lines: u64,
     /// Lines understood (replies, frames, status/version/serial answers).
@@ -95,13 +95,13 @@ pub struct SlcanClientStatus {
     pub missing_replies: u64,
     /// Frames received and queued.
     pub frames_received: u64,
-    /// Frames received but dropped because [`SlcanClient::poll_frame`] was not drained.
+    /// Frames received but dropped because [`Client::poll_frame`] was not drained.
     pub rx_overflows: u64,
     /// Frames queued for sending.
     pub frames_sent: u64,
     /// Times the adapter refused `O`/`L`.
     pub open_failures: u64,
-    /// Lines discarded for exceeding [`SLCAN_LINE_CAPACITY`].
+    /// Lines discarded for exceeding [`LINE_CAPACITY`](super::LINE_CAPACITY).
     pub overlong_lines: u64,
     /// LF/NUL bytes and bytes of discarded lines.
     pub garbage_bytes: u64,
@@ -117,8 +117,8 @@ enum Expect {
     Serial,
 }
 
-/// Replies up to this long are kept for [`SlcanClient::version`] and
-/// [`SlcanClient::serial_number`]; longer ones are cut.
+/// Replies up to this long are kept for [`Client::version`] and
+/// [`Client::serial_number`]; longer ones are cut.
 const INFO_LEN: usize = 24;
 
 #[derive(Debug, Clone, Copy)]
@@ -140,9 +140,9 @@ impl Info {
 }
 
 /// Capacity of the client's transmit byte queue.
-pub const SLCAN_CLIENT_TX_QUEUE: usize = 512;
+pub const CLIENT_TX_QUEUE: usize = 512;
 /// Capacity of the client's received-frame queue.
-pub const SLCAN_CLIENT_RX_QUEUE: usize = 64;
+pub const CLIENT_RX_QUEUE: usize = 64;
 pub(super) const CLIENT_IN_FLIGHT: usize = 64;
 
 /// The client (host) side of SLCAN, for driving a real USB-CAN adapter.
@@ -157,45 +157,45 @@ pub(super) const CLIENT_IN_FLIGHT: usize = 64;
 /// frames come out of [`poll_frame`](Self::poll_frame). Received lines may carry a timestamp
 /// or not, whatever was asked: Lawicel adapters keep `Z` across power cycles.
 #[derive(Debug, Clone)]
-pub struct SlcanClient {
-    code: Option<SlcanBitrateCode>,
+pub struct Client {
+    code: Option<BitrateCode>,
     timestamps: bool,
     listen_only: bool,
-    reader: SlcanLineReader,
-    state: SlcanClientState,
-    tx: Ring<u8, SLCAN_CLIENT_TX_QUEUE>,
+    reader: LineReader,
+    state: ClientState,
+    tx: Ring<u8, CLIENT_TX_QUEUE>,
     expect: Ring<Expect, CLIENT_IN_FLIGHT>,
-    rx: Ring<SlcanReceived, SLCAN_CLIENT_RX_QUEUE>,
-    flags: Option<SlcanStatusFlags>,
+    rx: Ring<Received, CLIENT_RX_QUEUE>,
+    flags: Option<StatusFlags>,
     version: Option<Info>,
     serial: Option<Info>,
-    status: SlcanClientStatus,
+    status: ClientStatus,
 }
 
-impl SlcanClient {
+impl Client {
     /// A closed client; fails when `config` does not validate.
-    pub fn new(config: &SlcanClientConfig) -> Result<Self, SlcanConfigError> {
+    pub fn new(config: &ClientConfig) -> Result<Self, ConfigError> {
         let code = config.validate()?;
-        Ok(SlcanClient {
+        Ok(Client {
             code,
             timestamps: config.timestamps,
             listen_only: config.listen_only,
-            reader: SlcanLineReader::new(),
-            state: SlcanClientState::Closed,
+            reader: LineReader::new(),
+            state: ClientState::Closed,
             tx: Ring::new(),
             expect: Ring::new(),
             rx: Ring::new(),
             flags: None,
             version: None,
             serial: None,
-            status: SlcanClientStatus::default(),
+            status: ClientStatus::default(),
         })
     }
 
-    fn queue(&mut self, cmds: &[(&[u8], Expect)]) -> Result<(), SlcanError> {
+    fn queue(&mut self, cmds: &[(&[u8], Expect)]) -> Result<(), Error> {
         let needed: usize = cmds.iter().map(|(b, _)| b.len()).sum();
         if needed > self.tx.free() {
-            return Err(SlcanError::TxQueueFull {
+            return Err(Error::TxQueueFull {
                 needed,
                 free: self.tx.free(),
             });
@@ -211,9 +211,9 @@ impl SlcanClient {
         Ok(())
     }
 
-    /// Queues the open sequence and moves to [`SlcanClientState::Opening`].
-    pub fn open(&mut self) -> Result<(), SlcanError> {
-        let s = self.code.map(SlcanBitrateCode::command);
+    /// Queues the open sequence and moves to [`ClientState::Opening`].
+    pub fn open(&mut self) -> Result<(), Error> {
+        let s = self.code.map(BitrateCode::command);
         let mut cmds: [(&[u8], Expect); 4] = [(b"C\r", Expect::Command); 4];
         let mut n = 1;
         if let Some(s) = &s {
@@ -228,44 +228,44 @@ impl SlcanClient {
         cmds[n] = (open, Expect::Open);
         n += 1;
         self.queue(&cmds[..n])?;
-        self.state = SlcanClientState::Opening;
+        self.state = ClientState::Opening;
         Ok(())
     }
 
-    /// Queues `C\r` and moves to [`SlcanClientState::Closed`].
-    pub fn close(&mut self) -> Result<(), SlcanError> {
+    /// Queues `C\r` and moves to [`ClientState::Closed`].
+    pub fn close(&mut self) -> Result<(), Error> {
         self.queue(&[(b"C\r", Expect::Command)])?;
-        self.state = SlcanClientState::Closed;
+        self.state = ClientState::Closed;
         Ok(())
     }
 
     /// Queues `frame` for sending; only while open and not listen-only.
-    pub fn send(&mut self, frame: &CanFrame) -> Result<(), SlcanError> {
-        if self.state != SlcanClientState::Open {
-            return Err(SlcanError::ChannelNotOpen);
+    pub fn send(&mut self, frame: &CanFrame) -> Result<(), Error> {
+        if self.state != ClientState::Open {
+            return Err(Error::ChannelNotOpen);
         }
         if self.listen_only {
-            return Err(SlcanError::ListenOnly);
+            return Err(Error::ListenOnly);
         }
-        let mut buf = [0u8; SLCAN_MAX_FRAME_LEN];
-        let n = slcan_encode_frame(frame, None, &mut buf)?;
+        let mut buf = [0u8; MAX_FRAME_LEN];
+        let n = encode_frame(frame, None, &mut buf)?;
         self.queue(&[(&buf[..n], Expect::Send)])?;
         self.status.frames_sent += 1;
         Ok(())
     }
 
     /// Queues `F\r`; the answer shows up in [`flags`](Self::flags).
-    pub fn request_flags(&mut self) -> Result<(), SlcanError> {
+    pub fn request_flags(&mut self) -> Result<(), Error> {
         self.queue(&[(b"F\r", Expect::Flags)])
     }
 
     /// Queues `V\r`; the answer shows up in [`version`](Self::version).
-    pub fn request_version(&mut self) -> Result<(), SlcanError> {
+    pub fn request_version(&mut self) -> Result<(), Error> {
         self.queue(&[(b"V\r", Expect::Version)])
     }
 
     /// Queues `N\r`; the answer shows up in [`serial_number`](Self::serial_number).
-    pub fn request_serial_number(&mut self) -> Result<(), SlcanError> {
+    pub fn request_serial_number(&mut self) -> Result<(), Error> {
         self.queue(&[(b"N\r", Expect::Serial)])
     }
 
@@ -299,25 +299,25 @@ impl SlcanClient {
         }
     }
 
-    fn handle_line(&mut self, now: SimTime, end: SlcanLineEnd, line: &[u8]) -> bool {
+    fn handle_line(&mut self, now: SimTime, end: LineEnd, line: &[u8]) -> bool {
         match end {
-            SlcanLineEnd::Overlong => false,
-            SlcanLineEnd::Bel => {
+            LineEnd::Overlong => false,
+            LineEnd::Bel => {
                 self.status.bel_replies += 1;
                 if let Some(Expect::Open) = self.expect.pop() {
                     self.status.open_failures += 1;
-                    if self.state == SlcanClientState::Opening {
-                        self.state = SlcanClientState::Closed;
+                    if self.state == ClientState::Opening {
+                        self.state = ClientState::Closed;
                     }
                 }
                 true
             }
-            SlcanLineEnd::Cr => match line {
+            LineEnd::Cr => match line {
                 [] => {
                     if let Some(e) = self.reply(&[Expect::Command, Expect::Open, Expect::Send]) {
                         self.status.ok_replies += 1;
-                        if e == Expect::Open && self.state == SlcanClientState::Opening {
-                            self.state = SlcanClientState::Open;
+                        if e == Expect::Open && self.state == ClientState::Opening {
+                            self.state = ClientState::Open;
                         }
                     }
                     true
@@ -328,9 +328,9 @@ impl SlcanClient {
                     }
                     true
                 }
-                [b't' | b'T' | b'r' | b'R', ..] => match slcan_decode_frame(line) {
+                [b't' | b'T' | b'r' | b'R', ..] => match decode_frame(line) {
                     Ok(f) => {
-                        let rx = SlcanReceived {
+                        let rx = Received {
                             at: now,
                             frame: f.frame,
                             timestamp_ms: f.timestamp_ms,
@@ -347,7 +347,7 @@ impl SlcanClient {
                 [b'F', hi, lo] => match (hex_value(*hi), hex_value(*lo)) {
                     (Some(h), Some(l)) => {
                         self.reply(&[Expect::Flags]);
-                        self.flags = Some(SlcanStatusFlags((h << 4) | l));
+                        self.flags = Some(StatusFlags((h << 4) | l));
                         true
                     }
                     _ => false,
@@ -368,22 +368,22 @@ impl SlcanClient {
     }
 
     /// The next received frame.
-    pub fn poll_frame(&mut self) -> Option<SlcanReceived> {
+    pub fn poll_frame(&mut self) -> Option<Received> {
         self.rx.pop()
     }
 
     /// The channel state.
-    pub fn state(&self) -> SlcanClientState {
+    pub fn state(&self) -> ClientState {
         self.state
     }
 
     /// True once the adapter confirmed `O`/`L`.
     pub fn is_open(&self) -> bool {
-        self.state == SlcanClientState::Open
+        self.state == ClientState::Open
     }
 
     /// The flags from the last `Fxx` answer.
-    pub fn flags(&self) -> Option<SlcanStatusFlags> {
+    pub fn flags(&self) -> Option<StatusFlags> {
         self.flags
     }
 
@@ -420,12 +420,12 @@ impl SlcanClient {
         self.tx.clear();
         self.expect.clear();
         self.reader.clear();
-        self.state = SlcanClientState::Closed;
+        self.state = ClientState::Closed;
     }
 
     /// The counters.
-    pub fn status(&self) -> SlcanClientStatus {
-        SlcanClientStatus {
+    pub fn status(&self) -> ClientStatus {
+        ClientStatus {
             overlong_lines: self.reader.overlong_lines(),
             garbage_bytes: self.reader.garbage_bytes(),
             ..self.status

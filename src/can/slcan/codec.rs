@@ -1,12 +1,12 @@
 //! The SLCAN frame codec: one CAN frame to and from one ASCII line.
 
-use super::{CR, HEX_UPPER, SLCAN_TIMESTAMP_WRAP_MS, SlcanError};
+use super::{CR, Error, HEX_UPPER, TIMESTAMP_WRAP_MS};
 use core::time::Duration;
 use firmware_sim::{CanFrame, ExtendedId, StandardId};
 
 /// A frame decoded from a line, with the adapter's timestamp when the line carried one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct SlcanFrame {
+pub struct Frame {
     /// The frame.
     pub frame: CanFrame,
     /// The adapter's millisecond counter (0..=0xEA5F by the spec; any 4 hex digits are
@@ -15,13 +15,13 @@ pub struct SlcanFrame {
 }
 
 /// The SLCAN timestamp for `elapsed`: whole milliseconds modulo 60 000.
-pub fn slcan_timestamp_ms(elapsed: Duration) -> u16 {
+pub fn timestamp_ms(elapsed: Duration) -> u16 {
     // The remainder is < 60000, so the cast is exact.
-    (elapsed.as_millis() % u128::from(SLCAN_TIMESTAMP_WRAP_MS)) as u16
+    (elapsed.as_millis() % u128::from(TIMESTAMP_WRAP_MS)) as u16
 }
 
-/// The number of bytes [`slcan_encode_frame`] writes for `frame`, CR included.
-pub fn slcan_encoded_len(frame: &CanFrame, with_timestamp: bool) -> usize {
+/// The number of bytes [`encode_frame`] writes for `frame`, CR included.
+pub fn encoded_len(frame: &CanFrame, with_timestamp: bool) -> usize {
     let id_digits = if frame.is_extended() { 8 } else { 3 };
     1 + id_digits + 1 + 2 * frame.data().len() + if with_timestamp { 4 } else { 0 } + 1
 }
@@ -58,21 +58,21 @@ pub(super) fn parse_hex(digits: &[u8]) -> Result<u32, usize> {
 /// 60 000), and a CR. Returns the number of bytes written.
 ///
 /// ```
-/// # use hilbench::slcan_encode_frame;
+/// # use hilbench::can::slcan::encode_frame;
 /// # use hilbench::firmware_sim::CanFrame;
 /// let mut buf = [0u8; 32];
 /// let f = CanFrame::standard(0x456, &[0x11, 0x22, 0x33]).unwrap();
-/// let n = slcan_encode_frame(&f, None, &mut buf).unwrap();
+/// let n = encode_frame(&f, None, &mut buf).unwrap();
 /// assert_eq!(&buf[..n], b"t4563112233\r");
 /// ```
-pub fn slcan_encode_frame(
+pub fn encode_frame(
     frame: &CanFrame,
     timestamp_ms: Option<u16>,
     out: &mut [u8],
-) -> Result<usize, SlcanError> {
-    let needed = slcan_encoded_len(frame, timestamp_ms.is_some());
+) -> Result<usize, Error> {
+    let needed = encoded_len(frame, timestamp_ms.is_some());
     if out.len() < needed {
-        return Err(SlcanError::BufferTooSmall {
+        return Err(Error::BufferTooSmall {
             needed,
             got: out.len(),
         });
@@ -96,7 +96,7 @@ pub fn slcan_encode_frame(
         n += 2;
     }
     if let Some(ts) = timestamp_ms {
-        write_hex(&mut out[n..n + 4], u32::from(ts % SLCAN_TIMESTAMP_WRAP_MS));
+        write_hex(&mut out[n..n + 4], u32::from(ts % TIMESTAMP_WRAP_MS));
         n += 4;
     }
     out[n] = CR;
@@ -109,47 +109,47 @@ pub fn slcan_encode_frame(
 /// frames).
 ///
 /// ```
-/// # use hilbench::slcan_decode_frame;
-/// let f = slcan_decode_frame(b"T12ABCDEF2AA55").unwrap();
+/// # use hilbench::can::slcan::decode_frame;
+/// let f = decode_frame(b"T12ABCDEF2AA55").unwrap();
 /// assert_eq!(f.frame.raw_id(), 0x12AB_CDEF);
 /// assert_eq!(f.frame.data(), &[0xAA, 0x55]);
 /// assert_eq!(f.timestamp_ms, None);
 /// ```
-pub fn slcan_decode_frame(line: &[u8]) -> Result<SlcanFrame, SlcanError> {
+pub fn decode_frame(line: &[u8]) -> Result<Frame, Error> {
     let line = line.strip_suffix(&[CR]).unwrap_or(line);
-    let &letter = line.first().ok_or(SlcanError::Empty)?;
+    let &letter = line.first().ok_or(Error::Empty)?;
     let (extended, remote) = match letter {
         b't' => (false, false),
         b'T' => (true, false),
         b'r' => (false, true),
         b'R' => (true, true),
-        _ => return Err(SlcanError::NotAFrame { letter }),
+        _ => return Err(Error::NotAFrame { letter }),
     };
     let id_digits = if extended { 8 } else { 3 };
     let id_end = 1 + id_digits;
     if line.len() < id_end {
-        return Err(SlcanError::Truncated {
+        return Err(Error::Truncated {
             field: "identifier",
             needed: id_end,
             got: line.len(),
         });
     }
-    let id = parse_hex(&line[1..id_end]).map_err(|i| SlcanError::InvalidHex {
+    let id = parse_hex(&line[1..id_end]).map_err(|i| Error::InvalidHex {
         field: "identifier",
         position: 1 + i,
         byte: line[1 + i],
     })?;
     let max = if extended { 0x1FFF_FFFF } else { 0x7FF };
     if id > max {
-        return Err(SlcanError::IdOutOfRange { id, max });
+        return Err(Error::IdOutOfRange { id, max });
     }
-    let &dlc_byte = line.get(id_end).ok_or(SlcanError::Truncated {
+    let &dlc_byte = line.get(id_end).ok_or(Error::Truncated {
         field: "DLC",
         needed: id_end + 1,
         got: line.len(),
     })?;
     if !(b'0'..=b'8').contains(&dlc_byte) {
-        return Err(SlcanError::BadDlc { byte: dlc_byte });
+        return Err(Error::BadDlc { byte: dlc_byte });
     }
     let dlc = usize::from(dlc_byte - b'0');
     let data_start = id_end + 1;
@@ -159,7 +159,7 @@ pub fn slcan_decode_frame(line: &[u8]) -> Result<SlcanFrame, SlcanError> {
         data_start + 2 * dlc
     };
     if line.len() < data_end {
-        return Err(SlcanError::Truncated {
+        return Err(Error::Truncated {
             field: "data",
             needed: data_end,
             got: line.len(),
@@ -167,7 +167,7 @@ pub fn slcan_decode_frame(line: &[u8]) -> Result<SlcanFrame, SlcanError> {
     }
     let mut data = [0u8; 8];
     for (k, pair) in line[data_start..data_end].chunks_exact(2).enumerate() {
-        data[k] = parse_hex(pair).map_err(|i| SlcanError::InvalidHex {
+        data[k] = parse_hex(pair).map_err(|i| Error::InvalidHex {
             field: "data",
             position: data_start + 2 * k + i,
             byte: pair[i],
@@ -176,13 +176,13 @@ pub fn slcan_decode_frame(line: &[u8]) -> Result<SlcanFrame, SlcanError> {
     let rest = &line[data_end..];
     let timestamp_ms = match rest.len() {
         0 => None,
-        4 => Some(parse_hex(rest).map_err(|i| SlcanError::InvalidHex {
+        4 => Some(parse_hex(rest).map_err(|i| Error::InvalidHex {
             field: "timestamp",
             position: data_end + i,
             byte: rest[i],
         })? as u16),
         count => {
-            return Err(SlcanError::TrailingBytes {
+            return Err(Error::TrailingBytes {
                 position: data_end,
                 count,
             });
@@ -190,7 +190,7 @@ pub fn slcan_decode_frame(line: &[u8]) -> Result<SlcanFrame, SlcanError> {
     };
     // The id was range-checked above, so these constructors succeed; map to an error anyway
     // rather than unwrap.
-    let out_of_range = SlcanError::IdOutOfRange { id, max };
+    let out_of_range = Error::IdOutOfRange { id, max };
     let frame = match (extended, remote) {
         (false, false) => StandardId::new(id as u16).and_then(|s| CanFrame::new(s, &data[..dlc])),
         (true, false) => ExtendedId::new(id).and_then(|e| CanFrame::new(e, &data[..dlc])),
@@ -198,7 +198,7 @@ pub fn slcan_decode_frame(line: &[u8]) -> Result<SlcanFrame, SlcanError> {
         (true, true) => ExtendedId::new(id).and_then(|e| CanFrame::new_remote(e, dlc)),
     }
     .ok_or(out_of_range)?;
-    Ok(SlcanFrame {
+    Ok(Frame {
         frame,
         timestamp_ms,
     })

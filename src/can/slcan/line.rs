@@ -1,27 +1,27 @@
 //! A bounded line splitter: bytes in, complete lines out, overlong lines and garbage counted.
 
-use super::{BEL, CR, SLCAN_LINE_CAPACITY};
+use super::{BEL, CR, LINE_CAPACITY};
 
-/// How a line pushed into [`SlcanLineReader`] ended.
+/// How a line pushed into [`LineReader`] ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SlcanLineEnd {
-    /// Ended by CR; the line is in [`SlcanLineReader::line`].
+pub enum LineEnd {
+    /// Ended by CR; the line is in [`LineReader::line`].
     Cr,
     /// Ended by BEL (an adapter's "refused"); whatever preceded it is in
-    /// [`SlcanLineReader::line`] (normally nothing).
+    /// [`LineReader::line`] (normally nothing).
     Bel,
-    /// A line longer than [`SLCAN_LINE_CAPACITY`] ended; its bytes were discarded.
+    /// A line longer than [`LINE_CAPACITY`] ended; its bytes were discarded.
     Overlong,
 }
 
 /// Splits a byte stream into SLCAN lines on CR and BEL, without allocating.
 ///
-/// Lines longer than [`SLCAN_LINE_CAPACITY`] are discarded up to their terminator and
+/// Lines longer than [`LINE_CAPACITY`] are discarded up to their terminator and
 /// counted. LF and NUL bytes (terminal line endings, serial noise) are skipped and counted as
 /// garbage, as are the bytes of discarded lines.
 #[derive(Debug, Clone)]
-pub struct SlcanLineReader {
-    buf: [u8; SLCAN_LINE_CAPACITY],
+pub struct LineReader {
+    buf: [u8; LINE_CAPACITY],
     len: usize,
     overflowed: bool,
     complete: bool,
@@ -30,17 +30,17 @@ pub struct SlcanLineReader {
     garbage_bytes: u64,
 }
 
-impl Default for SlcanLineReader {
+impl Default for LineReader {
     fn default() -> Self {
         Self::new()
     }
 }
 
-impl SlcanLineReader {
+impl LineReader {
     /// An empty reader.
     pub const fn new() -> Self {
-        SlcanLineReader {
-            buf: [0; SLCAN_LINE_CAPACITY],
+        LineReader {
+            buf: [0; LINE_CAPACITY],
             len: 0,
             overflowed: false,
             complete: false,
@@ -53,7 +53,7 @@ impl SlcanLineReader {
     /// Takes one byte; returns how the line ended when `byte` was a terminator. After
     /// `Some(Cr | Bel)` the line (terminator excluded) is in [`line`](Self::line) until the
     /// next push.
-    pub fn push(&mut self, byte: u8) -> Option<SlcanLineEnd> {
+    pub fn push(&mut self, byte: u8) -> Option<LineEnd> {
         if self.complete {
             self.complete = false;
             self.len = 0;
@@ -66,13 +66,13 @@ impl SlcanLineReader {
                     self.len = 0;
                     self.overlong_lines += 1;
                     self.garbage_bytes += 1;
-                    return Some(SlcanLineEnd::Overlong);
+                    return Some(LineEnd::Overlong);
                 }
                 self.complete = true;
                 Some(if byte == CR {
-                    SlcanLineEnd::Cr
+                    LineEnd::Cr
                 } else {
-                    SlcanLineEnd::Bel
+                    LineEnd::Bel
                 })
             }
             b'\n' | 0 => {
@@ -83,7 +83,7 @@ impl SlcanLineReader {
                 self.garbage_bytes += 1;
                 None
             }
-            _ if self.len == SLCAN_LINE_CAPACITY => {
+            _ if self.len == LINE_CAPACITY => {
                 self.overflowed = true;
                 self.garbage_bytes += self.len as u64 + 1;
                 self.len = 0;
@@ -124,7 +124,7 @@ impl SlcanLineReader {
         self.lines
     }
 
-    /// Lines discarded for exceeding [`SLCAN_LINE_CAPACITY`].
+    /// Lines discarded for exceeding [`LINE_CAPACITY`].
     pub fn overlong_lines(&self) -> u64 {
         self.overlong_lines
     }
@@ -135,10 +135,10 @@ impl SlcanLineReader {
     }
 
     /// Feeds `bytes`, copying each completed line into a stack buffer and handing it to `f`.
-    pub(super) fn feed(&mut self, bytes: &[u8], mut f: impl FnMut(SlcanLineEnd, &[u8])) {
+    pub(super) fn feed(&mut self, bytes: &[u8], mut f: impl FnMut(LineEnd, &[u8])) {
         for &b in bytes {
             if let Some(end) = self.push(b) {
-                let mut copy = [0u8; SLCAN_LINE_CAPACITY];
+                let mut copy = [0u8; LINE_CAPACITY];
                 let line = self.line();
                 copy[..line.len()].copy_from_slice(line);
                 f(end, &copy[..line.len()]);

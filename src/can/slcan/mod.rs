@@ -20,7 +20,7 @@
 //!
 //! The adapter acknowledges a frame the host sends with `z\r` (11-bit) or `Z\r` (29-bit), as
 //! Lawicel, USBtin and the CANable 2 firmwares do; the CANable 1 firmware answers a bare `\r`
-//! instead ([`SlcanAckStyle`]). Linux's slcan line discipline and python-can both ignore these
+//! instead ([`AckStyle`]). Linux's slcan line discipline and python-can both ignore these
 //! acknowledgements, so either style works with them.
 //!
 //! ## Bit-rate codes and the S7 conflict
@@ -29,7 +29,7 @@
 //! disputed: Lawicel, CanHacker, USBtin, the Nakakiyo CANable 2 firmware and the Linux kernel
 //! read it as 800 kbit/s; the CANable 1 firmware and python-can (`750000: "S7"`) as 750 kbit/s.
 //! Both readings send the same bytes, so the adapter accepts `S7`, records the code, and
-//! reports the rate under the convention it was configured with ([`SlcanS7`]). python-can's
+//! reports the rate under the convention it was configured with ([`S7`]). python-can's
 //! extra `S9` (83.3 kbit/s) is not a Lawicel code and is refused.
 //!
 //! ## What hosts actually send
@@ -56,31 +56,28 @@ mod ring;
 mod timing;
 
 pub use adapter::{
-    SLCAN_ADAPTER_REPLY_QUEUE, SLCAN_ADAPTER_TX_QUEUE, SlcanAckStyle, SlcanAdapter,
-    SlcanAdapterConfig, SlcanAdapterState, SlcanAdapterStatus,
+    ADAPTER_REPLY_QUEUE, ADAPTER_TX_QUEUE, AckStyle, Adapter, AdapterConfig, AdapterState,
+    AdapterStatus,
 };
 #[cfg(test)]
 use client::CLIENT_IN_FLIGHT;
 pub use client::{
-    SLCAN_CLIENT_RX_QUEUE, SLCAN_CLIENT_TX_QUEUE, SlcanClient, SlcanClientConfig, SlcanClientState,
-    SlcanClientStatus, SlcanReceived,
+    CLIENT_RX_QUEUE, CLIENT_TX_QUEUE, Client, ClientConfig, ClientState, ClientStatus, Received,
 };
-pub use codec::{
-    SlcanFrame, slcan_decode_frame, slcan_encode_frame, slcan_encoded_len, slcan_timestamp_ms,
-};
-pub use line::{SlcanLineEnd, SlcanLineReader};
-pub use timing::{SlcanBitrateCode, SlcanCustomTiming, SlcanS7, SlcanStatusFlags, SlcanTiming};
+pub use codec::{Frame, decode_frame, encode_frame, encoded_len, timestamp_ms};
+pub use line::{LineEnd, LineReader};
+pub use timing::{BitrateCode, CustomTiming, S7, StatusFlags, Timing};
 
-/// The longest line [`SlcanLineReader`] keeps, terminator excluded. The longest valid classic
+/// The longest line [`LineReader`] keeps, terminator excluded. The longest valid classic
 /// line, `T1111222281122334455667788EA5F`, is 30 bytes; the slack leaves room for the custom
 /// timing and filter commands and for vendor extensions to be refused cleanly.
-pub const SLCAN_LINE_CAPACITY: usize = 64;
+pub const LINE_CAPACITY: usize = 64;
 
 /// The longest encoded frame, terminator and timestamp included (31 bytes).
-pub const SLCAN_MAX_FRAME_LEN: usize = 31;
+pub const MAX_FRAME_LEN: usize = 31;
 
 /// The millisecond timestamp counter wraps to zero here (the largest value is `0xEA5F`).
-pub const SLCAN_TIMESTAMP_WRAP_MS: u16 = 60_000;
+pub const TIMESTAMP_WRAP_MS: u16 = 60_000;
 
 const CR: u8 = b'\r';
 const BEL: u8 = 0x07;
@@ -89,7 +86,7 @@ const HEX_UPPER: &[u8; 16] = b"0123456789ABCDEF";
 /// What was wrong with an SLCAN line or request.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 #[non_exhaustive]
-pub enum SlcanError {
+pub enum Error {
     /// An empty line where a frame was expected.
     #[error("SLCAN line is empty where a frame was expected")]
     Empty,
@@ -184,7 +181,7 @@ pub enum SlcanError {
 /// What was wrong with an SLCAN configuration.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[non_exhaustive]
-pub enum SlcanConfigError {
+pub enum ConfigError {
     /// A number outside its bounds.
     #[error("SLCAN config `{field}` = {value} is out of range; allowed {min}..={max}")]
     OutOfRange {
@@ -213,7 +210,7 @@ pub enum SlcanConfigError {
         /// The value given.
         bitrate_bps: u32,
         /// The convention in force.
-        s7: SlcanS7,
+        s7: S7,
         /// What S7 means under it.
         s7_bps: u32,
     },

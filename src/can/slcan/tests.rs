@@ -10,16 +10,16 @@ fn std(id: u16, data: &[u8]) -> CanFrame {
 }
 
 fn encode(f: &CanFrame, ts: Option<u16>) -> Vec<u8> {
-    let mut buf = [0u8; SLCAN_MAX_FRAME_LEN];
-    let n = slcan_encode_frame(f, ts, &mut buf).unwrap();
+    let mut buf = [0u8; MAX_FRAME_LEN];
+    let n = encode_frame(f, ts, &mut buf).unwrap();
     buf[..n].to_vec()
 }
 
-fn adapter() -> SlcanAdapter {
-    SlcanAdapter::new(&SlcanAdapterConfig::default()).unwrap()
+fn adapter() -> Adapter {
+    Adapter::new(&AdapterConfig::default()).unwrap()
 }
 
-fn replies(a: &mut SlcanAdapter) -> Vec<u8> {
+fn replies(a: &mut Adapter) -> Vec<u8> {
     let mut buf = [0u8; 512];
     let n = a.poll_reply(&mut buf);
     buf[..n].to_vec()
@@ -46,18 +46,18 @@ fn encodes_the_kernel_examples() {
 
 #[test]
 fn decodes_the_kernel_examples() {
-    let f = slcan_decode_frame(b"t1230").unwrap().frame;
+    let f = decode_frame(b"t1230").unwrap().frame;
     assert_eq!(
         (f.standard_id(), f.dlc(), f.is_remote()),
         (Some(0x123), 0, false)
     );
-    let f = slcan_decode_frame(b"t4563112233\r").unwrap().frame;
+    let f = decode_frame(b"t4563112233\r").unwrap().frame;
     assert_eq!(f, std(0x456, &[0x11, 0x22, 0x33]));
-    let f = slcan_decode_frame(b"T12ABCDEF2AA55").unwrap().frame;
+    let f = decode_frame(b"T12ABCDEF2AA55").unwrap().frame;
     assert_eq!(f, CanFrame::extended(0x12AB_CDEF, &[0xAA, 0x55]).unwrap());
-    let f = slcan_decode_frame(b"r1230").unwrap().frame;
+    let f = decode_frame(b"r1230").unwrap().frame;
     assert!(f.is_remote() && f.dlc() == 0 && f.standard_id() == Some(0x123));
-    let f = slcan_decode_frame(b"R123456783").unwrap().frame;
+    let f = decode_frame(b"R123456783").unwrap().frame;
     assert!(f.is_remote() && f.is_extended() && f.dlc() == 3 && f.data().is_empty());
 }
 
@@ -67,18 +67,18 @@ fn timestamp_is_four_upper_hex_digits_and_wraps_at_60000_ms() {
     assert_eq!(encode(&f, Some(0)), b"t7FF1AB0000\r");
     assert_eq!(encode(&f, Some(59_999)), b"t7FF1ABEA5F\r");
     assert_eq!(encode(&f, Some(60_000)), b"t7FF1AB0000\r");
-    assert_eq!(slcan_timestamp_ms(Duration::from_millis(59_999)), 0xEA5F);
-    assert_eq!(slcan_timestamp_ms(Duration::from_millis(60_000)), 0);
-    assert_eq!(slcan_timestamp_ms(Duration::from_micros(120_001_999)), 1);
-    let d = slcan_decode_frame(b"t7FF1ABEA5F").unwrap();
+    assert_eq!(timestamp_ms(Duration::from_millis(59_999)), 0xEA5F);
+    assert_eq!(timestamp_ms(Duration::from_millis(60_000)), 0);
+    assert_eq!(timestamp_ms(Duration::from_micros(120_001_999)), 1);
+    let d = decode_frame(b"t7FF1ABEA5F").unwrap();
     assert_eq!((d.frame, d.timestamp_ms), (f, Some(0xEA5F)));
-    let d = slcan_decode_frame(b"r12380001").unwrap();
+    let d = decode_frame(b"r12380001").unwrap();
     assert_eq!(d.timestamp_ms, Some(1));
 }
 
 #[test]
 fn decode_tolerates_lowercase_hex() {
-    let d = slcan_decode_frame(b"T12abcdef2aa55ea5f").unwrap();
+    let d = decode_frame(b"T12abcdef2aa55ea5f").unwrap();
     assert_eq!(
         d.frame,
         CanFrame::extended(0x12AB_CDEF, &[0xAA, 0x55]).unwrap()
@@ -88,8 +88,8 @@ fn decode_tolerates_lowercase_hex() {
 
 #[test]
 fn decode_errors_say_what_is_wrong() {
-    use SlcanError::*;
-    let cases: &[(&[u8], SlcanError)] = &[
+    use Error::*;
+    let cases: &[(&[u8], Error)] = &[
         (b"", Empty),
         (b"\r", Empty),
         (b"x1230", NotAFrame { letter: b'x' }),
@@ -190,13 +190,13 @@ fn decode_errors_say_what_is_wrong() {
     ];
     for (line, want) in cases {
         assert_eq!(
-            slcan_decode_frame(line),
+            decode_frame(line),
             Err(*want),
             "line {:?}",
             String::from_utf8_lossy(line)
         );
     }
-    let msg = slcan_decode_frame(b"t1239").unwrap_err().to_string();
+    let msg = decode_frame(b"t1239").unwrap_err().to_string();
     assert!(msg.contains("0-8"), "{msg}");
 }
 
@@ -204,16 +204,16 @@ fn decode_errors_say_what_is_wrong() {
 fn encode_refuses_a_short_buffer() {
     let mut buf = [0u8; 5];
     assert_eq!(
-        slcan_encode_frame(&std(0x123, &[1]), None, &mut buf),
-        Err(SlcanError::BufferTooSmall { needed: 8, got: 5 })
+        encode_frame(&std(0x123, &[1]), None, &mut buf),
+        Err(Error::BufferTooSmall { needed: 8, got: 5 })
     );
     let max = CanFrame::extended(0x1FFF_FFFF, &[0xFF; 8]).unwrap();
-    assert_eq!(slcan_encoded_len(&max, true), SLCAN_MAX_FRAME_LEN);
+    assert_eq!(encoded_len(&max, true), MAX_FRAME_LEN);
 }
 
 #[test]
 fn line_reader_splits_on_cr_and_bel() {
-    let mut r = SlcanLineReader::new();
+    let mut r = LineReader::new();
     let mut got = Vec::new();
     for &b in b"z\r\x07t1230\r\n\rV1013\r" {
         if let Some(end) = r.push(b) {
@@ -223,11 +223,11 @@ fn line_reader_splits_on_cr_and_bel() {
     assert_eq!(
         got,
         vec![
-            (SlcanLineEnd::Cr, b"z".to_vec()),
-            (SlcanLineEnd::Bel, vec![]),
-            (SlcanLineEnd::Cr, b"t1230".to_vec()),
-            (SlcanLineEnd::Cr, vec![]),
-            (SlcanLineEnd::Cr, b"V1013".to_vec()),
+            (LineEnd::Cr, b"z".to_vec()),
+            (LineEnd::Bel, vec![]),
+            (LineEnd::Cr, b"t1230".to_vec()),
+            (LineEnd::Cr, vec![]),
+            (LineEnd::Cr, b"V1013".to_vec()),
         ]
     );
     assert_eq!(r.lines(), 5);
@@ -240,8 +240,8 @@ fn line_reader_splits_on_cr_and_bel() {
 
 #[test]
 fn line_reader_discards_and_counts_overlong_lines() {
-    let mut r = SlcanLineReader::new();
-    let long = [b'A'; SLCAN_LINE_CAPACITY + 10];
+    let mut r = LineReader::new();
+    let long = [b'A'; LINE_CAPACITY + 10];
     let mut ends = Vec::new();
     for &b in long.iter().chain(b"\rt1230\r") {
         if let Some(e) = r.push(b) {
@@ -251,21 +251,21 @@ fn line_reader_discards_and_counts_overlong_lines() {
     assert_eq!(
         ends,
         vec![
-            (SlcanLineEnd::Overlong, vec![]),
-            (SlcanLineEnd::Cr, b"t1230".to_vec())
+            (LineEnd::Overlong, vec![]),
+            (LineEnd::Cr, b"t1230".to_vec())
         ]
     );
     assert_eq!(r.overlong_lines(), 1);
-    assert_eq!(r.garbage_bytes(), SLCAN_LINE_CAPACITY as u64 + 11);
+    assert_eq!(r.garbage_bytes(), LINE_CAPACITY as u64 + 11);
     // Exactly the capacity is still a line.
-    let mut r = SlcanLineReader::new();
-    let fit = [b'B'; SLCAN_LINE_CAPACITY];
+    let mut r = LineReader::new();
+    let fit = [b'B'; LINE_CAPACITY];
     let mut last = None;
     for &b in fit.iter().chain(b"\r") {
         last = r.push(b);
     }
-    assert_eq!(last, Some(SlcanLineEnd::Cr));
-    assert_eq!(r.line().len(), SLCAN_LINE_CAPACITY);
+    assert_eq!(last, Some(LineEnd::Cr));
+    assert_eq!(r.line().len(), LINE_CAPACITY);
 }
 
 #[test]
@@ -273,7 +273,7 @@ fn adapter_accepts_python_can_open_sequence_for_500k() {
     let mut a = adapter();
     a.handle_bytes(ms(0), b"C\rS6\r\rO\rO\r");
     assert_eq!(replies(&mut a), b"\r\r\r\r\r");
-    assert_eq!(a.state(), SlcanAdapterState::Open);
+    assert_eq!(a.state(), AdapterState::Open);
     assert_eq!(a.bitrate_bps(), Some(500_000));
     let s = a.status();
     assert_eq!((s.lines, s.ok_replies, s.bel_replies), (5, 5, 0));
@@ -287,13 +287,13 @@ fn adapter_accepts_python_can_open_sequence_for_500k() {
     assert_eq!(a.poll_frame(), None);
     a.handle_bytes(ms(2), b"C\r");
     assert_eq!(replies(&mut a), b"\r");
-    assert_eq!(a.state(), SlcanAdapterState::Closed);
+    assert_eq!(a.state(), AdapterState::Closed);
 }
 
 #[test]
 fn adapter_accepts_slcand_sequence_with_f_while_closed() {
     let mut a = adapter();
-    a.raise_flags(SlcanStatusFlags::ERROR_PASSIVE | SlcanStatusFlags::BUS_ERROR);
+    a.raise_flags(StatusFlags::ERROR_PASSIVE | StatusFlags::BUS_ERROR);
     a.handle_bytes(ms(0), b"C\rS8\rF\rO\rF\r");
     assert_eq!(replies(&mut a), b"\r\rFA0\r\rF00\r");
     assert_eq!(a.bitrate_bps(), Some(1_000_000));
@@ -304,10 +304,10 @@ fn adapter_python_can_timing_and_listen_only_sequences() {
     let mut a = adapter();
     a.handle_bytes(ms(0), b"C\rs011C\rL\rL\r");
     assert_eq!(replies(&mut a), b"\r\r\r\r");
-    assert_eq!(a.state(), SlcanAdapterState::ListenOnly);
+    assert_eq!(a.state(), AdapterState::ListenOnly);
     assert_eq!(a.bitrate_bps(), None);
     match a.timing() {
-        Some(SlcanTiming::Custom(t)) => assert_eq!(t.registers(), &[0x01, 0x1C]),
+        Some(Timing::Custom(t)) => assert_eq!(t.registers(), &[0x01, 0x1C]),
         other => panic!("timing {other:?}"),
     }
     a.handle_bytes(ms(1), b"t1230\rO\r");
@@ -317,18 +317,15 @@ fn adapter_python_can_timing_and_listen_only_sequences() {
         "listen-only refuses sends and O"
     );
     assert_eq!(a.poll_frame(), None);
-    let mut buf = [0u8; SLCAN_MAX_FRAME_LEN];
+    let mut buf = [0u8; MAX_FRAME_LEN];
     let n = a.encode_rx_frame(ms(2), &std(0x20, &[1, 2]), &mut buf);
     assert_eq!(&buf[..n], b"t02020102\r", "listen-only still receives");
 }
 
 #[test]
 fn adapter_s7_is_recorded_under_either_convention() {
-    for (s7, bps) in [
-        (SlcanS7::Lawicel800k, 800_000),
-        (SlcanS7::Canable750k, 750_000),
-    ] {
-        let mut a = SlcanAdapter::new(&SlcanAdapterConfig {
+    for (s7, bps) in [(S7::Lawicel800k, 800_000), (S7::Canable750k, 750_000)] {
+        let mut a = Adapter::new(&AdapterConfig {
             s7,
             ..Default::default()
         })
@@ -337,16 +334,16 @@ fn adapter_s7_is_recorded_under_either_convention() {
         assert_eq!(replies(&mut a), b"\r");
         assert_eq!(
             a.timing(),
-            Some(SlcanTiming::Standard(SlcanBitrateCode::new(7).unwrap()))
+            Some(Timing::Standard(BitrateCode::new(7).unwrap()))
         );
         assert_eq!(a.bitrate_bps(), Some(bps));
     }
     assert_eq!(
-        SlcanBitrateCode::from_bitrate_bps(750_000, SlcanS7::Canable750k).map(|c| c.code()),
+        BitrateCode::from_bitrate_bps(750_000, S7::Canable750k).map(|c| c.code()),
         Some(7)
     );
     assert_eq!(
-        SlcanBitrateCode::from_bitrate_bps(750_000, SlcanS7::Lawicel800k),
+        BitrateCode::from_bitrate_bps(750_000, S7::Lawicel800k),
         None
     );
 }
@@ -373,7 +370,7 @@ fn adapter_answers_version_serial_and_detail() {
     let mut a = adapter();
     a.handle_bytes(ms(0), b"V\rN\rv\r");
     assert_eq!(replies(&mut a), b"V1013\rNA123\rv0100\r");
-    let mut a = SlcanAdapter::new(&SlcanAdapterConfig {
+    let mut a = Adapter::new(&AdapterConfig {
         hardware_version: 2,
         software_version: 99,
         serial_number: "zz09".into(),
@@ -386,8 +383,8 @@ fn adapter_answers_version_serial_and_detail() {
 
 #[test]
 fn adapter_canable1_ack_style_answers_cr() {
-    let mut a = SlcanAdapter::new(&SlcanAdapterConfig {
-        ack_style: SlcanAckStyle::Canable1,
+    let mut a = Adapter::new(&AdapterConfig {
+        ack_style: AckStyle::Canable1,
         ..Default::default()
     })
     .unwrap();
@@ -398,8 +395,8 @@ fn adapter_canable1_ack_style_answers_cr() {
 #[test]
 fn adapter_flags_are_cleared_after_read() {
     let mut a = adapter();
-    a.raise_flags(SlcanStatusFlags::ERROR_WARNING | SlcanStatusFlags::DATA_OVERRUN);
-    assert!(a.flags().contains(SlcanStatusFlags::ERROR_WARNING));
+    a.raise_flags(StatusFlags::ERROR_WARNING | StatusFlags::DATA_OVERRUN);
+    assert!(a.flags().contains(StatusFlags::ERROR_WARNING));
     a.handle_bytes(ms(0), b"F\rF\r");
     assert_eq!(replies(&mut a), b"F0C\rF00\r");
     assert!(a.flags().is_empty());
@@ -410,32 +407,32 @@ fn adapter_full_bus_queue_rings_bel_and_sets_tx_overflow() {
     let mut a = adapter();
     a.handle_bytes(ms(0), b"O\r");
     replies(&mut a);
-    for _ in 0..SLCAN_ADAPTER_TX_QUEUE {
+    for _ in 0..ADAPTER_TX_QUEUE {
         a.handle_bytes(ms(0), b"t1230\r");
     }
-    assert_eq!(replies(&mut a), b"z\r".repeat(SLCAN_ADAPTER_TX_QUEUE));
+    assert_eq!(replies(&mut a), b"z\r".repeat(ADAPTER_TX_QUEUE));
     a.handle_bytes(ms(0), b"t1230\rF\rF\r");
     assert_eq!(replies(&mut a), b"\x07F01\rF00\r");
     assert_eq!(a.status().tx_queue_overflows, 1);
-    assert_eq!(a.status().frames_from_host, SLCAN_ADAPTER_TX_QUEUE as u64);
+    assert_eq!(a.status().frames_from_host, ADAPTER_TX_QUEUE as u64);
 }
 
 #[test]
 fn adapter_undrained_replies_are_dropped_and_counted() {
     let mut a = adapter();
-    let many = b"V\r".repeat(SLCAN_ADAPTER_REPLY_QUEUE / 6 + 1);
+    let many = b"V\r".repeat(ADAPTER_REPLY_QUEUE / 6 + 1);
     a.handle_bytes(ms(0), &many);
     let s = a.status();
     assert_eq!(s.reply_overflows, 1);
-    assert_eq!(replies(&mut a).len(), SLCAN_ADAPTER_REPLY_QUEUE / 6 * 6);
-    assert!(a.flags().contains(SlcanStatusFlags::RX_OVERFLOW));
+    assert_eq!(replies(&mut a).len(), ADAPTER_REPLY_QUEUE / 6 * 6);
+    assert!(a.flags().contains(StatusFlags::RX_OVERFLOW));
 }
 
 #[test]
 fn adapter_rx_frames_only_while_open_with_timestamps_after_z1() {
     let mut a = adapter();
     let f = std(0x456, &[0x11, 0x22, 0x33]);
-    let mut buf = [0u8; SLCAN_MAX_FRAME_LEN];
+    let mut buf = [0u8; MAX_FRAME_LEN];
     assert_eq!(a.encode_rx_frame(ms(0), &f, &mut buf), 0);
     assert_eq!(a.status().frames_dropped_closed, 1);
     a.handle_bytes(ms(1_000), b"Z1\rO\r");
@@ -472,7 +469,7 @@ fn adapter_stores_acceptance_code_and_mask() {
 #[test]
 fn adapter_overlong_line_rings_bel() {
     let mut a = adapter();
-    let mut bytes = vec![b'S'; SLCAN_LINE_CAPACITY + 1];
+    let mut bytes = vec![b'S'; LINE_CAPACITY + 1];
     bytes.extend_from_slice(b"\rV\r");
     a.handle_bytes(ms(0), &bytes);
     assert_eq!(replies(&mut a), b"\x07V1013\r");
@@ -481,59 +478,59 @@ fn adapter_overlong_line_rings_bel() {
 
 #[test]
 fn adapter_config_rejects_invalid_values() {
-    let base = SlcanAdapterConfig::default();
-    let cases: Vec<(SlcanAdapterConfig, &str)> = vec![
+    let base = AdapterConfig::default();
+    let cases: Vec<(AdapterConfig, &str)> = vec![
         (
-            SlcanAdapterConfig {
+            AdapterConfig {
                 hardware_version: 100,
                 ..base.clone()
             },
             "hardware_version",
         ),
         (
-            SlcanAdapterConfig {
+            AdapterConfig {
                 software_version: 255,
                 ..base.clone()
             },
             "software_version",
         ),
         (
-            SlcanAdapterConfig {
+            AdapterConfig {
                 firmware_major: 100,
                 ..base.clone()
             },
             "firmware_major",
         ),
         (
-            SlcanAdapterConfig {
+            AdapterConfig {
                 firmware_minor: 100,
                 ..base.clone()
             },
             "firmware_minor",
         ),
         (
-            SlcanAdapterConfig {
+            AdapterConfig {
                 serial_number: "A12".into(),
                 ..base.clone()
             },
             "serial_number",
         ),
         (
-            SlcanAdapterConfig {
+            AdapterConfig {
                 serial_number: "A1234".into(),
                 ..base.clone()
             },
             "serial_number",
         ),
         (
-            SlcanAdapterConfig {
+            AdapterConfig {
                 serial_number: "A 12".into(),
                 ..base.clone()
             },
             "serial_number",
         ),
         (
-            SlcanAdapterConfig {
+            AdapterConfig {
                 serial_number: "A12é".into(),
                 ..base.clone()
             },
@@ -541,7 +538,7 @@ fn adapter_config_rejects_invalid_values() {
         ),
     ];
     for (cfg, field) in cases {
-        let err = SlcanAdapter::new(&cfg).unwrap_err();
+        let err = Adapter::new(&cfg).unwrap_err();
         assert!(err.to_string().contains(field), "{field}: {err}");
     }
     assert!(base.validate().is_ok());
@@ -549,74 +546,74 @@ fn adapter_config_rejects_invalid_values() {
 
 #[test]
 fn adapter_config_reads_toml_and_rejects_unknown_fields() {
-    let cfg: SlcanAdapterConfig =
+    let cfg: AdapterConfig =
         toml::from_str("serial_number = \"B777\"\ns7 = \"canable750k\"\nack_style = \"canable1\"")
             .unwrap();
     assert_eq!(cfg.serial_number, "B777");
-    assert_eq!(cfg.s7, SlcanS7::Canable750k);
-    assert_eq!(cfg.ack_style, SlcanAckStyle::Canable1);
+    assert_eq!(cfg.s7, S7::Canable750k);
+    assert_eq!(cfg.ack_style, AckStyle::Canable1);
     assert_eq!(cfg.hardware_version, 10);
-    assert!(toml::from_str::<SlcanAdapterConfig>("serial = \"B777\"").is_err());
-    assert!(toml::from_str::<SlcanClientConfig>("bitrate = 1").is_err());
+    assert!(toml::from_str::<AdapterConfig>("serial = \"B777\"").is_err());
+    assert!(toml::from_str::<ClientConfig>("bitrate = 1").is_err());
 }
 
 #[test]
 fn client_config_rejects_bitrates_without_a_code() {
     let cases = [
         (
-            SlcanClientConfig {
+            ClientConfig {
                 bitrate_bps: 1,
                 ..Default::default()
             },
             1,
         ),
         (
-            SlcanClientConfig {
+            ClientConfig {
                 bitrate_bps: 83_333,
                 ..Default::default()
             },
             83_333,
         ),
         (
-            SlcanClientConfig {
+            ClientConfig {
                 bitrate_bps: 750_000,
                 ..Default::default()
             },
             750_000,
         ),
         (
-            SlcanClientConfig {
+            ClientConfig {
                 bitrate_bps: 800_000,
-                s7: SlcanS7::Canable750k,
+                s7: S7::Canable750k,
                 ..Default::default()
             },
             800_000,
         ),
     ];
     for (cfg, bps) in cases {
-        let err = SlcanClient::new(&cfg).unwrap_err();
-        assert!(matches!(err, SlcanConfigError::Bitrate { bitrate_bps, .. } if bitrate_bps == bps));
+        let err = Client::new(&cfg).unwrap_err();
+        assert!(matches!(err, ConfigError::Bitrate { bitrate_bps, .. } if bitrate_bps == bps));
         assert!(err.to_string().contains("bitrate_bps"));
     }
     assert_eq!(
-        SlcanClientConfig::default()
+        ClientConfig::default()
             .validate()
             .unwrap()
             .map(|c| c.code()),
         Some(6)
     );
-    let keep = SlcanClientConfig {
+    let keep = ClientConfig {
         bitrate_bps: 0,
         ..Default::default()
     };
     assert_eq!(keep.validate().unwrap(), None);
 }
 
-fn client(cfg: SlcanClientConfig) -> SlcanClient {
-    SlcanClient::new(&cfg).unwrap()
+fn client(cfg: ClientConfig) -> Client {
+    Client::new(&cfg).unwrap()
 }
 
-fn transmit(c: &mut SlcanClient) -> Vec<u8> {
+fn transmit(c: &mut Client) -> Vec<u8> {
     let mut buf = [0u8; 1024];
     let n = c.poll_transmit(&mut buf);
     buf[..n].to_vec()
@@ -624,11 +621,11 @@ fn transmit(c: &mut SlcanClient) -> Vec<u8> {
 
 #[test]
 fn client_open_sequence_bytes() {
-    let mut c = client(SlcanClientConfig::default());
+    let mut c = client(ClientConfig::default());
     c.open().unwrap();
     assert_eq!(transmit(&mut c), b"C\rS6\rO\r");
-    assert_eq!(c.state(), SlcanClientState::Opening);
-    let mut c = client(SlcanClientConfig {
+    assert_eq!(c.state(), ClientState::Opening);
+    let mut c = client(ClientConfig {
         bitrate_bps: 1_000_000,
         timestamps: true,
         listen_only: true,
@@ -636,7 +633,7 @@ fn client_open_sequence_bytes() {
     });
     c.open().unwrap();
     assert_eq!(transmit(&mut c), b"C\rS8\rZ1\rL\r");
-    let mut c = client(SlcanClientConfig {
+    let mut c = client(ClientConfig {
         bitrate_bps: 0,
         ..Default::default()
     });
@@ -644,13 +641,13 @@ fn client_open_sequence_bytes() {
     assert_eq!(transmit(&mut c), b"C\rO\r");
     c.close().unwrap();
     assert_eq!(transmit(&mut c), b"C\r");
-    assert_eq!(c.state(), SlcanClientState::Closed);
+    assert_eq!(c.state(), ClientState::Closed);
 }
 
 #[test]
 fn client_opens_on_cr_and_sends_with_z_acks() {
-    let mut c = client(SlcanClientConfig::default());
-    assert_eq!(c.send(&std(1, &[])), Err(SlcanError::ChannelNotOpen));
+    let mut c = client(ClientConfig::default());
+    assert_eq!(c.send(&std(1, &[])), Err(Error::ChannelNotOpen));
     c.open().unwrap();
     transmit(&mut c);
     // The adapter was already closed: BEL to C is harmless.
@@ -678,28 +675,28 @@ fn client_opens_on_cr_and_sends_with_z_acks() {
 
 #[test]
 fn client_open_refused_returns_to_closed() {
-    let mut c = client(SlcanClientConfig::default());
+    let mut c = client(ClientConfig::default());
     c.open().unwrap();
     c.handle_bytes(ms(0), b"\r\r\x07");
-    assert_eq!(c.state(), SlcanClientState::Closed);
+    assert_eq!(c.state(), ClientState::Closed);
     assert_eq!(c.status().open_failures, 1);
 }
 
 #[test]
 fn client_listen_only_refuses_to_send() {
-    let mut c = client(SlcanClientConfig {
+    let mut c = client(ClientConfig {
         listen_only: true,
         ..Default::default()
     });
     c.open().unwrap();
     c.handle_bytes(ms(0), b"\r\r\r");
     assert!(c.is_open());
-    assert_eq!(c.send(&std(1, &[])), Err(SlcanError::ListenOnly));
+    assert_eq!(c.send(&std(1, &[])), Err(Error::ListenOnly));
 }
 
 #[test]
 fn client_reads_version_serial_and_flags() {
-    let mut c = client(SlcanClientConfig::default());
+    let mut c = client(ClientConfig::default());
     c.request_version().unwrap();
     c.request_serial_number().unwrap();
     c.request_flags().unwrap();
@@ -708,7 +705,7 @@ fn client_reads_version_serial_and_flags() {
     assert_eq!(c.version(), Some(&b"1013"[..]));
     assert_eq!(c.version_decimal(), Some((10, 13)));
     assert_eq!(c.serial_number(), Some(&b"A123"[..]));
-    assert_eq!(c.flags(), Some(SlcanStatusFlags(0xA4)));
+    assert_eq!(c.flags(), Some(StatusFlags(0xA4)));
     assert_eq!(c.status().unexpected_replies, 0);
     c.handle_bytes(ms(0), b"V1A13\r");
     assert_eq!(c.version_decimal(), None);
@@ -717,7 +714,7 @@ fn client_reads_version_serial_and_flags() {
 
 #[test]
 fn client_counts_bad_lines_and_bels() {
-    let mut c = client(SlcanClientConfig::default());
+    let mut c = client(ClientConfig::default());
     c.handle_bytes(ms(0), b"t12\rX\r\x07\rt1239\r");
     let s = c.status();
     assert_eq!(s.lines, 5);
@@ -729,7 +726,7 @@ fn client_counts_bad_lines_and_bels() {
 
 #[test]
 fn client_forgets_unanswered_commands_and_reports_a_full_queue() {
-    let mut c = client(SlcanClientConfig::default());
+    let mut c = client(ClientConfig::default());
     c.open().unwrap();
     c.handle_bytes(ms(0), b"\r\r\r");
     transmit(&mut c);
@@ -741,19 +738,16 @@ fn client_forgets_unanswered_commands_and_reports_a_full_queue() {
     assert_eq!(c.status().missing_replies, 1);
     assert_eq!(c.replies_outstanding(), CLIENT_IN_FLIGHT);
     // Without draining, the transmit queue fills.
-    let per = slcan_encoded_len(&f, false);
-    for _ in 0..SLCAN_CLIENT_TX_QUEUE / per {
+    let per = encoded_len(&f, false);
+    for _ in 0..CLIENT_TX_QUEUE / per {
         c.send(&f).unwrap();
     }
-    let free = SLCAN_CLIENT_TX_QUEUE % per;
-    assert_eq!(
-        c.send(&f),
-        Err(SlcanError::TxQueueFull { needed: per, free })
-    );
+    let free = CLIENT_TX_QUEUE % per;
+    assert_eq!(c.send(&f), Err(Error::TxQueueFull { needed: per, free }));
 }
 
 /// Runs the client against the adapter until neither has bytes to move.
-fn pump(c: &mut SlcanClient, a: &mut SlcanAdapter, now: SimTime) {
+fn pump(c: &mut Client, a: &mut Adapter, now: SimTime) {
     let mut buf = [0u8; 1024];
     loop {
         let n = c.poll_transmit(&mut buf);
@@ -769,21 +763,21 @@ fn pump(c: &mut SlcanClient, a: &mut SlcanAdapter, now: SimTime) {
 #[test]
 fn client_and_adapter_talk_to_each_other() {
     let mut a = adapter();
-    let mut c = client(SlcanClientConfig {
+    let mut c = client(ClientConfig {
         timestamps: true,
         ..Default::default()
     });
     c.open().unwrap();
     pump(&mut c, &mut a, ms(10));
     assert!(c.is_open());
-    assert_eq!(a.state(), SlcanAdapterState::Open);
+    assert_eq!(a.state(), AdapterState::Open);
     assert_eq!(a.bitrate_bps(), Some(500_000));
     let cmd = std(0x100, &[1, 2, 3, 4, 5, 6, 7, 8]);
     c.send(&cmd).unwrap();
     pump(&mut c, &mut a, ms(11));
     assert_eq!(a.poll_frame(), Some(cmd));
     let reply = std(0x200, &[9]);
-    let mut buf = [0u8; SLCAN_MAX_FRAME_LEN];
+    let mut buf = [0u8; MAX_FRAME_LEN];
     let n = a.encode_rx_frame(ms(12), &reply, &mut buf);
     c.handle_bytes(ms(12), &buf[..n]);
     let rx = c.poll_frame().unwrap();
@@ -822,19 +816,19 @@ proptest! {
     #[test]
     fn decode_inverts_encode(f in any_frame(), ts in proptest::option::of(0u16..60_000)) {
         let line = encode(&f, ts);
-        prop_assert_eq!(line.len(), slcan_encoded_len(&f, ts.is_some()));
-        let d = slcan_decode_frame(&line).unwrap();
+        prop_assert_eq!(line.len(), encoded_len(&f, ts.is_some()));
+        let d = decode_frame(&line).unwrap();
         prop_assert_eq!(d.frame, f);
         prop_assert_eq!(d.timestamp_ms, ts);
         // Lower-casing everything after the frame letter decodes to the same frame.
         let mut lower = line.clone();
         lower[1..].make_ascii_lowercase();
-        prop_assert_eq!(slcan_decode_frame(&lower).unwrap(), d);
+        prop_assert_eq!(decode_frame(&lower).unwrap(), d);
     }
 
     #[test]
     fn decode_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..40)) {
-        let _ = slcan_decode_frame(&bytes);
+        let _ = decode_frame(&bytes);
     }
 
     #[test]
@@ -860,7 +854,7 @@ proptest! {
             for b in r {
                 prop_assert!(b == CR || b == BEL || b.is_ascii_alphanumeric());
             }
-            let mut buf = [0u8; SLCAN_MAX_FRAME_LEN];
+            let mut buf = [0u8; MAX_FRAME_LEN];
             let _ = a.encode_rx_frame(ms(i as u64), &std(0x7FF, &[0xFF; 8]), &mut buf);
             while a.poll_frame().is_some() {}
         }
@@ -881,7 +875,7 @@ proptest! {
             0..300,
         )
     ) {
-        let mut c = client(SlcanClientConfig { timestamps: true, ..Default::default() });
+        let mut c = client(ClientConfig { timestamps: true, ..Default::default() });
         c.open().unwrap();
         let terminators = bytes.iter().filter(|&&b| b == CR || b == BEL).count() as u64;
         for chunk in bytes.chunks(17) {

@@ -2,9 +2,9 @@
 //! and an SLCAN *server* that makes an emulated device look like such an adapter (on a
 //! pseudo-terminal or a TCP listener).
 //!
-//! Both are thin shells around the sans-IO [`SlcanClient`] and [`SlcanAdapter`]: bytes come
+//! Both are thin shells around the sans-IO [`Client`] and [`Adapter`]: bytes come
 //! off the port on the bridge's I/O thread, go through the codec, and frames cross to the
-//! real-time side through a [`RingBus`] (see [`bridge`](crate::RingBus) for the threading).
+//! real-time side through a [`RingBus`] (see [`bridge`](crate::can::bridge::RingBus) for the threading).
 //!
 //! ## Serial line rate
 //!
@@ -12,12 +12,12 @@
 //! (CANable, CANtact, USBtin) ignore the line rate entirely, so any value works for them;
 //! UART adapters (Lawicel CAN232, an FTDI cable to a microcontroller) need the rate their
 //! firmware was built for, often 115 200 or 921 600. The CAN bit rate is a different thing:
-//! it is sent as the SLCAN `Sn` command from [`SlcanClientConfig::bitrate_bps`].
+//! it is sent as the SLCAN `Sn` command from [`ClientConfig::bitrate_bps`].
 //!
 //! ## TCP
 //!
 //! `slcan-tcp:HOST:PORT` speaks the same byte stream over TCP, as python-can does for a
-//! `socket://HOST:PORT` channel; [`SlcanServer::tcp`] is the matching server, so
+//! `socket://HOST:PORT` channel; [`Server::tcp`] is the matching server, so
 //! `python -m can.viewer -i slcan -c socket://127.0.0.1:PORT` can watch an emulated device.
 
 use std::io;
@@ -30,15 +30,28 @@ use serde::{Deserialize, Serialize};
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio_serial::{SerialPort, SerialPortBuilderExt};
 
-use crate::can::bridge::{
-    CanBusState, IoConfig, IoSide, LinkState, Mirror, Ready, RingBus, TransportError, add,
-    spawn_bridge,
-};
-use crate::can::slcan::{
-    SLCAN_CLIENT_TX_QUEUE, SLCAN_MAX_FRAME_LEN, SlcanAdapter, SlcanAdapterConfig, SlcanClient,
-    SlcanClientConfig, SlcanClientState, SlcanError, SlcanStatusFlags,
-};
-use crate::can::{BusError, CanBus, Received};
+use crate::can::BusError;
+use crate::can::CanBus;
+use crate::can::Received;
+use crate::can::bridge::CanBusState;
+use crate::can::bridge::IoConfig;
+use crate::can::bridge::IoSide;
+use crate::can::bridge::LinkState;
+use crate::can::bridge::Mirror;
+use crate::can::bridge::Ready;
+use crate::can::bridge::RingBus;
+use crate::can::bridge::TransportError;
+use crate::can::bridge::add;
+use crate::can::bridge::spawn_bridge;
+use crate::can::slcan::Adapter;
+use crate::can::slcan::AdapterConfig;
+use crate::can::slcan::CLIENT_TX_QUEUE;
+use crate::can::slcan::Client;
+use crate::can::slcan::ClientConfig;
+use crate::can::slcan::ClientState;
+use crate::can::slcan::Error;
+use crate::can::slcan::MAX_FRAME_LEN;
+use crate::can::slcan::StatusFlags;
 use crate::runtime::clock::monotonic_ns;
 
 /// Longest time one write to the port may take before the link is declared down.
@@ -50,32 +63,32 @@ const READ_BUF: usize = 4096;
 /// Configuration of an SLCAN client backend (`slcan:` and `slcan-tcp:` specs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct SlcanBusConfig {
+pub struct BusConfig {
     /// The channel settings sent on open: CAN bit rate, timestamps, listen-only. Default: 500
     /// kbit/s, no timestamps, normal mode.
-    pub channel: SlcanClientConfig,
+    pub channel: ClientConfig,
     /// How long to wait for a TCP connection, and for the adapter to confirm the open
     /// sequence, in milliseconds (each).
     /// Default 2000 (python-can sleeps 2 s after opening a port, for adapters that reset on
     /// open); bounds 10..=30000.
     pub open_timeout_ms: u32,
     /// Period of `F` status-flag queries, in milliseconds, whose answers set
-    /// [`LinkStatus::bus_state`](crate::LinkStatus). Default 0 (never: CANable 1 firmware
+    /// [`LinkStatus::bus_state`](crate::can::bridge::LinkStatus). Default 0 (never: CANable 1 firmware
     /// refuses `F`); bounds 0 or 10..=60000.
     pub flags_poll_ms: u32,
 }
 
-impl Default for SlcanBusConfig {
+impl Default for BusConfig {
     fn default() -> Self {
-        SlcanBusConfig {
-            channel: SlcanClientConfig::default(),
+        BusConfig {
+            channel: ClientConfig::default(),
             open_timeout_ms: 2000,
             flags_poll_ms: 0,
         }
     }
 }
 
-impl SlcanBusConfig {
+impl BusConfig {
     /// Checks every field against its bounds.
     pub fn validate(&self) -> Result<(), TransportError> {
         self.channel.validate()?;
@@ -103,10 +116,10 @@ impl SlcanBusConfig {
 /// `origin_ns` is the run origin in `CLOCK_MONOTONIC` nanoseconds (see
 /// [`RingBus::set_origin_ns`]). A missing or busy port is a [`TransportError::Serial`] naming
 /// the port.
-pub fn open_slcan_serial(
+pub fn open_serial(
     port: &str,
     baud: u32,
-    config: &SlcanBusConfig,
+    config: &BusConfig,
     io: &IoConfig,
     origin_ns: u64,
 ) -> Result<RingBus, TransportError> {
@@ -133,10 +146,10 @@ pub fn open_slcan_serial(
 
 /// Opens an SLCAN adapter behind a TCP socket (`slcan-tcp:HOST:PORT`), sends the open
 /// sequence and waits for the adapter to confirm it.
-pub fn open_slcan_tcp(
+pub fn open_tcp(
     host: &str,
     port: u16,
-    config: &SlcanBusConfig,
+    config: &BusConfig,
     io: &IoConfig,
     origin_ns: u64,
 ) -> Result<RingBus, TransportError> {
@@ -190,11 +203,8 @@ async fn write_timeout<S: AsyncWrite + Unpin>(s: &mut S, bytes: &[u8]) -> io::Re
 }
 
 /// Writes everything the client has queued.
-async fn flush_client<S: AsyncWrite + Unpin>(
-    s: &mut S,
-    client: &mut SlcanClient,
-) -> io::Result<()> {
-    let mut out = [0u8; SLCAN_CLIENT_TX_QUEUE];
+async fn flush_client<S: AsyncWrite + Unpin>(s: &mut S, client: &mut Client) -> io::Result<()> {
+    let mut out = [0u8; CLIENT_TX_QUEUE];
     loop {
         let n = client.poll_transmit(&mut out);
         if n == 0 {
@@ -212,7 +222,7 @@ struct Mirrors {
     bel: Mirror,
 }
 
-fn sync_client(io: &IoSide, client: &SlcanClient, m: &mut Mirrors) {
+fn sync_client(io: &IoSide, client: &Client, m: &mut Mirrors) {
     let s = client.status();
     let c = io.counters();
     m.garbage.sync(&c.garbage_bytes, s.garbage_bytes);
@@ -224,17 +234,17 @@ fn sync_client(io: &IoSide, client: &SlcanClient, m: &mut Mirrors) {
 }
 
 /// The bus state an `F` answer implies (Lawicel bit layout).
-fn bus_state_from_flags(flags: SlcanStatusFlags) -> CanBusState {
-    if flags.contains(SlcanStatusFlags::ERROR_PASSIVE) {
+fn bus_state_from_flags(flags: StatusFlags) -> CanBusState {
+    if flags.contains(StatusFlags::ERROR_PASSIVE) {
         CanBusState::ErrorPassive
-    } else if flags.contains(SlcanStatusFlags::ERROR_WARNING) {
+    } else if flags.contains(StatusFlags::ERROR_WARNING) {
         CanBusState::ErrorWarning
     } else {
         CanBusState::ErrorActive
     }
 }
 
-fn take_frames(io: &mut IoSide, client: &mut SlcanClient, now_ns: u64) {
+fn take_frames(io: &mut IoSide, client: &mut Client, now_ns: u64) {
     while let Some(rx) = client.poll_frame() {
         io.deliver(rx.frame, now_ns);
     }
@@ -244,10 +254,10 @@ async fn run_client<S: AsyncRead + AsyncWrite + Unpin>(
     mut io: IoSide,
     ready: Ready<()>,
     mut stream: S,
-    config: SlcanBusConfig,
+    config: BusConfig,
     endpoint: String,
 ) {
-    let mut client = match SlcanClient::new(&config.channel) {
+    let mut client = match Client::new(&config.channel) {
         Ok(c) => c,
         Err(e) => return ready.send(Err(e.into())),
     };
@@ -270,9 +280,9 @@ async fn run_client<S: AsyncRead + AsyncWrite + Unpin>(
             client.handle_bytes(SimTime::from_nanos(now), &buf[..n]);
             take_frames(&mut io, &mut client, now);
             match client.state() {
-                SlcanClientState::Open => return Ok(true),
-                SlcanClientState::Closed => return Ok(false),
-                SlcanClientState::Opening => {}
+                ClientState::Open => return Ok(true),
+                ClientState::Closed => return Ok(false),
+                ClientState::Opening => {}
             }
         }
     };
@@ -349,12 +359,12 @@ async fn run_client<S: AsyncRead + AsyncWrite + Unpin>(
 async fn pump_client_tx<S: AsyncWrite + Unpin>(
     io: &mut IoSide,
     stream: &mut S,
-    client: &mut SlcanClient,
+    client: &mut Client,
 ) -> io::Result<()> {
     while let Some(frame) = io.pop_tx() {
         match client.send(&frame) {
             Ok(()) => add(&io.counters().frames_sent, 1),
-            Err(SlcanError::TxQueueFull { .. }) => {
+            Err(Error::TxQueueFull { .. }) => {
                 flush_client(stream, client).await?;
                 match client.send(&frame) {
                     Ok(()) => add(&io.counters().frames_sent, 1),
@@ -371,9 +381,9 @@ async fn pump_client_tx<S: AsyncWrite + Unpin>(
 // Server (adapter) side
 // ------------------------------------------------------------------------------------------
 
-/// Where an [`SlcanServer`] can be reached.
+/// Where an [`Server`] can be reached.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum SlcanEndpoint {
+pub enum Endpoint {
     /// A pseudo-terminal: open the slave path as a serial port (`slcan:PATH`).
     Pty {
         /// The slave path, e.g. `/dev/pts/7`.
@@ -386,12 +396,12 @@ pub enum SlcanEndpoint {
     },
 }
 
-impl SlcanEndpoint {
+impl Endpoint {
     /// The bus spec a client would open this endpoint with.
     pub fn client_spec(&self) -> String {
         match self {
-            SlcanEndpoint::Pty { path } => format!("slcan:{}", path.display()),
-            SlcanEndpoint::Tcp { addr } => format!("slcan-tcp:{addr}"),
+            Endpoint::Pty { path } => format!("slcan:{}", path.display()),
+            Endpoint::Tcp { addr } => format!("slcan-tcp:{addr}"),
         }
     }
 }
@@ -402,20 +412,20 @@ impl SlcanEndpoint {
 /// The emulator uses the server as its bus: frames it transmits go to the host as
 /// `t`/`T`/`r`/`R` lines (when the host has opened the channel; dropped and counted as
 /// `tx_dropped` otherwise), frames the host sends come out of `receive`, stamped on arrival.
-/// The host's commands are answered by an [`SlcanAdapter`]. A TCP server serves one client at
+/// The host's commands are answered by an [`Adapter`]. A TCP server serves one client at
 /// a time, each with a fresh (closed) adapter; a pty keeps its adapter while hosts come and
 /// go.
 #[derive(Debug)]
-pub struct SlcanServer {
+pub struct Server {
     bus: RingBus,
-    endpoint: SlcanEndpoint,
+    endpoint: Endpoint,
 }
 
-impl SlcanServer {
+impl Server {
     /// Creates a pseudo-terminal pair and serves SLCAN on its master side; hosts open
-    /// [`SlcanServer::endpoint`]'s slave path.
+    /// [`Server::endpoint`]'s slave path.
     pub fn pty(
-        adapter: &SlcanAdapterConfig,
+        adapter: &AdapterConfig,
         io: &IoConfig,
         origin_ns: u64,
     ) -> Result<Self, TransportError> {
@@ -446,9 +456,9 @@ impl SlcanServer {
                 finish_serving(&io, result);
             },
         )?;
-        Ok(SlcanServer {
+        Ok(Server {
             bus,
-            endpoint: SlcanEndpoint::Pty { path },
+            endpoint: Endpoint::Pty { path },
         })
     }
 
@@ -457,7 +467,7 @@ impl SlcanServer {
     pub fn tcp(
         port: u16,
         allow_remote: bool,
-        adapter: &SlcanAdapterConfig,
+        adapter: &AdapterConfig,
         io: &IoConfig,
         origin_ns: u64,
     ) -> Result<Self, TransportError> {
@@ -522,22 +532,22 @@ impl SlcanServer {
                 }
             },
         )?;
-        Ok(SlcanServer {
+        Ok(Server {
             bus,
-            endpoint: SlcanEndpoint::Tcp { addr },
+            endpoint: Endpoint::Tcp { addr },
         })
     }
 
     /// Where hosts reach this server.
-    pub fn endpoint(&self) -> &SlcanEndpoint {
+    pub fn endpoint(&self) -> &Endpoint {
         &self.endpoint
     }
 
     /// The slave path of a pty server, `None` for TCP.
     pub fn pty_path(&self) -> Option<&Path> {
         match &self.endpoint {
-            SlcanEndpoint::Pty { path } => Some(path),
-            SlcanEndpoint::Tcp { .. } => None,
+            Endpoint::Pty { path } => Some(path),
+            Endpoint::Tcp { .. } => None,
         }
     }
 
@@ -552,7 +562,7 @@ impl SlcanServer {
     }
 }
 
-impl CanBus for SlcanServer {
+impl CanBus for Server {
     fn transmit(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         self.bus.transmit(frame)
     }
@@ -570,7 +580,7 @@ fn finish_serving(io: &IoSide, result: io::Result<()>) {
     }
 }
 
-fn sync_adapter(io: &IoSide, adapter: &SlcanAdapter, m: &mut Mirrors) {
+fn sync_adapter(io: &IoSide, adapter: &Adapter, m: &mut Mirrors) {
     let s = adapter.status();
     let c = io.counters();
     m.garbage.sync(&c.garbage_bytes, s.garbage_bytes);
@@ -582,10 +592,10 @@ fn sync_adapter(io: &IoSide, adapter: &SlcanAdapter, m: &mut Mirrors) {
 async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
     io: &mut IoSide,
     stream: &mut S,
-    config: &SlcanAdapterConfig,
+    config: &AdapterConfig,
     mirrors: &mut Mirrors,
 ) -> io::Result<()> {
-    let mut adapter = SlcanAdapter::new(config).map_err(|e| io::Error::other(e.to_string()))?;
+    let mut adapter = Adapter::new(config).map_err(|e| io::Error::other(e.to_string()))?;
     let mut buf = vec![0u8; READ_BUF];
     let mut out = vec![0u8; READ_BUF];
     io.shared.set_state(LinkState::Up);
@@ -621,7 +631,7 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(
         let mut len = 0;
         let now = SimTime::from_nanos(monotonic_ns());
         while let Some(f) = io.pop_tx() {
-            if out.len() - len < SLCAN_MAX_FRAME_LEN {
+            if out.len() - len < MAX_FRAME_LEN {
                 write_timeout(stream, &out[..len]).await?;
                 len = 0;
             }
@@ -644,12 +654,12 @@ mod tests {
     #[test]
     fn flags_map_to_bus_states() {
         let cases = [
-            (SlcanStatusFlags::empty(), CanBusState::ErrorActive),
-            (SlcanStatusFlags::BUS_ERROR, CanBusState::ErrorActive),
-            (SlcanStatusFlags::ERROR_WARNING, CanBusState::ErrorWarning),
-            (SlcanStatusFlags::ERROR_PASSIVE, CanBusState::ErrorPassive),
+            (StatusFlags::empty(), CanBusState::ErrorActive),
+            (StatusFlags::BUS_ERROR, CanBusState::ErrorActive),
+            (StatusFlags::ERROR_WARNING, CanBusState::ErrorWarning),
+            (StatusFlags::ERROR_PASSIVE, CanBusState::ErrorPassive),
             (
-                SlcanStatusFlags::ERROR_PASSIVE | SlcanStatusFlags::ERROR_WARNING,
+                StatusFlags::ERROR_PASSIVE | StatusFlags::ERROR_WARNING,
                 CanBusState::ErrorPassive,
             ),
         ];
@@ -660,32 +670,32 @@ mod tests {
 
     #[test]
     fn invalid_slcan_bus_config_names_the_field() {
-        let cases: &[(SlcanBusConfig, &str)] = &[
+        let cases: &[(BusConfig, &str)] = &[
             (
-                SlcanBusConfig {
+                BusConfig {
                     open_timeout_ms: 9,
-                    ..SlcanBusConfig::default()
+                    ..BusConfig::default()
                 },
                 "open_timeout_ms",
             ),
             (
-                SlcanBusConfig {
+                BusConfig {
                     open_timeout_ms: 30_001,
-                    ..SlcanBusConfig::default()
+                    ..BusConfig::default()
                 },
                 "open_timeout_ms",
             ),
             (
-                SlcanBusConfig {
+                BusConfig {
                     flags_poll_ms: 5,
-                    ..SlcanBusConfig::default()
+                    ..BusConfig::default()
                 },
                 "flags_poll_ms",
             ),
             (
-                SlcanBusConfig {
+                BusConfig {
                     flags_poll_ms: 60_001,
-                    ..SlcanBusConfig::default()
+                    ..BusConfig::default()
                 },
                 "flags_poll_ms",
             ),
@@ -696,14 +706,14 @@ mod tests {
                 other => panic!("{field}: {other:?}"),
             }
         }
-        let bad_rate = SlcanBusConfig {
-            channel: SlcanClientConfig {
+        let bad_rate = BusConfig {
+            channel: ClientConfig {
                 bitrate_bps: 123_456,
-                ..SlcanClientConfig::default()
+                ..ClientConfig::default()
             },
-            ..SlcanBusConfig::default()
+            ..BusConfig::default()
         };
         assert!(matches!(bad_rate.validate(), Err(TransportError::Slcan(_))));
-        assert!(SlcanBusConfig::default().validate().is_ok());
+        assert!(BusConfig::default().validate().is_ok());
     }
 }

@@ -5,14 +5,14 @@
 //! # What goes on the wire
 //!
 //! - **One twist pair per command period** (`0x100` then `0x101`, one fresh alive counter
-//!   per pair), carrying the latest command given to [`ArmClient::set_twist`]. Pairs go out on
+//!   per pair), carrying the latest command given to [`Client::set_twist`]. Pairs go out on
 //!   a grid of multiples of the command period counted from `SimTime::ZERO`, so at the
 //!   default 100 Hz they line up with the arm's 10 ms DSP cycle: the Mico consumes exactly one
 //!   FIFO point per cycle, so a faster rate fills its FIFO (the arm then lags and keeps moving
 //!   after the sender stops) and a slower one makes it fall short of the commanded speed.
 //! - **A zero request goes out at once.** When the latest command becomes zero (an explicit
-//!   [`ArmClient::command_zero`], a zero twist, or a refused one) while the last pair sent was
-//!   not zero, the next [`ArmClient::poll_transmit`] sends `ARM_CONTROL` *stop* (the arm
+//!   [`Client::command_zero`], a zero twist, or a refused one) while the last pair sent was
+//!   not zero, the next [`Client::poll_transmit`] sends `ARM_CONTROL` *stop* (the arm
 //!   empties its FIFO and halts at its next DSP cycle) followed by a zero pair, without
 //!   waiting for the grid. The grid then resumes at the first grid point at least one period
 //!   later, so regular pairs stay at least a period apart. This is the only way two pairs can
@@ -20,8 +20,8 @@
 //! - **`ARM_CONTROL` enable** when `enable_at_start` is set and the arm reports `Disabled`
 //!   before it has ever reported `Ready` (repeated at most once per status timeout). Once the
 //!   arm has been seen `Ready`, the client never enables it on its own again: a later disable
-//!   is someone's decision. Other requests are queued with [`ArmClient::request`].
-//! - Never a non-finite or unencodable number: [`ArmClient::set_twist`] refuses such a twist
+//!   is someone's decision. Other requests are queued with [`Client::request`].
+//! - Never a non-finite or unencodable number: [`Client::set_twist`] refuses such a twist
 //!   with an error and the client sends zero instead.
 //!
 //! # What comes back
@@ -32,9 +32,9 @@
 //! half-way (a frame of a newer report arrived first) is counted and dropped. Frames that fail
 //! their CRC or format checks are counted, never used.
 //!
-//! Call order per tick: [`ArmClient::handle_frame`] for each received frame, then
-//! [`ArmClient::set_twist`] (or [`ArmClient::command_zero`]), then
-//! [`ArmClient::poll_transmit`] until it returns `None`.
+//! Call order per tick: [`Client::handle_frame`] for each received frame, then
+//! [`Client::set_twist`] (or [`Client::command_zero`]), then
+//! [`Client::poll_transmit`] until it returns `None`.
 
 use core::time::Duration;
 
@@ -56,13 +56,13 @@ const TX_CAPACITY: usize = 8;
 /// Bit of each status frame kind in the assembly mask, in id order 0x180..=0x186.
 const REPORT_ALL: u8 = 0x7F;
 
-/// Configuration of the [`ArmClient`].
+/// Configuration of the [`Client`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct ArmClientConfig {
+pub struct ClientConfig {
     /// Rate of twist pairs (Hz). Default 100, the Mico's DSP rate (one FIFO point per 10 ms
     /// cycle); bounds [100, 1000], and the command period must be a whole number of bench
-    /// ticks (checked against the base period by [`ArmClientConfig::validate`]).
+    /// ticks (checked against the base period by [`ClientConfig::validate`]).
     pub command_rate_hz: f64,
     /// Frame the twists are expressed in, `"tool"` or `"base"`. Default `"tool"`: the policy
     /// commands tool-frame twists and the arm maps them to its base (paper eq. 9).
@@ -71,14 +71,14 @@ pub struct ArmClientConfig {
     /// `Ready`. Default true.
     pub enable_at_start: bool,
     /// Status timeout (s): with no complete status report for longer than this the arm
-    /// counts as lost ([`ArmClient::lost`]); also the retry interval of the start-up enable.
+    /// counts as lost ([`Client::lost`]); also the retry interval of the start-up enable.
     /// Default 0.05 (five report periods at the arm's 100 Hz); bounds [0.005, 10].
     pub status_timeout_s: f64,
 }
 
-impl Default for ArmClientConfig {
+impl Default for ClientConfig {
     fn default() -> Self {
-        ArmClientConfig {
+        ClientConfig {
             command_rate_hz: 100.0,
             twist_frame: TwistFrame::Tool,
             enable_at_start: true,
@@ -90,7 +90,7 @@ impl Default for ArmClientConfig {
 /// Error of the arm client: a bad configuration or a command it cannot send.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
-pub enum ArmClientError {
+pub enum ClientError {
     /// A configuration field is outside its bounds.
     #[error(
         "arm client config: {field} = {value} is out of bounds: {bounds}; fix the [arm_client] table"
@@ -144,11 +144,11 @@ fn bound(
     field: &'static str,
     value: f64,
     bounds: &'static str,
-) -> Result<(), ArmClientError> {
+) -> Result<(), ClientError> {
     if ok {
         Ok(())
     } else {
-        Err(ArmClientError::OutOfBounds {
+        Err(ClientError::OutOfBounds {
             field,
             value,
             bounds,
@@ -156,15 +156,15 @@ fn bound(
     }
 }
 
-impl ArmClientConfig {
+impl ClientConfig {
     /// Checks every field against its bounds, and that the command period is a whole number
     /// of bench ticks of `base_period` (the executor's fixed step, > 0).
-    pub fn validate(&self, base_period: Duration) -> Result<(), ArmClientError> {
+    pub fn validate(&self, base_period: Duration) -> Result<(), ClientError> {
         self.command_period(base_period).map(|_| ())
     }
 
     /// The command period as a whole number of `base_period` ticks, after validation.
-    fn command_period(&self, base_period: Duration) -> Result<Duration, ArmClientError> {
+    fn command_period(&self, base_period: Duration) -> Result<Duration, ClientError> {
         let base_s = base_period.as_secs_f64();
         bound(
             base_s > 0.0,
@@ -188,7 +188,7 @@ impl ArmClientConfig {
         )?;
         let ticks = (1.0 / (r * base_s)).round();
         if ticks < 1.0 || ((ticks * r * base_s) - 1.0).abs() > 1e-9 {
-            return Err(ArmClientError::RateNotDivisor {
+            return Err(ClientError::RateNotDivisor {
                 rate_hz: r,
                 base_rate_hz: 1.0 / base_s,
             });
@@ -263,7 +263,7 @@ impl From<&ArmState> for ArmInput {
 
 /// What the client sent and received, since start.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-pub struct ArmClientCounters {
+pub struct ClientCounters {
     /// Twist pairs sent (regular and immediate).
     pub twist_pairs_sent: u64,
     /// Of those, zero pairs sent at once for a zero request, off the grid.
@@ -300,11 +300,11 @@ pub struct ArmClientCounters {
 }
 
 /// The bench-side client of the arm protocol. Sans-IO: time is an argument, frames go in
-/// through [`ArmClient::handle_frame`] and out through [`ArmClient::poll_transmit`]. Nothing
+/// through [`Client::handle_frame`] and out through [`Client::poll_transmit`]. Nothing
 /// here allocates after construction.
 #[derive(Debug)]
-pub struct ArmClient {
-    cfg: ArmClientConfig,
+pub struct Client {
+    cfg: ClientConfig,
     period_ns: u64,
     timeout_ns: u64,
     latest: Twist,
@@ -319,7 +319,7 @@ pub struct ArmClient {
     assembly: ArmState,
     assembly_mask: u8,
     state: ArmState,
-    counters: ArmClientCounters,
+    counters: ClientCounters,
 }
 
 fn is_zero(t: &Twist) -> bool {
@@ -329,12 +329,12 @@ fn is_zero(t: &Twist) -> bool {
         .all(|&x| x == 0.0)
 }
 
-fn check_twist(t: &Twist) -> Result<(), ArmClientError> {
+fn check_twist(t: &Twist) -> Result<(), ClientError> {
     const NAMES: [&str; 6] = ["vx", "vy", "vz", "wx", "wy", "wz"];
     for (i, &value) in t.to_vector().iter().enumerate() {
         let component = NAMES[i];
         if !value.is_finite() {
-            return Err(ArmClientError::NonFiniteTwist { component, value });
+            return Err(ClientError::NonFiniteTwist { component, value });
         }
         let (limit, unit) = if i < 3 {
             (LINEAR_WIRE_MAX_MPS, "m/s")
@@ -342,7 +342,7 @@ fn check_twist(t: &Twist) -> Result<(), ArmClientError> {
             (ANGULAR_WIRE_MAX_RADPS, "rad/s")
         };
         if value.abs() > limit {
-            return Err(ArmClientError::TwistOutOfRange {
+            return Err(ClientError::TwistOutOfRange {
                 component,
                 value,
                 limit,
@@ -353,11 +353,11 @@ fn check_twist(t: &Twist) -> Result<(), ArmClientError> {
     Ok(())
 }
 
-impl ArmClient {
+impl Client {
     /// A client for a bench ticking every `base_period`. Validates `config`.
-    pub fn new(config: ArmClientConfig, base_period: Duration) -> Result<Self, ArmClientError> {
+    pub fn new(config: ClientConfig, base_period: Duration) -> Result<Self, ClientError> {
         let period = config.command_period(base_period)?;
-        Ok(ArmClient {
+        Ok(Client {
             period_ns: period.as_nanos().min(u128::from(u64::MAX)) as u64,
             timeout_ns: Duration::from_secs_f64(config.status_timeout_s).as_nanos() as u64,
             cfg: config,
@@ -372,12 +372,12 @@ impl ArmClient {
             assembly: ArmState::default(),
             assembly_mask: 0,
             state: ArmState::default(),
-            counters: ArmClientCounters::default(),
+            counters: ClientCounters::default(),
         })
     }
 
     /// The configuration.
-    pub fn config(&self) -> &ArmClientConfig {
+    pub fn config(&self) -> &ClientConfig {
         &self.cfg
     }
 
@@ -390,7 +390,7 @@ impl ArmClient {
     /// infinite component, or one beyond the wire range (3.2767 m/s per linear, 32.767
     /// rad/s per angular component), is refused: the error says which component, and the
     /// command becomes zero (sent at once if the previous one was not).
-    pub fn set_twist(&mut self, twist: &Twist) -> Result<(), ArmClientError> {
+    pub fn set_twist(&mut self, twist: &Twist) -> Result<(), ClientError> {
         match check_twist(twist) {
             Ok(()) => {
                 self.latest = *twist;
@@ -415,7 +415,7 @@ impl ArmClient {
         self.latest
     }
 
-    /// Queues an `ARM_CONTROL` request for the next [`ArmClient::poll_transmit`]. Returns
+    /// Queues an `ARM_CONTROL` request for the next [`Client::poll_transmit`]. Returns
     /// false (and counts it) when the transmit queue is full.
     pub fn request(&mut self, request: ControlRequest) -> bool {
         self.queue_control(request)
@@ -596,7 +596,7 @@ impl ArmClient {
     }
 
     /// What the client sent and received.
-    pub fn counters(&self) -> &ArmClientCounters {
+    pub fn counters(&self) -> &ClientCounters {
         &self.counters
     }
 

@@ -1,8 +1,8 @@
 //! Host side of the Robotiq FT 300 on its serial link, done the way Robotiq's own driver
 //! does it, as a sans-IO byte state machine.
 //!
-//! Bytes from the port go into [`Ft300Client::handle_rx`], bytes for the port come out of
-//! [`Ft300Client::poll_tx`], and [`Ft300Client::handle_tick`] runs the timers; time is
+//! Bytes from the port go into [`Client::handle_rx`], bytes for the port come out of
+//! [`Client::poll_tx`], and [`Client::handle_tick`] runs the timers; time is
 //! always an argument. Nothing allocates per tick (the identification strings are built
 //! once, during start-up).
 //!
@@ -17,9 +17,9 @@
 //! # Start-up
 //!
 //! 1. [`FtStartupStep::StopStream`]: the sensor may still be streaming from an earlier
-//!    session, so the client first queues the jam ([`Ft300ClientConfig::jam_bytes`] x
-//!    0xFF), then waits until nothing has arrived for [`Ft300ClientConfig::silence_ms`].
-//!    If the line does not fall silent within [`Ft300ClientConfig::silence_deadline_ms`] it
+//!    session, so the client first queues the jam ([`ClientConfig::jam_bytes`] x
+//!    0xFF), then waits until nothing has arrived for [`ClientConfig::silence_ms`].
+//!    If the line does not fall silent within [`ClientConfig::silence_deadline_ms`] it
 //!    jams again (a retry).
 //! 2. [`FtStartupStep::Probe`]: FC03 of one register at 500; the device is accepted only if
 //!    the high byte is `'F'` (otherwise [`FtClientError::NotFt300`]).
@@ -32,9 +32,9 @@
 //!    8-byte echo `09 10 01 9A 00 01 21 52`, or, as the driver does when the echo is lost,
 //!    on the first CRC-valid stream frame.
 //!
-//! Each Modbus step is sent again after [`Ft300ClientConfig::modbus_timeout_ms`] (the
-//! start-stream step after [`Ft300ClientConfig::start_stream_timeout_ms`]) or at once
-//! after a Modbus exception, up to [`Ft300ClientConfig::retries`] times; then start-up
+//! Each Modbus step is sent again after [`ClientConfig::modbus_timeout_ms`] (the
+//! start-stream step after [`ClientConfig::start_stream_timeout_ms`]) or at once
+//! after a Modbus exception, up to [`ClientConfig::retries`] times; then start-up
 //! fails naming the step. Reply bytes that do not form a valid reply are skipped one at a
 //! time (counted), so the parser resynchronises after noise. Characters that are not
 //! printable ASCII show as `'?'` in the strings.
@@ -42,14 +42,14 @@
 //! # Streaming
 //!
 //! Every byte goes through an [`Ft300StreamDecoder`], which checks every CRC. The first
-//! [`Ft300ClientConfig::tare_samples`] frames are averaged into the tare bias (tool out of
-//! contact at start; [`Ft300Client::begin_tare`] re-tares later, measurements keeping the
+//! [`ClientConfig::tare_samples`] frames are averaged into the tare bias (tool out of
+//! contact at start; [`Client::begin_tare`] re-tares later, measurements keeping the
 //! old bias meanwhile), then each valid frame becomes an [`FtMeasurement`]. When no valid
-//! frame has arrived for [`Ft300ClientConfig::stream_loss_ms`] (160 ms, the driver's
-//! valid-stream watchdog) the client raises [`Ft300Client::lost`] and reports
+//! frame has arrived for [`ClientConfig::stream_loss_ms`] (160 ms, the driver's
+//! valid-stream watchdog) the client raises [`Client::lost`] and reports
 //! [`FtClientError::StreamLost`]; the flag drops when valid frames return.
 //!
-//! [`Ft300Client::begin_stop`] queues the jam so the caller can flush it to the port before
+//! [`Client::begin_stop`] queues the jam so the caller can flush it to the port before
 //! closing it, leaving the sensor in Modbus mode for the next session.
 
 use core::time::Duration;
@@ -62,8 +62,16 @@ use firmware_sim::{
 };
 use serde::{Deserialize, Serialize};
 
-use crate::control::clients::netcanoem::{Tare, ToolMap, check_u32, invalid, ms};
-use crate::{FtClientError, FtClientState, FtMeasurement, FtStartupStep, FtToolTransform};
+use crate::control::clients::netcanoem::FtClientError;
+use crate::control::clients::netcanoem::FtClientState;
+use crate::control::clients::netcanoem::FtMeasurement;
+use crate::control::clients::netcanoem::FtStartupStep;
+use crate::control::clients::netcanoem::FtToolTransform;
+use crate::control::clients::netcanoem::Tare;
+use crate::control::clients::netcanoem::ToolMap;
+use crate::control::clients::netcanoem::check_u32;
+use crate::control::clients::netcanoem::invalid;
+use crate::control::clients::netcanoem::ms;
 
 /// Capacity of the transmit buffer (bytes): the longest jam.
 const TX_CAPACITY: usize = 256;
@@ -71,7 +79,7 @@ const TX_CAPACITY: usize = 256;
 /// Configuration of the FT 300 client.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct Ft300ClientConfig {
+pub struct ClientConfig {
     /// Modbus slave id of the sensor. Default 9. Bounds: `1..=247`.
     pub slave_id: u8,
     /// Length of the 0xFF jam that stops a stream (bytes). Default 50, as Robotiq's driver
@@ -105,9 +113,9 @@ pub struct Ft300ClientConfig {
     pub sensor_to_tool: FtToolTransform,
 }
 
-impl Default for Ft300ClientConfig {
+impl Default for ClientConfig {
     fn default() -> Self {
-        Ft300ClientConfig {
+        ClientConfig {
             slave_id: firmware_sim::FT300_SLAVE_ID,
             jam_bytes: 50,
             silence_ms: 100,
@@ -123,7 +131,7 @@ impl Default for Ft300ClientConfig {
     }
 }
 
-impl Ft300ClientConfig {
+impl ClientConfig {
     /// Checks every field against its documented bounds.
     pub fn validate(&self) -> Result<(), FtClientError> {
         if !(1..=247).contains(&self.slave_id) {
@@ -174,7 +182,7 @@ impl Ft300ClientConfig {
 
 /// Counters of the FT 300 client; they survive `restart`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
-pub struct Ft300ClientCounters {
+pub struct ClientCounters {
     /// Bytes received.
     pub rx_bytes: u64,
     /// Bytes handed out by `poll_tx`.
@@ -211,8 +219,8 @@ pub struct Ft300ClientCounters {
 
 /// The host-side client of a Robotiq FT 300 (module docs).
 #[derive(Debug, Clone)]
-pub struct Ft300Client {
-    config: Ft300ClientConfig,
+pub struct Client {
+    config: ClientConfig,
     tool: ToolMap,
     state: FtClientState,
     error: Option<FtClientError>,
@@ -235,15 +243,15 @@ pub struct Ft300Client {
     tare: Tare,
     latest: Option<FtMeasurement>,
     seq: u64,
-    counters: Ft300ClientCounters,
+    counters: ClientCounters,
 }
 
-impl Ft300Client {
-    /// A client about to start; the first [`Ft300Client::handle_tick`] queues the jam.
+impl Client {
+    /// A client about to start; the first [`Client::handle_tick`] queues the jam.
     /// Fails when the config is out of bounds.
-    pub fn new(config: &Ft300ClientConfig) -> Result<Self, FtClientError> {
+    pub fn new(config: &ClientConfig) -> Result<Self, FtClientError> {
         config.validate()?;
-        Ok(Ft300Client {
+        Ok(Client {
             config: config.clone(),
             tool: ToolMap::new(&config.sensor_to_tool),
             state: FtClientState::Starting(FtStartupStep::StopStream),
@@ -266,7 +274,7 @@ impl Ft300Client {
             tare: Tare::new(config.tare_samples, config.tare_at_start),
             latest: None,
             seq: 0,
-            counters: Ft300ClientCounters::default(),
+            counters: ClientCounters::default(),
         })
     }
 
@@ -275,7 +283,7 @@ impl Ft300Client {
     pub fn restart(&mut self) {
         let counters = self.counters();
         let config = self.config.clone();
-        *self = Ft300Client {
+        *self = Client {
             retired: (
                 counters.stream_frames,
                 counters.bad_crc_frames,
@@ -287,7 +295,7 @@ impl Ft300Client {
     }
 
     /// The configuration.
-    pub fn config(&self) -> &Ft300ClientConfig {
+    pub fn config(&self) -> &ClientConfig {
         &self.config
     }
 
@@ -302,7 +310,7 @@ impl Ft300Client {
     }
 
     /// The counters (stream counters include those of the stream decoder).
-    pub fn counters(&self) -> Ft300ClientCounters {
+    pub fn counters(&self) -> ClientCounters {
         let mut c = self.counters;
         c.stream_frames = self.retired.0 + self.decoder.frames();
         c.bad_crc_frames = self.retired.1 + self.decoder.bad_crc_frames();
@@ -331,7 +339,7 @@ impl Ft300Client {
         self.latest.map(|m| now.saturating_since(m.rx_time))
     }
 
-    /// True while no valid stream frame has come for [`Ft300ClientConfig::stream_loss_ms`]
+    /// True while no valid stream frame has come for [`ClientConfig::stream_loss_ms`]
     /// (as of the last `handle_tick` or `handle_rx`). The supervisor faults on it.
     pub fn lost(&self) -> bool {
         self.lost
@@ -347,7 +355,7 @@ impl Ft300Client {
         self.tare.active()
     }
 
-    /// Starts a tare over the next [`Ft300ClientConfig::tare_samples`] frames. Call it only
+    /// Starts a tare over the next [`ClientConfig::tare_samples`] frames. Call it only
     /// while the tool is out of contact.
     pub fn begin_tare(&mut self) -> Result<(), FtClientError> {
         match self.state {
@@ -363,8 +371,8 @@ impl Ft300Client {
     }
 
     /// Stops the session: queues the 0xFF jam (after any unsent bytes) so the caller can
-    /// flush it with [`Ft300Client::poll_tx`] before closing the port. Later bytes are
-    /// ignored until [`Ft300Client::restart`].
+    /// flush it with [`Client::poll_tx`] before closing the port. Later bytes are
+    /// ignored until [`Client::restart`].
     pub fn begin_stop(&mut self) {
         self.queue_jam(false);
         self.state = FtClientState::Stopped;
@@ -762,81 +770,81 @@ mod tests {
 
     #[test]
     fn invalid_configs_are_rejected_naming_the_field() {
-        let d = Ft300ClientConfig::default;
-        let cases: Vec<(Ft300ClientConfig, &str)> = vec![
-            (Ft300ClientConfig { slave_id: 0, ..d() }, "slave_id"),
+        let d = ClientConfig::default;
+        let cases: Vec<(ClientConfig, &str)> = vec![
+            (ClientConfig { slave_id: 0, ..d() }, "slave_id"),
             (
-                Ft300ClientConfig {
+                ClientConfig {
                     slave_id: 248,
                     ..d()
                 },
                 "slave_id",
             ),
             (
-                Ft300ClientConfig {
+                ClientConfig {
                     jam_bytes: 0,
                     ..d()
                 },
                 "jam_bytes",
             ),
             (
-                Ft300ClientConfig {
+                ClientConfig {
                     jam_bytes: 257,
                     ..d()
                 },
                 "jam_bytes",
             ),
             (
-                Ft300ClientConfig {
+                ClientConfig {
                     silence_ms: 5,
                     ..d()
                 },
                 "silence_ms",
             ),
             (
-                Ft300ClientConfig {
+                ClientConfig {
                     silence_deadline_ms: 100,
                     ..d()
                 },
                 "silence_deadline_ms",
             ),
             (
-                Ft300ClientConfig {
+                ClientConfig {
                     modbus_timeout_ms: 9,
                     ..d()
                 },
                 "modbus_timeout_ms",
             ),
             (
-                Ft300ClientConfig {
+                ClientConfig {
                     start_stream_timeout_ms: 10_001,
                     ..d()
                 },
                 "start_stream_timeout_ms",
             ),
             (
-                Ft300ClientConfig {
+                ClientConfig {
                     retries: 101,
                     ..d()
                 },
                 "retries",
             ),
             (
-                Ft300ClientConfig {
+                ClientConfig {
                     stream_loss_ms: 19,
                     ..d()
                 },
                 "stream_loss_ms",
             ),
             (
-                Ft300ClientConfig {
+                ClientConfig {
                     tare_samples: 10_001,
                     ..d()
                 },
                 "tare_samples",
             ),
             (
-                Ft300ClientConfig {
+                ClientConfig {
                     sensor_to_tool: FtToolTransform {
                         offset_m: [f64::INFINITY, 0.0, 0.0],
                         ..Default::default()
@@ -851,17 +859,17 @@ mod tests {
                 Err(FtClientError::InvalidConfig { field: f, .. }) => assert_eq!(f, field),
                 other => panic!("{field}: expected InvalidConfig, got {other:?}"),
             }
-            assert!(Ft300Client::new(&cfg).is_err());
+            assert!(Client::new(&cfg).is_err());
         }
         assert!(d().validate().is_ok());
-        let parsed: Ft300ClientConfig = toml::from_str("stream_loss_ms = 200").unwrap();
+        let parsed: ClientConfig = toml::from_str("stream_loss_ms = 200").unwrap();
         assert_eq!(parsed.stream_loss_ms, 200);
-        assert!(toml::from_str::<Ft300ClientConfig>("loss_ms = 200").is_err());
+        assert!(toml::from_str::<ClientConfig>("loss_ms = 200").is_err());
     }
 
     #[test]
     fn transmit_queue_replaces_stale_requests_and_appends_the_stop_jam() {
-        let mut c = Ft300Client::new(&Ft300ClientConfig::default()).unwrap();
+        let mut c = Client::new(&ClientConfig::default()).unwrap();
         c.handle_tick(SimTime::ZERO);
         assert_eq!(c.tx_pending(), 50);
         let mut out = [0u8; 10];

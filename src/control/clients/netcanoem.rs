@@ -4,9 +4,9 @@
 //!
 //! # The NETCANOEM client
 //!
-//! [`NetCanOemClient`] is a sans-IO state machine: frames come in through
-//! [`NetCanOemClient::handle_frame`], frames to send come out of
-//! [`NetCanOemClient::poll_transmit`], and time is always an argument. The same client runs
+//! [`Client`] is a sans-IO state machine: frames come in through
+//! [`Client::handle_frame`], frames to send come out of
+//! [`Client::poll_transmit`], and time is always an argument. The same client runs
 //! on the in-process virtual bus, on SocketCAN or over a serial CAN adapter; nothing in it
 //! allocates after construction.
 //!
@@ -20,24 +20,24 @@
 //!    back as three frames, opcodes 0x2, 0x3 and 0x4, with two coefficients each), the
 //!    counts per force and torque unit, the unit codes, the firmware version and the
 //!    serial number, one request at a time. A request not answered within
-//!    [`NetCanOemClientConfig::request_timeout_ms`] is sent again, up to
-//!    [`NetCanOemClientConfig::retries`] times; then the client fails with
+//!    [`ClientConfig::request_timeout_ms`] is sent again, up to
+//!    [`ClientConfig::retries`] times; then the client fails with
 //!    [`FtClientError::StartupTimeout`] naming the step. A singular matrix or zero counts
 //!    per unit fail it as well.
-//! 2. **Taring**: the mean of [`NetCanOemClientConfig::tare_samples`] readings becomes the
+//! 2. **Taring**: the mean of [`ClientConfig::tare_samples`] readings becomes the
 //!    bias subtracted from every later reading. By default the client tares right after
 //!    start-up, which assumes the tool is **out of contact** then (the bench guarantees it
 //!    at the start of a scenario). With `tare_at_start = false` readings are untared until
-//!    the caller calls [`NetCanOemClient::begin_tare`], which it must do only while the tool
+//!    the caller calls [`Client::begin_tare`], which it must do only while the tool
 //!    touches nothing. During a re-tare measurements keep flowing with the old bias.
-//! 3. **Running**: each call of [`NetCanOemClient::request_sample`] (the controller makes one
+//! 3. **Running**: each call of [`Client::request_sample`] (the controller makes one
 //!    per tick) queues one READ_SG request; the two reply frames (opcode 0x0 with the status
 //!    word and gauges 0, 2, 4, then opcode 0x1 with gauges 1, 3, 5) are paired into one
 //!    reading and converted: `w_sensor = C * sg / counts_per_unit - bias`, then moved to the
 //!    tool frame.
 //!
 //! Feed received frames before calling `request_sample` in a tick: a READ_SG whose reply has
-//! not come yet blocks the next one until [`NetCanOemClientConfig::sample_timeout_ms`]
+//! not come yet blocks the next one until [`ClientConfig::sample_timeout_ms`]
 //! expires (counted as an overrun while it waits, as a timeout when it expires).
 //!
 //! Late replies to a retried start-up request cannot be told apart from the retry's own
@@ -64,7 +64,7 @@ pub struct FtMeasurement {
     /// moments about the sensor origin (N, N m).
     pub raw: Wrench,
     /// The NETCANOEM status word of the reading (bit 15 = error; see
-    /// [`NetCanOemStatusNames`]); always 0 for the FT 300, which has none.
+    /// [`StatusNames`]); always 0 for the FT 300, which has none.
     pub status_word: u16,
     /// When the reading's last byte or frame was received.
     pub rx_time: SimTime,
@@ -93,9 +93,9 @@ impl FtMeasurement {
 /// Bit meanings follow the Toyota Research Institute driver's numbering; bits 9 and 10 are
 /// the emulation's saturation flags and bit 13 has no known meaning.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct NetCanOemStatusNames(pub u16);
+pub struct StatusNames(pub u16);
 
-impl NetCanOemStatusNames {
+impl StatusNames {
     const NAMES: [&'static str; 16] = [
         "watchdog reset",
         "DAC/ADC reading too high",
@@ -121,7 +121,7 @@ impl NetCanOemStatusNames {
     }
 }
 
-impl fmt::Display for NetCanOemStatusNames {
+impl fmt::Display for StatusNames {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let mut first = true;
         for (bit, name) in Self::NAMES.iter().enumerate() {
@@ -258,7 +258,7 @@ pub enum FtClientError {
     /// A reading's status word has its error bit set.
     #[error(
         "NETCANOEM status word {word:#06x} reports an error ({names}); stop the run and inspect the sensor",
-        names = NetCanOemStatusNames(*.word)
+        names = StatusNames(*.word)
     )]
     SensorStatus {
         /// The status word.
@@ -482,7 +482,7 @@ impl Tare {
 /// Configuration of the NETCANOEM client.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct NetCanOemClientConfig {
+pub struct ClientConfig {
     /// The board's base id: it answers on ids `(base << 4) | opcode`. Default 0x20 (ids
     /// 0x200..=0x20F). Bounds: `0..=0x7F`.
     pub base_id: u8,
@@ -514,9 +514,9 @@ pub struct NetCanOemClientConfig {
     pub sensor_to_tool: FtToolTransform,
 }
 
-impl Default for NetCanOemClientConfig {
+impl Default for ClientConfig {
     fn default() -> Self {
-        NetCanOemClientConfig {
+        ClientConfig {
             base_id: firmware_sim::NETCANOEM_DEFAULT_BASE_ID,
             request_timeout_ms: 50,
             retries: 3,
@@ -530,7 +530,7 @@ impl Default for NetCanOemClientConfig {
     }
 }
 
-impl NetCanOemClientConfig {
+impl ClientConfig {
     /// Checks every field against its documented bounds.
     pub fn validate(&self) -> Result<(), FtClientError> {
         if self.base_id > NETCANOEM_MAX_BASE_ID {
@@ -603,7 +603,7 @@ pub struct FtClientCounters {
 
 /// What the NETCANOEM board told about itself at start-up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct NetCanOemIdentity {
+pub struct Identity {
     /// Firmware `(major, minor, build)`.
     pub firmware_version: (u8, u8, u16),
     /// The 8 serial-number bytes (ASCII on a real board).
@@ -614,7 +614,7 @@ pub struct NetCanOemIdentity {
     pub torque_unit_code: u8,
 }
 
-impl NetCanOemIdentity {
+impl Identity {
     /// The serial number as text, `None` unless it is valid UTF-8.
     pub fn serial_str(&self) -> Option<&str> {
         core::str::from_utf8(&self.serial_number).ok()
@@ -623,8 +623,8 @@ impl NetCanOemIdentity {
 
 /// The host-side client of an ATI NETCANOEM board (module docs).
 #[derive(Debug, Clone)]
-pub struct NetCanOemClient {
-    config: NetCanOemClientConfig,
+pub struct Client {
+    config: ClientConfig,
     tool: ToolMap,
     state: FtClientState,
     error: Option<FtClientError>,
@@ -633,7 +633,7 @@ pub struct NetCanOemClient {
     calibration: NetCanOemCalibration,
     parts: u8,
     gauge_to_wrench: Matrix6<f64>,
-    identity: NetCanOemIdentity,
+    identity: Identity,
     sample_wanted: bool,
     /// Send times of the outstanding READ_SG requests, oldest first.
     sg_sent_at: InFlight,
@@ -687,11 +687,11 @@ impl InFlight {
     }
 }
 
-impl NetCanOemClient {
+impl Client {
     /// A client in its first start-up step. Fails when the config is out of bounds.
-    pub fn new(config: &NetCanOemClientConfig) -> Result<Self, FtClientError> {
+    pub fn new(config: &ClientConfig) -> Result<Self, FtClientError> {
         config.validate()?;
-        Ok(NetCanOemClient {
+        Ok(Client {
             config: config.clone(),
             tool: ToolMap::new(&config.sensor_to_tool),
             state: FtClientState::Starting(FIRST_STEP),
@@ -701,7 +701,7 @@ impl NetCanOemClient {
             calibration: zero_calibration(),
             parts: 0,
             gauge_to_wrench: Matrix6::zeros(),
-            identity: NetCanOemIdentity::default(),
+            identity: Identity::default(),
             sample_wanted: false,
             sg_sent_at: InFlight::default(),
             pending_a: None,
@@ -717,14 +717,14 @@ impl NetCanOemClient {
     pub fn restart(&mut self) {
         let counters = self.counters;
         let config = self.config.clone();
-        *self = NetCanOemClient {
+        *self = Client {
             counters,
             ..Self::new(&config).unwrap_or_else(|_| unreachable!("config validated at new"))
         };
     }
 
     /// The configuration.
-    pub fn config(&self) -> &NetCanOemClientConfig {
+    pub fn config(&self) -> &ClientConfig {
         &self.config
     }
 
@@ -750,7 +750,7 @@ impl NetCanOemClient {
     }
 
     /// Firmware version, serial number and unit codes, once start-up completed.
-    pub fn identity(&self) -> Option<&NetCanOemIdentity> {
+    pub fn identity(&self) -> Option<&Identity> {
         matches!(
             self.state,
             FtClientState::Taring | FtClientState::Running | FtClientState::Stopped
@@ -775,7 +775,7 @@ impl NetCanOemClient {
     }
 
     /// True when there is no measurement or the latest is older than
-    /// [`NetCanOemClientConfig::stale_timeout_ms`].
+    /// [`ClientConfig::stale_timeout_ms`].
     pub fn is_stale(&self, now: SimTime) -> bool {
         self.age(now)
             .is_none_or(|a| a > ms(self.config.stale_timeout_ms))
@@ -797,7 +797,7 @@ impl NetCanOemClient {
     }
 
     /// Asks for one reading (call once per tick, after feeding the tick's received frames).
-    /// True when a READ_SG request is queued for [`NetCanOemClient::poll_transmit`]; false
+    /// True when a READ_SG request is queued for [`Client::poll_transmit`]; false
     /// before start-up completes or while the previous request is still within its
     /// timeout (an overrun).
     pub fn request_sample(&mut self, now: SimTime) -> bool {
@@ -822,7 +822,7 @@ impl NetCanOemClient {
     }
 
     /// The next frame to send, if any: the current start-up request (again, after its
-    /// timeout) or a READ_SG queued by [`NetCanOemClient::request_sample`]. Also runs the
+    /// timeout) or a READ_SG queued by [`Client::request_sample`]. Also runs the
     /// start-up timeouts, so call it every tick.
     pub fn poll_transmit(&mut self, now: SimTime) -> Option<CanFrame> {
         let base = self.config.base_id;
@@ -1128,11 +1128,9 @@ mod tests {
 
     #[test]
     fn status_names_list_the_set_bits() {
-        let s = NetCanOemStatusNames(
-            NetCanOemStatusWord::RANGE_EXCEEDED | NetCanOemStatusWord::ANY_ERROR,
-        );
+        let s = StatusNames(NetCanOemStatusWord::RANGE_EXCEEDED | NetCanOemStatusWord::ANY_ERROR);
         assert_eq!(s.to_string(), "range exceeded, any error");
-        assert_eq!(NetCanOemStatusNames(0).to_string(), "no bits set");
+        assert_eq!(StatusNames(0).to_string(), "no bits set");
         let e = FtClientError::SensorStatus { word: 0x8040 };
         assert!(
             e.to_string().contains("bad active calibration, any error"),
@@ -1142,59 +1140,59 @@ mod tests {
 
     #[test]
     fn invalid_configs_are_rejected_naming_the_field() {
-        let d = NetCanOemClientConfig::default;
-        let cases: Vec<(NetCanOemClientConfig, &str)> = vec![
+        let d = ClientConfig::default;
+        let cases: Vec<(ClientConfig, &str)> = vec![
             (
-                NetCanOemClientConfig {
+                ClientConfig {
                     base_id: 0x80,
                     ..d()
                 },
                 "base_id",
             ),
             (
-                NetCanOemClientConfig {
+                ClientConfig {
                     request_timeout_ms: 0,
                     ..d()
                 },
                 "request_timeout_ms",
             ),
             (
-                NetCanOemClientConfig {
+                ClientConfig {
                     request_timeout_ms: 10_001,
                     ..d()
                 },
                 "request_timeout_ms",
             ),
             (
-                NetCanOemClientConfig {
+                ClientConfig {
                     retries: 101,
                     ..d()
                 },
                 "retries",
             ),
             (
-                NetCanOemClientConfig {
+                ClientConfig {
                     sample_timeout_ms: 0,
                     ..d()
                 },
                 "sample_timeout_ms",
             ),
             (
-                NetCanOemClientConfig {
+                ClientConfig {
                     tare_samples: 100_001,
                     ..d()
                 },
                 "tare_samples",
             ),
             (
-                NetCanOemClientConfig {
+                ClientConfig {
                     stale_timeout_ms: 0,
                     ..d()
                 },
                 "stale_timeout_ms",
             ),
             (
-                NetCanOemClientConfig {
+                ClientConfig {
                     sensor_to_tool: FtToolTransform {
                         rpy_rad: [f64::NAN, 0.0, 0.0],
                         ..Default::default()
@@ -1204,7 +1202,7 @@ mod tests {
                 "sensor_to_tool.rpy_rad",
             ),
             (
-                NetCanOemClientConfig {
+                ClientConfig {
                     sensor_to_tool: FtToolTransform {
                         offset_m: [0.0, 1.5, 0.0],
                         ..Default::default()
@@ -1219,14 +1217,14 @@ mod tests {
                 Err(FtClientError::InvalidConfig { field: f, .. }) => assert_eq!(f, field),
                 other => panic!("{field}: expected InvalidConfig, got {other:?}"),
             }
-            assert!(NetCanOemClient::new(&cfg).is_err());
+            assert!(Client::new(&cfg).is_err());
         }
         assert!(d().validate().is_ok());
-        let parsed: NetCanOemClientConfig =
+        let parsed: ClientConfig =
             toml::from_str("base_id = 16\n[sensor_to_tool]\noffset_m = [0.0, 0.0, 0.05]").unwrap();
         assert_eq!(parsed.base_id, 16);
         assert!(parsed.validate().is_ok());
-        assert!(toml::from_str::<NetCanOemClientConfig>("base = 16").is_err());
+        assert!(toml::from_str::<ClientConfig>("base = 16").is_err());
     }
 
     #[test]

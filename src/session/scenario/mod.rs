@@ -17,7 +17,10 @@ use firmware_sim::{
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
-use crate::{ControllerConfig, ExecConfig, PolicyParams, SupervisorConfig};
+use crate::control::controller::ControllerConfig;
+use crate::control::policy::PolicyParams;
+use crate::control::supervisor::SupervisorConfig;
+use crate::runtime::exec::ExecConfig;
 
 /// The built-in scenarios, by name.
 const BUILTINS: &[(&str, &str)] = &[
@@ -376,14 +379,14 @@ impl Scenario {
             _ => invalid("arm".into(), e.to_string()),
         })?;
         self.policy.validate().map_err(|e| match &e {
-            crate::PolicyError::InvalidParameter { name, .. } => {
+            crate::control::policy::PolicyError::InvalidParameter { name, .. } => {
                 invalid(field("policy", name), e.to_string())
             }
             #[allow(unreachable_patterns)]
             _ => invalid("policy".into(), e.to_string()),
         })?;
         self.executor.validate().map_err(|e| match &e {
-            crate::ExecConfigError::InvalidConfig { field: f, .. } => {
+            crate::runtime::exec::ExecConfigError::InvalidConfig { field: f, .. } => {
                 invalid(field("executor", f), e.to_string())
             }
             _ => invalid("executor".into(), e.to_string()),
@@ -480,7 +483,8 @@ impl Scenario {
             sample_rate_hz: rig.ft300.sensor.sample_rate_hz,
             ..self.sensor.clone()
         };
-        rig.ft300_enabled = self.controller.sensor == crate::FtSensorKind::Ft300;
+        rig.ft300_enabled =
+            self.controller.sensor == crate::control::controller::FtSensorKind::Ft300;
         Ok(rig)
     }
 }

@@ -7,7 +7,12 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use hilbench::{DEFAULT_SCENARIO, RealClockConfig, RtSetup, RunOptions, RunReport, Scenario};
+use hilbench::runtime::clock::RealClockConfig;
+use hilbench::runtime::clock::RtSetup;
+use hilbench::session::bench::RunOptions;
+use hilbench::session::bench::RunReport;
+use hilbench::session::scenario::DEFAULT_SCENARIO;
+use hilbench::session::scenario::Scenario;
 
 /// Hardware-in-the-loop bench for a force-controlled grasping policy.
 #[derive(Debug, Parser)]
@@ -69,9 +74,9 @@ impl RunCommon {
             );
         }
         let out = (!self.no_record).then(|| {
-            self.out
-                .clone()
-                .unwrap_or_else(|| hilbench::default_recording_path(&loaded.scenario.name))
+            self.out.clone().unwrap_or_else(|| {
+                hilbench::session::bench::default_recording_path(&loaded.scenario.name)
+            })
         });
         Ok(RunOptions {
             out,
@@ -302,7 +307,7 @@ fn print_report(origin: &str, r: &RunReport, wall_s: f64, json: bool) {
 // --- `hilbench emulate` and `hilbench control` ---
 
 /// One summary line of a CAN link's state and counters, for `control` and `emulate` alike.
-fn link_line(l: &hilbench::LinkStatus) -> String {
+fn link_line(l: &hilbench::can::bridge::LinkStatus) -> String {
     let k = &l.counters;
     format!(
         "link {}: {:?}, bus {:?}; frames out/in {}/{}, receive ring overflows {}, transmit ring \
@@ -365,7 +370,7 @@ struct EmulateArgs {
     #[arg(long)]
     allow_remote: bool,
     /// cannelloni: longest time a frame waits to share a UDP packet (microseconds).
-    #[arg(long, value_name = "US", default_value_t = hilbench::CannelloniConfig::default().flush_timeout_us)]
+    #[arg(long, value_name = "US", default_value_t = hilbench::can::cannelloni::Config::default().flush_timeout_us)]
     cannelloni_flush_us: u32,
     /// Stop after this many seconds (default: run until Ctrl-C or SIGTERM).
     #[arg(long, value_name = "S")]
@@ -398,7 +403,7 @@ struct ControlArgs {
     #[arg(long)]
     allow_remote: bool,
     /// cannelloni: longest time a frame waits to share a UDP packet (microseconds).
-    #[arg(long, value_name = "US", default_value_t = hilbench::CannelloniConfig::default().flush_timeout_us)]
+    #[arg(long, value_name = "US", default_value_t = hilbench::can::cannelloni::Config::default().flush_timeout_us)]
     cannelloni_flush_us: u32,
     #[command(flatten)]
     common: RunCommon,
@@ -419,16 +424,16 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
     let loaded = Scenario::resolve(&args.scenario)?;
     let ft300 = match args.ft300.as_deref() {
         None => None,
-        Some("pty") => Some(hilbench::SerialTarget::Pty),
-        Some(p) => Some(hilbench::SerialTarget::Port {
+        Some("pty") => Some(hilbench::can::serial::Target::Pty),
+        Some(p) => Some(hilbench::can::serial::Target::Port {
             path: p.to_string(),
-            baud: hilbench::FT300_BAUD,
+            baud: hilbench::session::split::FT300_BAUD,
         }),
     };
-    let mut bus = hilbench::BusOptions::default();
+    let mut bus = hilbench::can::spec::BusOptions::default();
     bus.cannelloni.allow_remote = args.allow_remote;
     bus.cannelloni.batch.flush_timeout_us = args.cannelloni_flush_us;
-    let opts = hilbench::EmulateOptions {
+    let opts = hilbench::session::emulate::Options {
         can: Some(spec),
         ft300,
         allow_remote: args.allow_remote,
@@ -520,18 +525,18 @@ fn control(args: &ControlArgs) -> anyhow::Result<bool> {
     let loaded = Scenario::resolve(&args.scenario)?;
     let mut run = args.common.options(&loaded)?;
     run.realtime = Some((args.rt.setup(1), RealClockConfig::default()));
-    let mut bus = hilbench::BusOptions::default();
+    let mut bus = hilbench::can::spec::BusOptions::default();
     bus.cannelloni.allow_remote = args.allow_remote;
     bus.cannelloni.batch.flush_timeout_us = args.cannelloni_flush_us;
     install_signal_handlers();
-    let opts = hilbench::ControlOptions {
+    let opts = hilbench::session::control::Options {
         can: Some(spec),
         ft300_port,
         bus,
         run,
     };
     let wall = Instant::now();
-    let report = hilbench::control(&loaded, &opts)?;
+    let report = hilbench::session::control::run(&loaded, &opts)?;
     report_and_verdict(&loaded, &report, wall, args.json)
 }
 
@@ -540,10 +545,10 @@ fn control(args: &ControlArgs) -> anyhow::Result<bool> {
 #[derive(Debug, clap::Args)]
 struct JitterArgs {
     /// Tick period, with a unit (us, ms or s).
-    #[arg(long, default_value = "1ms", value_parser = hilbench::parse_duration)]
+    #[arg(long, default_value = "1ms", value_parser = hilbench::jitter::parse_duration)]
     period: std::time::Duration,
     /// How long to measure, with a unit (us, ms or s).
-    #[arg(long, default_value = "20s", value_parser = hilbench::parse_duration)]
+    #[arg(long, default_value = "20s", value_parser = hilbench::jitter::parse_duration)]
     duration: std::time::Duration,
     /// CPU core to pin the loop to, or `any` to leave it unpinned.
     #[arg(long, default_value = "1", value_parser = parse_cpu, value_name = "N|any")]
@@ -553,16 +558,16 @@ struct JitterArgs {
     priority: u8,
     /// How to wait for a deadline: sleep, hybrid (sleep, then spin the last --spin-us) or spin.
     #[arg(long, default_value = "sleep")]
-    mode: hilbench::WaitMode,
+    mode: hilbench::runtime::clock::WaitMode,
     /// In hybrid mode, how long before the deadline to start spinning (microseconds).
     #[arg(long, default_value_t = 50)]
     spin_us: u32,
     /// CPU hog alongside the loop: none, other-core or same-core.
     #[arg(long, default_value = "none")]
-    load: hilbench::Load,
+    load: hilbench::jitter::Load,
     /// What runs in each tick: none (an empty task) or control (the full control loop).
     #[arg(long, default_value = "none")]
-    tasks: hilbench::JitterTasks,
+    tasks: hilbench::jitter::Tasks,
     /// Write the full report as JSON to FILE (`-` for stdout; the table then goes to stderr).
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
@@ -599,7 +604,7 @@ fn parse_cpu(text: &str) -> Result<CpuArg, String> {
 fn jitter(args: &JitterArgs) -> anyhow::Result<()> {
     use std::io::IsTerminal;
 
-    let opts = hilbench::JitterOptions {
+    let opts = hilbench::jitter::Options {
         period: args.period,
         duration: args.duration,
         cpu: args.cpu.0,
@@ -621,13 +626,13 @@ fn jitter(args: &JitterArgs) -> anyhow::Result<()> {
         eprintln!(
             "hilbench jitter: {} ticks of {} ({} mode, load {}); Ctrl-C stops early",
             opts.expected_ticks(),
-            hilbench::format_duration(opts.period),
+            hilbench::jitter::format_duration(opts.period),
             opts.mode,
             opts.load
         );
     }
     let mut calls = 0u64;
-    let mut progress = |p: &hilbench::JitterProgress| {
+    let mut progress = |p: &hilbench::jitter::Progress| {
         calls += 1;
         // about 4 updates a second in place on a terminal, a line every 5 s into a log
         if !show || (!tty && calls % 20 != 0) {
@@ -649,17 +654,17 @@ fn jitter(args: &JitterArgs) -> anyhow::Result<()> {
         }
     };
     let report = match opts.tasks {
-        hilbench::JitterTasks::None => hilbench::run_jitter_with(
+        hilbench::jitter::Tasks::None => hilbench::jitter::run_with(
             &opts,
-            || Ok(hilbench::EmptyLoad),
+            || Ok(hilbench::jitter::EmptyLoad),
             Some(&STOP),
             &mut progress,
         )?,
-        hilbench::JitterTasks::Control => {
+        hilbench::jitter::Tasks::Control => {
             let loaded = Scenario::resolve(hilbench::DEFAULT_SCENARIO)?;
-            hilbench::run_jitter_with(
+            hilbench::jitter::run_with(
                 &opts,
-                move || hilbench::control_load(&loaded).map_err(|e| e.to_string()),
+                move || hilbench::session::bench::control_load(&loaded).map_err(|e| e.to_string()),
                 Some(&STOP),
                 &mut progress,
             )?
@@ -685,7 +690,7 @@ fn jitter(args: &JitterArgs) -> anyhow::Result<()> {
     }
     if let Some(path) = &args.plot {
         #[cfg(feature = "plot")]
-        hilbench::write_jitter_plot(&report, path)?;
+        hilbench::jitter::plot::write_plot(&report, path)?;
         #[cfg(not(feature = "plot"))]
         anyhow::bail!(
             "--plot {}: this hilbench was built without the `plot` feature",
@@ -696,14 +701,14 @@ fn jitter(args: &JitterArgs) -> anyhow::Result<()> {
 }
 
 /// The end-of-run table, laid out for readers of cyclictest's output (microseconds).
-fn jitter_table(r: &hilbench::JitterReport) -> String {
+fn jitter_table(r: &hilbench::jitter::Report) -> String {
     let o = &r.options;
     let s = &r.setup;
     let us = |ns: u64| ns as f64 / 1e3;
     let mut out = String::new();
     out.push_str(&format!(
         "hilbench jitter: period {}, {} ticks in {:.2} s{}, mode {}{}, load {}, tasks {}\n",
-        hilbench::format_duration(o.period),
+        hilbench::jitter::format_duration(o.period),
         r.ticks,
         r.wall_s,
         if r.stopped_early {
@@ -712,7 +717,7 @@ fn jitter_table(r: &hilbench::JitterReport) -> String {
             ""
         },
         o.mode,
-        if o.mode == hilbench::WaitMode::Hybrid {
+        if o.mode == hilbench::runtime::clock::WaitMode::Hybrid {
             format!(" (spin {} us)", o.spin_us)
         } else {
             String::new()
