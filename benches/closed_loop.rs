@@ -93,7 +93,8 @@ impl Steady {
     /// Finishes the current instance (so its recording is closed) and builds a fresh one.
     fn renew(&mut self) {
         if let Some(b) = self.bench.take() {
-            let _ = b.finish("bench instance replaced");
+            let report = b.finish("bench instance replaced");
+            assert!(report.errors.is_empty(), "{:?}", report.errors);
         }
         self.bench = Some(settled(&self.loaded, self.out.as_deref()));
         self.ticks_left = TICKS_PER_BENCH;
@@ -124,7 +125,8 @@ impl Steady {
 
     fn done(mut self) {
         if let Some(b) = self.bench.take() {
-            let _ = b.finish("bench done");
+            let report = b.finish("bench done");
+            assert!(report.errors.is_empty(), "{:?}", report.errors);
         }
         if let Some(p) = &self.out {
             let _ = std::fs::remove_file(p);

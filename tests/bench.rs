@@ -84,7 +84,7 @@ fn a_stop_request_commands_zero_and_leaves_a_readable_recording() {
     stop.store(true, Ordering::Relaxed);
     let reason = bench.run_until(bench.end(), Some(&stop)).unwrap();
     assert_eq!(reason, hilbench::runtime::exec::StopReason::Flag);
-    let report = bench.finish("stop requested (signal)").unwrap();
+    let report = bench.finish("stop requested (signal)");
     // First-order decay over the stop window: well under 1 % of the speed it had.
     assert!(
         report.final_joint_speed_radps < 0.01 * moving,
@@ -158,7 +158,7 @@ fn a_sensor_that_goes_silent_faults_the_supervisor_and_stops_the_arm() {
         .expect("stale F/T data faults the supervisor");
     assert_eq!(fault.cause, hilbench::FaultCause::FtStale);
     assert!(bench.controller().last().command.linear_mps.norm() == 0.0);
-    let report = bench.finish("fault").unwrap();
+    let report = bench.finish("fault");
     assert!(report.final_joint_speed_radps < 1e-3);
     assert!(!report.summary.passed, "a fault fails no_faults");
 }

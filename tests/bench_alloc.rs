@@ -35,7 +35,7 @@ fn the_steady_state_bench_tick_allocates_nothing_with_recording_on() {
             allocations_in(|| drop(std::hint::black_box(vec![1u8; 16]))),
             1
         );
-        let report = bench.finish("end").unwrap();
+        let report = bench.finish("end");
         assert_eq!(report.record_stats.unwrap().dropped_records, 0);
         std::fs::remove_file(path).ok();
     }

@@ -407,7 +407,7 @@ fn the_stop_window_records_the_zero_command_it_sends() {
     stop.store(true, Ordering::Relaxed);
     let end = bench.end();
     bench.run_until(end, Some(&stop)).unwrap();
-    let report = bench.finish("stop requested (signal)").unwrap();
+    let report = bench.finish("stop requested (signal)");
     assert!(report.final_joint_speed_radps < 1e-3);
     let rec = Recording::read(&out);
     let stop_ns = 1_000_000_000;

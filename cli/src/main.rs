@@ -286,6 +286,9 @@ fn print_report(origin: &str, r: &RunReport, wall_s: f64, json: bool) {
             out.push_str(&format!("  warning: {w}\n"));
         }
     }
+    for e in &r.errors {
+        out.push_str(&format!("  error: {e}\n"));
+    }
     out.push_str("  criteria:\n");
     for cr in &s.criteria {
         out.push_str(&format!(

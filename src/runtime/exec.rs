@@ -605,10 +605,10 @@ pub struct TimingReport {
 /// ```
 /// use std::ops::ControlFlow;
 /// use hilbench::firmware_sim::{CanFrame, SimTime};
-/// use hilbench::{
-///     CanBus, EndpointId, ExecConfig, Executor, Schedule, SimClock, StopWhen, System, TaskId,
-///     VirtualBus, VirtualBusConfig,
-/// };
+/// use hilbench::can::CanBus;
+/// use hilbench::can::virtual_bus::{EndpointId, VirtualBus, VirtualBusConfig};
+/// use hilbench::runtime::clock::SimClock;
+/// use hilbench::runtime::exec::{ExecConfig, Executor, Schedule, StopWhen, System, TaskId};
 ///
 /// struct Bench {
 ///     bus: VirtualBus,

@@ -69,6 +69,7 @@ use crate::runtime::exec::TaskId;
 use crate::runtime::exec::TickTiming;
 use crate::runtime::exec::TimingReport;
 use crate::session::scenario::LoadedScenario;
+use crate::session::stop::{Stoppable, stop};
 use crate::session::summary::Observation;
 use crate::session::summary::RunCounts;
 use crate::session::summary::Summary;
@@ -101,7 +102,7 @@ fn histogram_json(h: &hdrhistogram::Histogram<u64>) -> String {
 pub const STOP_WINDOW_S: f64 = 0.3;
 
 /// How to run a scenario.
-#[derive(Debug, Default)]
+#[derive(Debug, Default, Clone)]
 pub struct RunOptions<'a> {
     /// Write the recording here; `None` records nothing.
     pub out: Option<PathBuf>,
@@ -204,6 +205,9 @@ pub struct RunReport {
     pub ended_by: &'static str,
     /// The overrun policy the executor ran with (the scenario's, or `--overrun`'s).
     pub overrun_policy: crate::runtime::exec::OverrunPolicy,
+    /// Every error while the run went or while it stopped, one line each (counted in
+    /// [`RunCounts::errors`], judged by `no_errors`).
+    pub errors: Vec<String>,
 }
 
 /// The state of one run: everything the two tasks touch.
@@ -544,6 +548,24 @@ impl Loop {
 
     fn record_timing(&mut self, t: &TickTiming) {
         record_timing(self.sink.as_mut(), t, 2);
+    }
+}
+
+impl Stoppable for Loop {
+    fn begin_stop(&mut self) {
+        self.stopping = true;
+    }
+
+    fn sink(&mut self) -> Option<&mut RecordSink> {
+        self.sink.as_mut()
+    }
+
+    fn take_sink(&mut self) -> Option<RecordSink> {
+        self.sink.take()
+    }
+
+    fn record_tick(&mut self, t: &TickTiming) {
+        self.record_timing(t);
     }
 }
 
@@ -917,54 +939,32 @@ impl<C: Clock> Bench<C> {
         &self.sys.ctrl
     }
 
-    /// Commands zero velocity, runs the stop window so the arm executes it, finishes the
-    /// recording and reports. Every run ends here, whatever ended it.
+    /// Ends the run through the one stop path ([`crate::session::stop`]): zero velocity, the
+    /// stop window so the arm executes it, the recording finished; then the report. Every
+    /// run ends here, whatever ended it, and every error on the way is in the report's
+    /// `errors` (and fails the `no_errors` criterion).
     ///
     /// The recording ends with the Metadata record [`crate::record::TRAILER_METADATA`]: key
     /// `timing_clock` (the executor-clock part of the timing report, JSON) and
     /// [`WAKE_LATENCY_HISTOGRAM_KEY`]; on the real-time clock also `timing_wall` and
     /// [`TASK_WALL_HISTOGRAM_KEY`].
-    pub fn finish(mut self, ended_by: &'static str) -> Result<RunReport, BenchError> {
-        self.sys.stopping = true;
-        record_run_end(
-            self.sys.sink.as_mut(),
-            self.exec.deadline(self.exec.next_tick()),
-            ended_by,
-        );
-        let period_ns = self.exec.config().period_ns();
-        let stop_ticks = (STOP_WINDOW_S * 1e9 / period_ns as f64).ceil() as u64;
-        if self.exec.halted_at().is_none() {
-            let _ = self.exec.run_until(
-                &mut self.sys,
-                crate::runtime::exec::StopWhen::ticks(stop_ticks),
-                |s, t| {
-                    s.record_timing(t);
-                    ControlFlow::Continue(())
-                },
-            );
-        }
-        if self.exec.halted_at().is_some() {
-            // The executor refuses ticks after a halt: stop the arm by hand, lockstep.
-            let mut now = self.exec.deadline(self.exec.next_tick());
-            for _ in 0..stop_ticks {
-                let (d, c) = (self.sys.device_task, self.sys.controller_task);
-                let _ = self.sys.run_task(d, now, 0);
-                let _ = self.sys.run_task(c, now, 0);
-                now = now + Duration::from_nanos(period_ns);
-            }
-        }
-        let timing = self.exec.report();
-        let sys = &mut self.sys;
-        let final_joint_speed = sys.rig.truth().qdot_radps.amax();
-        let fault = sys.ctrl.fault();
-        let tasks = [sys.device_task, sys.controller_task];
-        let record_stats = finish_recording(
+    pub fn finish(self, ended_by: &'static str) -> RunReport {
+        self.finish_with(ended_by, Vec::new())
+    }
+
+    fn finish_with(mut self, ended_by: &'static str, mut errors: Vec<String>) -> RunReport {
+        let tasks = [self.sys.device_task, self.sys.controller_task];
+        let stopped = stop(
+            &mut self.exec,
+            &mut self.sys,
             self.handle.take(),
-            sys.sink.take(),
-            &timing,
-            &self.exec,
             &tasks,
-        )?;
+            ended_by,
+            STOP_WINDOW_S,
+        );
+        errors.extend(stopped.problems);
+        let sys = &mut self.sys;
+        let fault = sys.ctrl.fault();
         let arm_rejects = sys.rig.arm_counters().rejected_total();
         let ft_rejects = sys.rig.netcanoem_status().invalid_frames();
         let cc = *sys.ctrl.counters();
@@ -983,47 +983,49 @@ impl<C: Clock> Bench<C> {
                 + a.bad_crc
                 + a.bad_format,
             frames_dropped: bus_drops + sys.device_tx_errors,
-            overruns: timing.clock.overruns,
+            overruns: stopped.timing.clock.overruns,
             faults: u64::from(fault.is_some()),
-            dropped_records: record_stats.as_ref().map_or(0, |s| s.dropped_records),
+            dropped_records: stopped
+                .record_stats
+                .as_ref()
+                .map_or(0, |s| s.dropped_records),
+            errors: errors.len() as u64,
         };
         let mut summary = sys.summary.finish(sys.f_dz_n, counts);
         summary.judge(&sys.acceptance);
-        Ok(RunReport {
+        RunReport {
             scenario: sys.scenario.clone(),
             seed: self.seed,
             summary,
-            timing,
+            timing: stopped.timing,
             realtime: self.realtime.take(),
             recording: sys.out.clone(),
-            record_stats,
-            final_joint_speed_radps: final_joint_speed,
+            record_stats: stopped.record_stats,
+            final_joint_speed_radps: sys.rig.truth().qdot_radps.amax(),
             fault,
             link: None,
             ft300: sys.ctrl.ft300().map(|c| c.counters()),
             serial: None,
             ended_by,
             overrun_policy: self.exec.config().overrun,
-        })
+            errors,
+        }
     }
 
-    fn run_to_end(mut self, stop: Option<&AtomicBool>) -> Result<RunReport, BenchError> {
+    fn run_to_end(mut self, stop: Option<&AtomicBool>) -> RunReport {
         let end = self.end;
-        let ended_by = match self.run_until(end, stop) {
-            Ok(crate::runtime::exec::StopReason::Flag) => "stop requested (signal)",
-            Ok(_) => "end of scenario",
+        match self.run_until(end, stop) {
+            Ok(crate::runtime::exec::StopReason::Flag) => self.finish("stop requested (signal)"),
+            Ok(_) => self.finish("end of scenario"),
             Err(e) => {
-                // Stop the arm and finish the file before reporting the error.
                 let why = if self.exec.halted_at().is_some() {
                     "overrun policy halted the executor"
                 } else {
                     "error"
                 };
-                let _ = self.finish(why);
-                return Err(e);
+                self.finish_with(why, vec![format!("the run stopped early: {e}")])
             }
-        };
-        self.finish(ended_by)
+        }
     }
 }
 
@@ -1067,8 +1069,10 @@ pub fn control_load(loaded: &LoadedScenario) -> Result<ControlLoad, BenchError> 
 /// Runs a scenario to the end (or until `opts.stop` is set) and reports.
 pub fn run(loaded: &LoadedScenario, opts: &RunOptions<'_>) -> Result<RunReport, BenchError> {
     match &opts.realtime {
-        None => Bench::simulated(loaded, opts)?.run_to_end(opts.stop),
-        Some((setup, clock)) => Bench::realtime(loaded, opts, setup, clock)?.run_to_end(opts.stop),
+        None => Ok(Bench::simulated(loaded, opts)?.run_to_end(opts.stop)),
+        Some((setup, clock)) => {
+            Ok(Bench::realtime(loaded, opts, setup, clock)?.run_to_end(opts.stop))
+        }
     }
 }
 

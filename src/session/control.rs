@@ -20,6 +20,7 @@ use crate::record::EventKind;
 use crate::record::EventRecord;
 use crate::record::Record;
 use crate::record::RecordSink;
+use crate::record::RecorderHandle;
 use crate::runtime::clock::RealClockConfig;
 use crate::runtime::clock::RtSetup;
 use crate::runtime::clock::monotonic_ns;
@@ -32,13 +33,14 @@ use crate::session::bench::EventState;
 use crate::session::bench::RecordingBus;
 use crate::session::bench::RunOptions;
 use crate::session::bench::RunReport;
+use crate::session::bench::STOP_WINDOW_S;
 use crate::session::bench::TickView;
 use crate::session::bench::controller_for;
-use crate::session::bench::finish_recording;
 use crate::session::bench::observe_tick;
 use crate::session::bench::realtime_executor;
 use crate::session::bench::recording_for;
 use crate::session::scenario::LoadedScenario;
+use crate::session::stop::{Stoppable, stop};
 use crate::session::summary::RunCounts;
 use crate::session::summary::SummaryBuilder;
 use firmware_sim::{ContactModel, SimTime, Surface, Twist};
@@ -162,8 +164,10 @@ impl System for ControlLoop {
             sink: self.sink.as_mut(),
             now,
         };
-        if self.stopping || self.bus_failed {
-            let _ = self.ctrl.shutdown(now, &mut bus);
+        if (self.stopping || self.bus_failed) && self.ctrl.shutdown(now, &mut bus).is_err() {
+            // A failed bus refuses the zero command too; counted, and the arm's own
+            // watchdog stops it.
+            self.bus_error_ticks += 1;
         }
         let r = match self.serial.as_mut() {
             Some(link) => self.ctrl.step_with_serial(now, &mut bus, link).copied(),
@@ -208,8 +212,12 @@ impl System for ControlLoop {
 
 /// Runs the scenario's controller against whatever answers on `opts.can`, on the real-time
 /// clock, and reports as `hilbench run` does. See the module docs.
+///
+/// The run ends at the scenario's end, on the stop flag, on an executor error, or at once
+/// when the supervisor latches a fault (a bus failure included); every ending goes through the
+/// one stop path ([`crate::session::stop`]), so the arm is commanded zero and the summary is
+/// reported whatever the overrun policy.
 pub fn run(loaded: &LoadedScenario, opts: &Options<'_>) -> Result<RunReport, SplitError> {
-    let sc = &loaded.scenario;
     let Some(spec) = &opts.can else {
         return Err(SplitError::Spec {
             spec: String::new(),
@@ -232,45 +240,141 @@ pub fn run(loaded: &LoadedScenario, opts: &Options<'_>) -> Result<RunReport, Spl
             ));
         }
         let run = RunOptions {
-            out: opts.run.out.clone(),
-            seed: opts.run.seed,
-            duration_s: opts.run.duration_s,
             realtime: Some((setup, clock)),
-            stop: opts.run.stop,
-            recorder: opts.run.recorder,
-            overrun: opts.run.overrun,
+            ..opts.run.clone()
         };
         return Ok(crate::session::bench::run(loaded, &run)?);
     }
+    let sc = &loaded.scenario;
     let seed = opts.run.seed.unwrap_or(sc.seed);
     let duration_s = opts.run.duration_s.unwrap_or(sc.duration_s);
+    let (mut sys, handle) = open_loop(loaded, opts, spec, &setup, seed, duration_s)?;
+    let mut schedule = Schedule::new();
+    let task = schedule
+        .add("controller", 1, 0)
+        .map_err(|e| BenchError::Exec(e.to_string()))?;
+    let (mut exec, session) =
+        realtime_executor(&setup, &clock, schedule, opts.run.exec_config(sc))?;
+    let realtime = session.report().clone();
+    let end = SimTime::from_nanos((duration_s * 1e9).round() as u64);
+    let mut when = crate::runtime::exec::StopWhen::before(end);
+    if let Some(flag) = opts.run.stop {
+        when = when.or_flag(flag);
+    }
+    let mut startup_failure = None;
+    let ran = exec.run_until(&mut sys, when, |s, t| {
+        s.record_timing(t);
+        if let Some(why) = s.startup_failure(t.clock.deadline) {
+            startup_failure = Some(why);
+            return ControlFlow::Break(());
+        }
+        if s.ctrl.fault().is_some() {
+            return ControlFlow::Break(());
+        }
+        ControlFlow::Continue(())
+    });
+    let ended_by = match &ran {
+        _ if startup_failure.is_some() => "start-up failed",
+        _ if exec.halted_at().is_some() => "overrun policy halted the executor",
+        _ if sys.bus_failed => "bus failure (zero velocity sent where the bus allowed)",
+        _ if sys.ctrl.fault().is_some() => "fault latched by the supervisor",
+        Ok(crate::runtime::exec::StopReason::Flag) => "stop requested (signal)",
+        Ok(_) => "end of scenario",
+        Err(_) => "error",
+    };
+    let mut errors = Vec::new();
+    if let Err(e) = &ran {
+        errors.push(format!("the run stopped early: {e}"));
+    }
+    let stopped = stop(
+        &mut exec,
+        &mut sys,
+        handle,
+        &[task],
+        ended_by,
+        STOP_WINDOW_S,
+    );
+    errors.extend(stopped.problems);
+    if let Some(why) = startup_failure {
+        return Err(SplitError::NoAnswer {
+            bus: spec.to_string(),
+            why,
+        });
+    }
+    let cc = *sys.ctrl.counters();
+    let a = sys.ctrl.arm().counters();
+    let link = sys.status.snapshot();
+    let counts = RunCounts {
+        frames_sent: cc.frames_sent,
+        frames_received: cc.frames_received,
+        frames_rejected: sys.ctrl.ft_rejected() + a.bad_crc + a.bad_format,
+        frames_dropped: link.counters.tx_ring_full
+            + link.counters.rx_ring_overflows
+            + link.counters.tx_dropped
+            + cc.transmit_errors,
+        overruns: stopped.timing.clock.overruns,
+        faults: u64::from(sys.ctrl.fault().is_some()),
+        dropped_records: stopped
+            .record_stats
+            .as_ref()
+            .map_or(0, |s| s.dropped_records),
+        errors: errors.len() as u64,
+    };
+    let mut summary = sys.summary.finish(sc.policy.f_dz_n, counts);
+    summary.judge(&sc.acceptance);
+    Ok(RunReport {
+        scenario: sc.name.clone(),
+        seed,
+        summary,
+        timing: stopped.timing,
+        realtime: Some(realtime),
+        recording: opts.run.out.clone(),
+        record_stats: stopped.record_stats,
+        final_joint_speed_radps: sys.ctrl.arm().state().qdot_radps.amax(),
+        fault: sys.ctrl.fault(),
+        ft300: sys.ctrl.ft300().map(|c| c.counters()),
+        serial: sys.serial.as_ref().map(|l| l.counters()),
+        link: Some(link),
+        ended_by,
+        overrun_policy: exec.config().overrun,
+        errors,
+    })
+}
+
+/// Everything the controller process opens before its loop starts: the controller, the
+/// scenario's surface and contact model (for the contact estimate), the bus, the FT 300's
+/// port and the recording.
+fn open_loop(
+    loaded: &LoadedScenario,
+    opts: &Options<'_>,
+    spec: &BusSpec,
+    setup: &RtSetup,
+    seed: u64,
+    duration_s: f64,
+) -> Result<(ControlLoop, Option<RecorderHandle>), SplitError> {
+    let sc = &loaded.scenario;
     let sensor = if opts.ft300_port.is_some() {
         FtSensorKind::Ft300
     } else {
         FtSensorKind::Netcanoem
     };
-    if sc.controller.sensor == FtSensorKind::Ft300 && opts.ft300_port.is_none() {
-        return Err(SplitError::Bench(BenchError::Scenario {
+    let scenario_err = |message: String| {
+        SplitError::Bench(BenchError::Scenario {
             origin: loaded.origin.clone(),
-            message: "the scenario reads an FT 300 (controller.sensor = \"ft300\"): pass \
-                      --ft ft300:PORT"
+            message,
+        })
+    };
+    if sc.controller.sensor == FtSensorKind::Ft300 && opts.ft300_port.is_none() {
+        return Err(scenario_err(
+            "the scenario reads an FT 300 (controller.sensor = \"ft300\"): pass --ft ft300:PORT"
                 .into(),
-        }));
+        ));
     }
     let ctrl = controller_for(loaded, Some(sensor))?;
-    let surface = Surface::from_config(&sc.surface).map_err(|e| {
-        SplitError::Bench(BenchError::Scenario {
-            origin: loaded.origin.clone(),
-            message: format!("surface: {e}"),
-        })
-    })?;
-    let model = ContactModel::new(sc.contact).map_err(|e| {
-        SplitError::Bench(BenchError::Scenario {
-            origin: loaded.origin.clone(),
-            message: format!("contact: {e}"),
-        })
-    })?;
-    let bus_opts = io_off_rt_core(&opts.bus, &setup);
+    let surface =
+        Surface::from_config(&sc.surface).map_err(|e| scenario_err(format!("surface: {e}")))?;
+    let model = ContactModel::new(sc.contact).map_err(|e| scenario_err(format!("contact: {e}")))?;
+    let bus_opts = io_off_rt_core(&opts.bus, setup);
     let bus = open_bus(spec, &bus_opts, monotonic_ns()).map_err(|source| SplitError::Open {
         what: format!("--can {spec}"),
         source,
@@ -300,11 +404,7 @@ pub fn run(loaded: &LoadedScenario, opts: &Options<'_>) -> Result<RunReport, Spl
         ),
     ];
     let (sink, handle) = recording_for(loaded, &opts.run, true, seed, duration_s, &extra)?;
-    let mut schedule = Schedule::new();
-    let task = schedule
-        .add("controller", 1, 0)
-        .map_err(|e| BenchError::Exec(e.to_string()))?;
-    let mut sys = ControlLoop {
+    let sys = ControlLoop {
         bus,
         status,
         serial,
@@ -320,126 +420,51 @@ pub fn run(loaded: &LoadedScenario, opts: &Options<'_>) -> Result<RunReport, Spl
         bus_passive: false,
         bus_error_ticks: 0,
     };
-    let (mut exec, session) =
-        realtime_executor(&setup, &clock, schedule, opts.run.exec_config(sc))?;
-    let realtime = session.report().clone();
-    let end = SimTime::from_nanos((duration_s * 1e9).round() as u64);
-    let mut when = crate::runtime::exec::StopWhen::before(end);
-    if let Some(flag) = opts.run.stop {
-        when = when.or_flag(flag);
+    Ok((sys, handle))
+}
+
+impl Stoppable for ControlLoop {
+    fn begin_stop(&mut self) {
+        self.stopping = true;
     }
-    let mut startup_failure = None;
-    let ran = exec.run_until(&mut sys, when, |s, t| {
-        s.record_timing(t);
-        match s.startup_failure(t.clock.deadline) {
-            Some(why) => {
-                startup_failure = Some(why);
-                ControlFlow::Break(())
+
+    fn sink(&mut self) -> Option<&mut RecordSink> {
+        self.sink.as_mut()
+    }
+
+    fn take_sink(&mut self) -> Option<RecordSink> {
+        self.sink.take()
+    }
+
+    fn record_tick(&mut self, t: &TickTiming) {
+        self.record_timing(t);
+    }
+
+    /// Stops the FT 300's stream, then lets the CAN transmit ring empty: the stop window's
+    /// last commands may still be queued for the I/O thread on a loaded machine.
+    fn drain(&mut self, now: SimTime, problems: &mut Vec<String>) {
+        if let Some(link) = self.serial.as_mut() {
+            self.ctrl.stop_sensor(link);
+            if !link.flush(Duration::from_millis(200)) {
+                problems.push(
+                    "the FT 300 stream stop (0xFF jam) did not leave the serial port within \
+                     200 ms"
+                        .into(),
+                );
             }
-            None => ControlFlow::Continue(()),
         }
-    });
-    let ended_by = match &ran {
-        _ if startup_failure.is_some() => "start-up failed",
-        _ if exec.halted_at().is_some() => "overrun policy halted the executor",
-        Ok(crate::runtime::exec::StopReason::Flag) => "stop requested (signal)",
-        Ok(_) => "end of scenario",
-        Err(_) => "error",
-    };
-    // Zero velocity first, whatever ended the run; keep ticking so it is delivered.
-    sys.stopping = true;
-    crate::session::bench::record_run_end(
-        sys.sink.as_mut(),
-        exec.deadline(exec.next_tick()),
-        if sys.bus_failed && ended_by == "end of scenario" {
-            "bus failure"
-        } else {
-            ended_by
-        },
-    );
-    let period_ns = exec.config().period_ns();
-    let stop_ticks = (crate::session::bench::STOP_WINDOW_S * 1e9 / period_ns as f64).ceil() as u64;
-    if exec.halted_at().is_none() {
-        let _ = exec.run_until(
-            &mut sys,
-            crate::runtime::exec::StopWhen::ticks(stop_ticks),
-            |s, t| {
-                s.record_timing(t);
-                ControlFlow::Continue(())
-            },
-        );
-    } else {
-        // The executor refuses ticks after a halt: deliver the stop by hand, once a period.
-        let t0 = std::time::Instant::now();
-        for k in 0..stop_ticks {
-            let now =
-                SimTime::from_nanos(exec.deadline(exec.next_tick()).as_nanos() + k * period_ns);
-            let _ = sys.run_task(task, now, 0);
-            let due = Duration::from_nanos((k + 1) * period_ns);
-            if let Some(wait) = due.checked_sub(t0.elapsed()) {
-                std::thread::sleep(wait);
+        if !self.bus.drain_tx(Duration::from_millis(500)) {
+            self.event(
+                now,
+                EventKind::Note,
+                0,
+                "frames still queued for the CAN link at exit (not sent)",
+            );
+            if !self.bus_failed {
+                problems.push(
+                    "frames still queued for the CAN link after 500 ms at exit (not sent)".into(),
+                );
             }
         }
     }
-    if let Some(link) = sys.serial.as_mut() {
-        sys.ctrl.stop_sensor(link);
-        link.flush(Duration::from_millis(200));
-    }
-    // The stop window's last commands may still be queued for the I/O thread (a loaded
-    // machine); let them leave before the bus is dropped.
-    if !sys.bus.drain_tx(Duration::from_millis(500)) {
-        let now = exec.deadline(exec.next_tick());
-        sys.event(
-            now,
-            EventKind::Note,
-            0,
-            "frames still queued for the CAN link at exit (not sent)",
-        );
-    }
-    let timing = exec.report();
-    let record_stats = finish_recording(handle, sys.sink.take(), &timing, &exec, &[task])?;
-    ran.map_err(|e| BenchError::Exec(e.to_string()))?;
-    if let Some(why) = startup_failure {
-        return Err(SplitError::NoAnswer {
-            bus: spec.to_string(),
-            why,
-        });
-    }
-    let cc = *sys.ctrl.counters();
-    let a = sys.ctrl.arm().counters();
-    let link = sys.status.snapshot();
-    let counts = RunCounts {
-        frames_sent: cc.frames_sent,
-        frames_received: cc.frames_received,
-        frames_rejected: sys.ctrl.ft_rejected() + a.bad_crc + a.bad_format,
-        frames_dropped: link.counters.tx_ring_full
-            + link.counters.rx_ring_overflows
-            + link.counters.tx_dropped
-            + cc.transmit_errors,
-        overruns: timing.clock.overruns,
-        faults: u64::from(sys.ctrl.fault().is_some()),
-        dropped_records: record_stats.as_ref().map_or(0, |s| s.dropped_records),
-    };
-    let mut summary = sys.summary.finish(sc.policy.f_dz_n, counts);
-    summary.judge(&sc.acceptance);
-    Ok(RunReport {
-        scenario: sc.name.clone(),
-        seed,
-        summary,
-        timing,
-        realtime: Some(realtime),
-        recording: opts.run.out.clone(),
-        record_stats,
-        final_joint_speed_radps: sys.ctrl.arm().state().qdot_radps.amax(),
-        fault: sys.ctrl.fault(),
-        ft300: sys.ctrl.ft300().map(|c| c.counters()),
-        serial: sys.serial.as_ref().map(|l| l.counters()),
-        link: Some(link),
-        ended_by: if sys.bus_failed && ended_by == "end of scenario" {
-            "bus failure (zero velocity sent where the bus allowed)"
-        } else {
-            ended_by
-        },
-        overrun_policy: exec.config().overrun,
-    })
 }

@@ -11,6 +11,7 @@ use crate::can::spec::BusOptions;
 use crate::can::spec::BusSpec;
 use crate::can::spec::RealBus;
 use crate::can::spec::open_bus;
+use crate::record::RecordSink;
 use crate::runtime::clock::RealClock;
 use crate::runtime::clock::RealClockConfig;
 use crate::runtime::clock::RtReport;
@@ -29,6 +30,7 @@ use crate::session::bench::ft300_receive;
 use crate::session::bench::ft300_transmit;
 use crate::session::bench::realtime_executor;
 use crate::session::scenario::LoadedScenario;
+use crate::session::stop::{self as stop_path, Stoppable};
 use firmware_sim::{Device, Rig, SimTime};
 use serde::Serialize;
 use std::ops::ControlFlow;
@@ -89,6 +91,14 @@ impl DeviceBus {
         match self {
             DeviceBus::Real(b) => b.align_to(now),
             DeviceBus::Slcan(s) => s.bus().align_to(now),
+        }
+    }
+
+    /// Waits (at most `timeout`) for the I/O thread to take every queued frame.
+    fn drain_tx(&mut self, timeout: Duration) -> bool {
+        match self {
+            DeviceBus::Real(b) => b.drain_tx(timeout),
+            DeviceBus::Slcan(s) => s.bus().drain_tx(timeout),
         }
     }
 }
@@ -297,6 +307,34 @@ impl System for EmuLoop {
     }
 }
 
+impl Stoppable for EmuLoop {
+    /// The device has no arm command to stop: the emulated arm stops on its own watchdog
+    /// when the controller's commands stop.
+    fn begin_stop(&mut self) {}
+
+    fn sink(&mut self) -> Option<&mut RecordSink> {
+        None
+    }
+
+    fn take_sink(&mut self) -> Option<RecordSink> {
+        None
+    }
+
+    fn record_tick(&mut self, _t: &TickTiming) {}
+
+    /// Lets the last replies and status frames leave, and the FT 300's last bytes.
+    fn drain(&mut self, _now: SimTime, problems: &mut Vec<String>) {
+        if let Some(link) = self.serial.as_mut()
+            && !link.flush(Duration::from_millis(200))
+        {
+            problems.push("the FT 300's last bytes did not leave the port within 200 ms".into());
+        }
+        if !self.bus.drain_tx(Duration::from_millis(500)) {
+            problems.push("frames still queued for the CAN link after 500 ms at exit".into());
+        }
+    }
+}
+
 /// What an emulator run did.
 #[derive(Debug, Serialize)]
 pub struct Report {
@@ -331,12 +369,15 @@ pub struct Report {
     pub timing: TimingReport,
     /// The real-time set-up it got.
     pub realtime: RtReport,
+    /// Every error while it ran or stopped, one line each.
+    pub errors: Vec<String>,
 }
 
 /// The virtual device on a real bus, in real time. See the module docs.
 pub struct Emulator {
     exec: Executor<RealClock>,
     sys: EmuLoop,
+    task: TaskId,
     endpoints: Vec<Endpoint>,
     scenario: String,
     seed: u64,
@@ -408,7 +449,7 @@ impl Emulator {
             None => None,
         };
         let mut schedule = Schedule::new();
-        schedule
+        let task = schedule
             .add("device", 1, 0)
             .map_err(|e| BenchError::Exec(e.to_string()))?;
         // A device does not stop for a late tick: log overruns, never halt.
@@ -427,6 +468,7 @@ impl Emulator {
                 aligned: false,
                 counters: Counters::default(),
             },
+            task,
             endpoints,
             scenario: sc.name.clone(),
             seed,
@@ -458,7 +500,7 @@ impl Emulator {
             when = when.or_flag(flag);
         }
         let mut next_progress = SimTime::from_millis(1000);
-        let reason = self
+        let ran = self
             .exec
             .run_until(&mut self.sys, when, |s, t: &TickTiming| {
                 if t.clock.deadline >= next_progress {
@@ -466,18 +508,32 @@ impl Emulator {
                     next_progress = t.clock.deadline + Duration::from_secs(1);
                 }
                 ControlFlow::Continue(())
-            })
-            .map_err(|e| BenchError::Exec(e.to_string()))?;
-        let timing = self.exec.report();
+            });
+        let mut errors = Vec::new();
+        let ended_by = match &ran {
+            Ok(crate::runtime::exec::StopReason::Flag) => "stop requested (signal)",
+            Ok(_) => "end of duration",
+            Err(e) => {
+                errors.push(format!("the run stopped early: {e}"));
+                "error"
+            }
+        };
+        let stopped = stop_path::stop(
+            &mut self.exec,
+            &mut self.sys,
+            None,
+            &[self.task],
+            ended_by,
+            0.0,
+        );
+        errors.extend(stopped.problems);
+        let timing = stopped.timing;
         let truth = *self.sys.rig.truth();
         let c = truth.contact;
         Ok(Report {
             scenario: self.scenario,
             seed: self.seed,
-            ended_by: match reason {
-                crate::runtime::exec::StopReason::Flag => "stop requested (signal)",
-                _ => "end of duration",
-            },
+            ended_by,
             duration_s: crate::runtime::clock::Clock::now(self.exec.clock()).as_secs_f64(),
             counters: self.sys.counters,
             serial: self.sys.serial.as_ref().map(|l| l.counters()),
@@ -490,6 +546,7 @@ impl Emulator {
             final_joint_speed_radps: truth.qdot_radps.amax(),
             timing,
             realtime: self.realtime,
+            errors,
         })
     }
 }

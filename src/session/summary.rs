@@ -182,6 +182,10 @@ pub struct RunCounts {
     pub faults: u64,
     /// Records the recorder could not keep (0 on the simulated clock).
     pub dropped_records: u64,
+    /// Errors while the run went or while it stopped (a bus error in the stop window, a
+    /// recording that could not be finished, the executor stopping on an error); the report's
+    /// `errors` lists them.
+    pub errors: u64,
 }
 
 /// One acceptance criterion's verdict.
@@ -295,6 +299,13 @@ impl Summary {
                 pass: self.counts.faults == 0,
             });
         }
+        // Not a scenario key: an error on the way or on the stop path always fails a run.
+        c.push(CriterionResult {
+            name: "no_errors",
+            limit: 0.0,
+            value: self.counts.errors as f64,
+            pass: self.counts.errors == 0,
+        });
         self.passed = c.iter().all(|r| r.pass);
         self.criteria = c;
     }
