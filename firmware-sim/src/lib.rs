@@ -39,56 +39,48 @@
 //! The bench (crate `hilbench`) owns the clock and the bus; this crate never depends on it.
 #![warn(missing_docs)]
 
-mod crc;
+mod arm;
 mod device;
-mod frame;
-mod kinematics;
-mod queue;
-mod rng;
-mod spatial;
-mod time;
+mod ft;
+mod plant;
+mod rig;
+mod util;
 
-pub use crc::{crc8_j1850, crc8_j1850_update, crc16_modbus};
 pub use device::Device;
-pub use frame::{CanFrame, ExtendedId, Id, StandardId};
-pub use rng::Rng;
-pub use spatial::{Twist, Wrench};
-pub use time::SimTime;
+pub use util::crc::{crc8_j1850, crc8_j1850_update, crc16_modbus};
+pub use util::frame::{CanFrame, ExtendedId, Id, StandardId};
+pub use util::rng::Rng;
+pub use util::spatial::{Twist, Wrench};
+pub use util::time::SimTime;
 
 // --- surfaces and contact ---
-mod contact;
-mod surface;
-pub use contact::{ContactError, ContactModel, ContactModelKind, ContactOutput, ContactParams};
-pub use surface::{PoseConfig, Shape, Surface, SurfaceConfig, SurfaceError, SurfaceQuery};
+pub use plant::contact::{
+    ContactError, ContactModel, ContactModelKind, ContactOutput, ContactParams,
+};
+pub use plant::surface::{PoseConfig, Shape, Surface, SurfaceConfig, SurfaceError, SurfaceQuery};
 
 // --- kinematics ---
-mod chain;
-pub use chain::{
+pub use arm::chain::{
     Chain, IkOptions, JointLimit, KinematicsError, MICO_BASE_LINK, MICO_READY_Q, MICO_TIP_LINK,
     MICO_URDF,
 };
-pub use kinematics::{DlsSolution, Kinematics, dls};
-pub use queue::FrameQueue;
+pub use arm::kinematics::{DlsSolution, Kinematics, dls};
+pub use util::ring::FrameQueue;
 
 // --- arm protocol and firmware ---
-mod armproto;
-pub use armproto::{
+pub use arm::firmware::{
+    ARM_JOINT_SPEED_MAX_RADPS, ARM_MAX_COUNTER_STEP, ARM_TX_CAPACITY, ArmConfig, ArmConfigError,
+    ArmCounters, ArmDspCycle, ArmFirmware,
+};
+pub use arm::proto::{
     ARM_COMMAND_ID_FIRST, ARM_COMMAND_ID_LAST, ARM_INVALID_I16, ARM_INVALID_U16,
     ARM_STATUS_ID_FIRST, ARM_STATUS_ID_LAST, AliveCounter, ArmFaults, ArmFlags, ArmFrame,
     ArmMessage, ArmMessageKind, ArmMode, ArmProtoError, ArmStatus, ControlRequest, JointGroup,
     TwistFrame, arm_frame_crc, encode_control, encode_twist, is_arm_id, rotation_from_rpy,
 };
-mod arm;
-pub use arm::{
-    ARM_JOINT_SPEED_MAX_RADPS, ARM_MAX_COUNTER_STEP, ARM_TX_CAPACITY, ArmConfig, ArmConfigError,
-    ArmCounters, ArmDspCycle, ArmFirmware,
-};
 
 // --- force-torque sensor firmwares ---
-mod ft300;
-mod netcanoem;
-mod sensor;
-pub use ft300::{
+pub use ft::ft300::{
     FT300_REG_ACCELERATION, FT300_REG_FIRMWARE_VERSION, FT300_REG_FORCE_TORQUE,
     FT300_REG_PRODUCTION_YEAR, FT300_REG_SELECT_OUTPUT, FT300_REG_SERIAL_NUMBER, FT300_SLAVE_ID,
     FT300_START_STREAM, FT300_STREAM_FRAME_LEN, FT300_STREAM_HEADER, Ft300, Ft300Config,
@@ -99,16 +91,15 @@ pub use ft300::{
     ft300_fc03_request, ft300_fc03_response, ft300_fc16_echo, ft300_fc16_request,
     ft300_wrench_from_counts,
 };
-pub use netcanoem::{
+pub use ft::netcanoem::{
     NETCANOEM_DEFAULT_BASE_ID, NETCANOEM_MAX_BASE_ID, NetCanOem, NetCanOemCalibration,
     NetCanOemConfig, NetCanOemError, NetCanOemOpcode, NetCanOemRequest, NetCanOemResponse,
     NetCanOemSgReading, NetCanOemStatus, NetCanOemStatusWord, netcanoem_id,
     netcanoem_wrench_from_gauges,
 };
-pub use sensor::{SensorConfig, SensorConfigError, SensorModel, SensorSample};
+pub use ft::sensor::{SensorConfig, SensorConfigError, SensorModel, SensorSample};
 
 // --- rig ---
-mod rig;
 pub use rig::{Rig, RigConfig, RigCounters, RigError, RigTruth};
 
 // end of re-exports

@@ -67,7 +67,7 @@ use core::time::Duration;
 use nalgebra::{Isometry3, Matrix6, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
-use crate::armproto::{
+use crate::arm::proto::{
     AliveCounter, ArmFaults, ArmFlags, ArmFrame, ArmMessage, ArmMode, ArmProtoError, ArmStatus,
     ControlRequest, JointGroup, TwistFrame, is_arm_id,
 };

@@ -31,7 +31,7 @@ use core::time::Duration;
 
 use nalgebra::Vector3;
 
-use crate::sensor::SampleClock;
+use crate::ft::sensor::SampleClock;
 use crate::{
     Rng, SensorConfig, SensorConfigError, SensorModel, SensorSample, SimTime, Wrench, crc16_modbus,
 };

@@ -50,7 +50,7 @@
 
 use nalgebra::{Matrix6, Vector6};
 
-use crate::sensor::SampleClock;
+use crate::ft::sensor::SampleClock;
 use crate::{
     CanFrame, Device, FrameQueue, Rng, SensorConfig, SensorConfigError, SensorModel, SensorSample,
     SimTime, Wrench,

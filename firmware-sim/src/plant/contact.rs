@@ -58,7 +58,7 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::surface::LocalPenetrationQuery;
+use crate::plant::surface::LocalPenetrationQuery;
 use crate::{Surface, Twist, Wrench};
 
 /// Errors in contact parameters.
