@@ -14,85 +14,88 @@
 //!
 //! Frames from the bus ([`Device::handle_frame`]) go to the arm when their id is in the arm's
 //! range and to the sensor when in the sensor's; anything else is counted in
-//! [`RigCounters::foreign_frames`]. Every frame either firmware rejects is counted by that
-//! firmware ([`ArmCounters`], [`NetCanOemStatus`]).
+//! [`Counters::foreign_frames`]. Every frame either firmware rejects is counted by that
+//! firmware ([`firmware::Counters`], [`netcanoem::Status`]).
 
+use crate::arm::chain;
+use crate::arm::firmware;
+use crate::arm::proto;
+use crate::ft::ft300;
+use crate::ft::netcanoem;
+use crate::ft::sensor;
+use crate::plant::contact;
+use crate::plant::surface;
 use nalgebra::{Isometry3, Vector6};
 use serde::{Deserialize, Serialize};
 
-use crate::{
-    ArmConfig, ArmConfigError, ArmCounters, ArmFirmware, CanFrame, Chain, ContactError,
-    ContactModel, ContactOutput, ContactParams, Device, Ft300, Ft300Config, MICO_READY_Q,
-    NetCanOem, NetCanOemConfig, NetCanOemStatus, Rng, SensorConfigError, SimTime, Surface,
-    SurfaceConfig, SurfaceError, Twist, is_arm_id,
-};
+use crate::{CanFrame, Device, Rng, SimTime, Twist};
 
 /// Everything that configures a [`Rig`]; every field has a documented default, so a scenario
 /// sets only what it changes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct RigConfig {
+pub struct Config {
     /// The object the tool touches and where it sits. Default: a horizontal plane (normal
-    /// along base +z) 20 mm below the tool at [`MICO_READY_Q`].
-    pub surface: SurfaceConfig,
+    /// along base +z) 20 mm below the tool at [`chain::MICO_READY_Q`].
+    pub surface: surface::Config,
     /// Contact physics. Default: physical mode, 3000 N/m.
-    pub contact: ContactParams,
-    /// The arm's firmware and its initial joint configuration. Default: [`ArmConfig`]'s
-    /// defaults with `q0_rad` = [`MICO_READY_Q`] (tool pointing straight down).
-    pub arm: ArmConfig,
+    pub contact: contact::Params,
+    /// The arm's firmware and its initial joint configuration. Default: [`firmware::Config`]'s
+    /// defaults with `q0_rad` = [`chain::MICO_READY_Q`] (tool pointing straight down).
+    pub arm: firmware::Config,
     /// The NETCANOEM board (CAN F/T sensor) and its sensor imperfections.
-    pub netcanoem: NetCanOemConfig,
+    pub netcanoem: netcanoem::Config,
     /// The optional Robotiq FT300 (serial F/T sensor).
-    pub ft300: Ft300Config,
+    pub ft300: ft300::Config,
     /// Run the FT300 firmware too (for a host on a serial port). Default false.
     pub ft300_enabled: bool,
 }
 
-impl Default for RigConfig {
+impl Default for Config {
     fn default() -> Self {
-        let ready = Chain::mico().fk(&Vector6::from(MICO_READY_Q));
-        let mut surface = SurfaceConfig::default();
+        let ready = chain::Chain::mico().fk(&Vector6::from(chain::MICO_READY_Q));
+        let mut surface = surface::Config::default();
         surface.pose.position_m = [
             ready.translation.x,
             ready.translation.y,
             ready.translation.z - 0.020,
         ];
-        RigConfig {
+        Config {
             surface,
-            contact: ContactParams::default(),
-            arm: ArmConfig {
-                q0_rad: MICO_READY_Q,
-                ..ArmConfig::default()
+            contact: contact::Params::default(),
+            arm: firmware::Config {
+                q0_rad: chain::MICO_READY_Q,
+                ..firmware::Config::default()
             },
-            netcanoem: NetCanOemConfig::default(),
-            ft300: Ft300Config::default(),
+            netcanoem: netcanoem::Config::default(),
+            ft300: ft300::Config::default(),
             ft300_enabled: false,
         }
     }
 }
 
-/// A [`RigConfig`] that cannot be built.
+/// A [`Config`] that cannot be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
-pub enum RigError {
+pub enum Error {
     /// The surface is invalid.
     #[error("surface: {0}")]
-    Surface(#[from] SurfaceError),
+    Surface(#[from] surface::Error),
     /// The contact parameters are invalid.
     #[error("contact: {0}")]
-    Contact(#[from] ContactError),
+    Contact(#[from] contact::Error),
     /// The arm configuration is invalid.
     #[error("arm: {0}")]
-    Arm(#[from] ArmConfigError),
+    Arm(#[from] firmware::ConfigError),
     /// A sensor configuration is invalid.
     #[error("sensor: {0}")]
-    Sensor(#[from] SensorConfigError),
+    Sensor(#[from] sensor::ConfigError),
 }
 
 /// Ground truth of the plant after the last tick, for recording and acceptance checks. The
 /// bench never feeds this back to the controller.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RigTruth {
+pub struct Truth {
     /// Time of the last tick.
     pub time: SimTime,
     /// Joint angles (rad).
@@ -104,12 +107,12 @@ pub struct RigTruth {
     /// Tool twist in the base frame (linear velocity of the tool origin).
     pub twist_base: Twist,
     /// The contact: true wrench (env on tool, sensor frame), depth, normal, misalignment.
-    pub contact: ContactOutput,
+    pub contact: contact::Output,
 }
 
 /// Counters of the rig itself (the firmwares count their own rejections).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct RigCounters {
+pub struct Counters {
     /// Ticks run.
     pub ticks: u64,
     /// Frames received from the bus.
@@ -123,14 +126,14 @@ pub struct RigCounters {
 /// The virtual CAN device: arm + F/T sensor + surface. See the module docs for the tick order.
 #[derive(Debug)]
 pub struct Rig {
-    arm: ArmFirmware<Chain>,
-    ft: NetCanOem,
-    ft300: Option<Ft300>,
-    surface: Surface,
-    contact: ContactModel,
+    arm: firmware::Firmware<chain::Chain>,
+    ft: netcanoem::NetCanOem,
+    ft300: Option<ft300::Ft300>,
+    surface: surface::Surface,
+    contact: contact::Model,
     ft_ids: (u16, u16),
-    truth: RigTruth,
-    counters: RigCounters,
+    truth: Truth,
+    counters: Counters,
 }
 
 /// Random streams of a rig, so each firmware draws independently of the others.
@@ -139,18 +142,21 @@ const STREAM_FT300: u64 = 2;
 
 impl Rig {
     /// Builds the rig with the Mico's kinematics; `seed` drives every random stream in it.
-    pub fn new(config: &RigConfig, seed: u64) -> Result<Rig, RigError> {
-        Rig::with_chain(config, Chain::mico(), seed)
+    pub fn new(config: &Config, seed: u64) -> Result<Rig, Error> {
+        Rig::with_chain(config, chain::Chain::mico(), seed)
     }
 
     /// Builds the rig with the given kinematic chain (e.g. one parsed from another URDF).
-    pub fn with_chain(config: &RigConfig, chain: Chain, seed: u64) -> Result<Rig, RigError> {
-        let surface = Surface::from_config(&config.surface)?;
-        let contact = ContactModel::new(config.contact)?;
-        let arm = ArmFirmware::new(config.arm.clone(), chain)?;
-        let ft = NetCanOem::new(&config.netcanoem, Rng::fork(seed, STREAM_NETCANOEM))?;
+    pub fn with_chain(config: &Config, chain: chain::Chain, seed: u64) -> Result<Rig, Error> {
+        let surface = surface::Surface::from_config(&config.surface)?;
+        let contact = contact::Model::new(config.contact)?;
+        let arm = firmware::Firmware::new(config.arm.clone(), chain)?;
+        let ft = netcanoem::NetCanOem::new(&config.netcanoem, Rng::fork(seed, STREAM_NETCANOEM))?;
         let ft300 = if config.ft300_enabled {
-            Some(Ft300::new(&config.ft300, Rng::fork(seed, STREAM_FT300))?)
+            Some(ft300::Ft300::new(
+                &config.ft300,
+                Rng::fork(seed, STREAM_FT300),
+            )?)
         } else {
             None
         };
@@ -162,19 +168,19 @@ impl Rig {
             surface,
             contact,
             ft_ids: (base, base | 0xF),
-            truth: RigTruth {
+            truth: Truth {
                 time: SimTime::ZERO,
                 q_rad: Vector6::zeros(),
                 qdot_radps: Vector6::zeros(),
                 pose_base: Isometry3::identity(),
                 twist_base: Twist::zero(),
-                contact: ContactModel::new(ContactParams::default())?.evaluate(
-                    &Surface::from_config(&SurfaceConfig::default())?,
+                contact: contact::Model::new(contact::Params::default())?.evaluate(
+                    &surface::Surface::from_config(&surface::Config::default())?,
                     &Isometry3::identity(),
                     &Twist::zero(),
                 ),
             },
-            counters: RigCounters::default(),
+            counters: Counters::default(),
         };
         rig.update_plant(SimTime::ZERO);
         Ok(rig)
@@ -189,7 +195,7 @@ impl Rig {
         if let Some(ft300) = &mut self.ft300 {
             ft300.set_load(&contact.wrench_sensor);
         }
-        self.truth = RigTruth {
+        self.truth = Truth {
             time: now,
             q_rad: self.arm.q_rad(),
             qdot_radps: self.arm.qdot_radps(),
@@ -200,44 +206,44 @@ impl Rig {
     }
 
     /// Ground truth after the last tick.
-    pub fn truth(&self) -> &RigTruth {
+    pub fn truth(&self) -> &Truth {
         &self.truth
     }
 
     /// The rig's own counters.
-    pub fn counters(&self) -> &RigCounters {
+    pub fn counters(&self) -> &Counters {
         &self.counters
     }
 
     /// The arm firmware (mode, flags, its counters).
-    pub fn arm(&self) -> &ArmFirmware<Chain> {
+    pub fn arm(&self) -> &firmware::Firmware<chain::Chain> {
         &self.arm
     }
 
     /// The arm firmware's counters of accepted and rejected frames.
-    pub fn arm_counters(&self) -> &ArmCounters {
+    pub fn arm_counters(&self) -> &firmware::Counters {
         self.arm.counters()
     }
 
     /// The NETCANOEM firmware (status word, latest sample).
-    pub fn netcanoem(&self) -> &NetCanOem {
+    pub fn netcanoem(&self) -> &netcanoem::NetCanOem {
         &self.ft
     }
 
     /// The NETCANOEM firmware's counters of served and rejected requests.
-    pub fn netcanoem_status(&self) -> &NetCanOemStatus {
+    pub fn netcanoem_status(&self) -> &netcanoem::Status {
         self.ft.status()
     }
 
     /// The FT300 firmware, when enabled: feed it the host's bytes with
-    /// [`Ft300::handle_rx`] and send what [`Ft300::poll_tx`] returns. The rig keeps its load
-    /// current and ticks it.
-    pub fn ft300_mut(&mut self) -> Option<&mut Ft300> {
+    /// [`ft300::Ft300::handle_rx`] and send what [`ft300::Ft300::poll_tx`] returns. The rig keeps
+    /// its load current and ticks it.
+    pub fn ft300_mut(&mut self) -> Option<&mut ft300::Ft300> {
         self.ft300.as_mut()
     }
 
     /// The surface.
-    pub fn surface(&self) -> &Surface {
+    pub fn surface(&self) -> &surface::Surface {
         &self.surface
     }
 }
@@ -246,7 +252,7 @@ impl Device for Rig {
     fn handle_frame(&mut self, now: SimTime, frame: &CanFrame) {
         self.counters.frames_in += 1;
         match frame.standard_id() {
-            Some(id) if is_arm_id(id) => self.arm.handle_frame(now, frame),
+            Some(id) if proto::is_arm_id(id) => self.arm.handle_frame(now, frame),
             Some(id) if (self.ft_ids.0..=self.ft_ids.1).contains(&id) => {
                 self.ft.handle_frame(now, frame)
             }

@@ -2,11 +2,10 @@
 //! joints 1-3 are the tool position, joints 4-6 its rotation vector, J = identity), so these
 //! tests do not depend on the Mico chain.
 
-use firmware_sim::{
-    AliveCounter, ArmConfig, ArmConfigError, ArmCounters, ArmFirmware, ArmFlags, ArmFrame,
-    ArmMessage, ArmMessageKind, ArmMode, ArmProtoError, ArmStatus, CanFrame, ControlRequest,
-    Device, Kinematics, SimTime, Twist, TwistFrame, arm_frame_crc, encode_control, encode_twist,
-};
+use firmware_sim::arm::firmware;
+use firmware_sim::arm::kinematics::{self, Kinematics};
+use firmware_sim::arm::proto;
+use firmware_sim::{CanFrame, Device, SimTime, Twist};
 use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 use proptest::prelude::*;
 
@@ -15,7 +14,7 @@ use proptest::prelude::*;
 #[derive(Debug, Clone, Copy)]
 struct CartesianArm;
 
-impl Kinematics for CartesianArm {
+impl kinematics::Kinematics for CartesianArm {
     fn fk_jacobian(&self, q: &Vector6<f64>) -> (Isometry3<f64>, Matrix6<f64>) {
         let pose = Isometry3::from_parts(
             Translation3::new(q[0], q[1], q[2]),
@@ -29,7 +28,7 @@ impl Kinematics for CartesianArm {
 #[derive(Debug, Clone, Copy)]
 struct NearSingularArm;
 
-impl Kinematics for NearSingularArm {
+impl kinematics::Kinematics for NearSingularArm {
     fn fk_jacobian(&self, q: &Vector6<f64>) -> (Isometry3<f64>, Matrix6<f64>) {
         let mut j = Matrix6::identity();
         j[(5, 5)] = 0.001;
@@ -37,11 +36,11 @@ impl Kinematics for NearSingularArm {
     }
 }
 
-/// Kinematics that breaks: NaN Jacobian.
+/// kinematics::Kinematics that breaks: NaN Jacobian.
 #[derive(Debug, Clone, Copy)]
 struct BrokenArm;
 
-impl Kinematics for BrokenArm {
+impl kinematics::Kinematics for BrokenArm {
     fn fk_jacobian(&self, q: &Vector6<f64>) -> (Isometry3<f64>, Matrix6<f64>) {
         (
             CartesianArm.fk_jacobian(q).0,
@@ -54,20 +53,20 @@ impl Kinematics for BrokenArm {
 #[derive(Debug, Default)]
 struct CountingArm(std::cell::Cell<u64>);
 
-impl Kinematics for CountingArm {
+impl kinematics::Kinematics for CountingArm {
     fn fk_jacobian(&self, q: &Vector6<f64>) -> (Isometry3<f64>, Matrix6<f64>) {
         self.0.set(self.0.get() + 1);
         CartesianArm.fk_jacobian(q)
     }
 }
 
-fn test_config() -> ArmConfig {
-    ArmConfig {
+fn test_config() -> firmware::Config {
+    firmware::Config {
         q0_rad: [0.0; 6],
         joint2_limits_rad: [-0.5, 0.5],
         joint3_limits_rad: [-0.5, 0.5],
-        joint_speed_limits_radps: firmware_sim::ARM_JOINT_SPEED_MAX_RADPS,
-        ..ArmConfig::default()
+        joint_speed_limits_radps: firmware_sim::arm::firmware::JOINT_SPEED_MAX_RADPS,
+        ..firmware::Config::default()
     }
 }
 
@@ -76,21 +75,21 @@ fn v6(v: [f64; 6]) -> Twist {
 }
 
 /// A simulated-time harness: 1 ms ticks, frames sent at the current time before its tick.
-struct Bench<K: Kinematics> {
-    arm: ArmFirmware<K>,
+struct Bench<K: kinematics::Kinematics> {
+    arm: firmware::Firmware<K>,
     now_ns: u64,
-    counter: AliveCounter,
-    control_counter: AliveCounter,
+    counter: proto::AliveCounter,
+    control_counter: proto::AliveCounter,
     rx: Vec<CanFrame>,
 }
 
-impl<K: Kinematics> Bench<K> {
-    fn new(cfg: ArmConfig, kin: K) -> Self {
+impl<K: kinematics::Kinematics> Bench<K> {
+    fn new(cfg: firmware::Config, kin: K) -> Self {
         Bench {
-            arm: ArmFirmware::new(cfg, kin).expect("valid config"),
+            arm: firmware::Firmware::new(cfg, kin).expect("valid config"),
             now_ns: 0,
-            counter: AliveCounter::default(),
-            control_counter: AliveCounter::default(),
+            counter: proto::AliveCounter::default(),
+            control_counter: proto::AliveCounter::default(),
             rx: Vec::new(),
         }
     }
@@ -104,16 +103,16 @@ impl<K: Kinematics> Bench<K> {
         self.arm.handle_frame(now, f);
     }
 
-    fn send_twist(&mut self, v: [f64; 6], frame: TwistFrame) {
-        let frames = encode_twist(&v6(v), frame, self.counter).expect("encodable");
+    fn send_twist(&mut self, v: [f64; 6], frame: proto::TwistFrame) {
+        let frames = proto::encode_twist(&v6(v), frame, self.counter).expect("encodable");
         self.counter = self.counter.next();
         for f in &frames {
             self.send(f);
         }
     }
 
-    fn send_control(&mut self, r: ControlRequest) {
-        let f = encode_control(r, self.control_counter).expect("encodable");
+    fn send_control(&mut self, r: proto::ControlRequest) {
+        let f = proto::encode_control(r, self.control_counter).expect("encodable");
         self.control_counter = self.control_counter.next();
         self.send(&f);
     }
@@ -135,7 +134,7 @@ impl<K: Kinematics> Bench<K> {
     }
 
     /// For `ms` milliseconds, sends `v` at every multiple of `every_ms` and ticks.
-    fn command_ms(&mut self, v: [f64; 6], frame: TwistFrame, ms: u64, every_ms: u64) {
+    fn command_ms(&mut self, v: [f64; 6], frame: proto::TwistFrame, ms: u64, every_ms: u64) {
         for _ in 0..ms {
             if (self.now_ns / 1_000_000) % every_ms == 0 {
                 self.send_twist(v, frame);
@@ -144,14 +143,14 @@ impl<K: Kinematics> Bench<K> {
         }
     }
 
-    fn last_status(&self) -> ArmStatus {
+    fn last_status(&self) -> proto::Status {
         self.rx
             .iter()
             .rev()
             .find(|f| f.standard_id() == Some(0x180))
             .map(
-                |f| match ArmFrame::decode(f).expect("status decodes").message {
-                    ArmMessage::Status(s) => s,
+                |f| match proto::Frame::decode(f).expect("status decodes").message {
+                    proto::Message::Status(s) => s,
                     other => panic!("0x180 decoded as {other:?}"),
                 },
             )
@@ -166,7 +165,7 @@ fn approx(a: f64, b: f64, tol: f64) -> bool {
 #[test]
 fn joint_velocity_step_response_is_first_order_with_the_configured_time_constant() {
     for tau in [0.02, 0.05, 0.1] {
-        let cfg = ArmConfig {
+        let cfg = firmware::Config {
             velocity_time_constant_s: tau,
             watchdog_timeout_s: 1.0,
             ..test_config()
@@ -175,7 +174,7 @@ fn joint_velocity_step_response_is_first_order_with_the_configured_time_constant
         let tau_ms = (tau * 1000.0).round() as u64;
         // Step at t = 0 (a DSP boundary), commands at 100 Hz.
         let step = [0.1, 0.0, 0.0, 0.0, 0.0, 0.0];
-        b.command_ms(step, TwistFrame::Base, tau_ms + 1, 10); // up to t = tau
+        b.command_ms(step, proto::TwistFrame::Base, tau_ms + 1, 10); // up to t = tau
         let qd = b.arm.qdot_radps()[0];
         let want = 0.1 * (1.0 - (-1.0f64).exp());
         assert!(
@@ -185,7 +184,7 @@ fn joint_velocity_step_response_is_first_order_with_the_configured_time_constant
         // Position is the integral of the response: 0.1 * tau * e^-1.
         let q = b.arm.q_rad()[0];
         assert!(approx(q, 0.1 * tau * (-1.0f64).exp(), 1e-9), "q(tau) = {q}");
-        b.command_ms(step, TwistFrame::Base, 2 * tau_ms, 10); // up to t = 3 tau
+        b.command_ms(step, proto::TwistFrame::Base, 2 * tau_ms, 10); // up to t = 3 tau
         let qd = b.arm.qdot_radps()[0];
         assert!(
             approx(qd, 0.1 * (1.0 - (-3.0f64).exp()), 1e-9),
@@ -200,7 +199,7 @@ fn joint_velocity_step_response_is_first_order_with_the_configured_time_constant
 fn commands_take_effect_only_on_dsp_cycle_boundaries() {
     let mut b = Bench::new(test_config(), CartesianArm);
     b.idle_ms(3);
-    b.send_twist([0.1, 0.0, 0.0, 0.0, 0.0, 0.0], TwistFrame::Base); // at t = 3 ms
+    b.send_twist([0.1, 0.0, 0.0, 0.0, 0.0, 0.0], proto::TwistFrame::Base); // at t = 3 ms
     b.idle_ms(7); // ticks 3..=9 ms
     assert_eq!(b.arm.qdot_target_radps()[0], 0.0);
     assert_eq!(b.arm.qdot_radps()[0], 0.0);
@@ -214,16 +213,16 @@ fn commands_take_effect_only_on_dsp_cycle_boundaries() {
 #[test]
 fn the_result_does_not_depend_on_the_bench_tick_step() {
     // Same frames at the same times; one arm ticked every 1 ms, the other every 25 ms.
-    let mut fine = ArmFirmware::new(test_config(), CartesianArm).unwrap();
-    let mut coarse = ArmFirmware::new(test_config(), CartesianArm).unwrap();
-    let mut counter = AliveCounter::default();
+    let mut fine = firmware::Firmware::new(test_config(), CartesianArm).unwrap();
+    let mut coarse = firmware::Firmware::new(test_config(), CartesianArm).unwrap();
+    let mut counter = proto::AliveCounter::default();
     for ms in 0..=200u64 {
         let now = SimTime::from_millis(ms);
         if ms % 23 == 3 && ms < 150 {
             let v = 0.001 * ms as f64;
-            let frames = encode_twist(
+            let frames = proto::encode_twist(
                 &v6([v, -v, 0.5 * v, 0.0, 0.0, 0.01]),
-                TwistFrame::Base,
+                proto::TwistFrame::Base,
                 counter,
             )
             .unwrap();
@@ -255,7 +254,7 @@ fn a_tick_evaluates_the_kinematics_once_and_the_tool_state_follows_the_joints() 
     let mut b = Bench::new(test_config(), CountingArm::default());
     for k in 0..100 {
         if k % 10 == 0 {
-            b.send_twist([0.01, -0.02, 0.005, 0.0, 0.1, 0.0], TwistFrame::Base);
+            b.send_twist([0.01, -0.02, 0.005, 0.0, 0.1, 0.0], proto::TwistFrame::Base);
         }
         let before = b.arm.kinematics().0.get();
         b.tick();
@@ -277,7 +276,12 @@ fn a_tick_evaluates_the_kinematics_once_and_the_tool_state_follows_the_joints() 
 #[test]
 fn joint_velocities_come_to_exactly_zero_at_rest_and_never_go_subnormal() {
     let mut b = Bench::new(test_config(), CartesianArm);
-    b.command_ms([0.05, 0.0, 0.0, 0.0, 0.2, 0.0], TwistFrame::Base, 200, 10);
+    b.command_ms(
+        [0.05, 0.0, 0.0, 0.0, 0.2, 0.0],
+        proto::TwistFrame::Base,
+        200,
+        10,
+    );
     // The watchdog stops the commands; after 1 s at rest the lag is tiny but real.
     b.idle_ms(1000);
     let qd = b.arm.qdot_radps();
@@ -301,28 +305,28 @@ fn watchdog_halts_the_arm_after_the_timeout_and_latches_its_flag_until_the_next_
     let v = [0.05, 0.0, 0.0, 0.0, 0.0, 0.0];
     let mut b = Bench::new(test_config(), CartesianArm);
     // Two twists per DSP cycle for 300 ms: the FIFO holds ~30 twists (300 ms) at the stop.
-    b.command_ms(v, TwistFrame::Base, 300, 5);
+    b.command_ms(v, proto::TwistFrame::Base, 300, 5);
     assert!(b.arm.fifo_len() >= 29);
     b.idle_ms(95); // t = 395 ms: 100 ms since the last twist (at 295 ms), not more
-    assert!(!b.arm.flags().contains(ArmFlags::WATCHDOG));
+    assert!(!b.arm.flags().contains(proto::Flags::WATCHDOG));
     assert!(
         b.arm.qdot_target_radps()[0] > 0.0,
         "still draining the FIFO"
     );
     b.idle_ms(20); // DSP at 400 ms and 410 ms: 105+ ms since the last twist
-    assert!(b.arm.flags().contains(ArmFlags::WATCHDOG));
+    assert!(b.arm.flags().contains(proto::Flags::WATCHDOG));
     assert_eq!(b.arm.counters().watchdog_trips, 1);
     assert_eq!(b.arm.fifo_len(), 0, "the watchdog empties the FIFO");
     assert_eq!(b.arm.qdot_target_radps(), Vector6::zeros());
     b.idle_ms(1000);
     assert!(b.arm.qdot_radps().amax() < 1e-6, "arm came to rest");
-    assert!(b.last_status().flags.contains(ArmFlags::WATCHDOG));
+    assert!(b.last_status().flags.contains(proto::Flags::WATCHDOG));
     assert_eq!(b.arm.counters().watchdog_trips, 1, "trips once per silence");
     // The next complete twist clears the flag.
-    b.send_twist(v, TwistFrame::Base);
-    assert!(!b.arm.flags().contains(ArmFlags::WATCHDOG));
+    b.send_twist(v, proto::TwistFrame::Base);
+    assert!(!b.arm.flags().contains(proto::Flags::WATCHDOG));
     b.idle_ms(20);
-    assert!(!b.last_status().flags.contains(ArmFlags::WATCHDOG));
+    assert!(!b.last_status().flags.contains(proto::Flags::WATCHDOG));
 }
 
 #[test]
@@ -330,36 +334,42 @@ fn bad_crc_repeated_or_stale_counter_wrong_dlc_and_invalid_frames_are_refused_co
  {
     let mut b = Bench::new(test_config(), CartesianArm);
     // A valid zero twist with counter 0 establishes the counter history.
-    b.send_twist([0.0; 6], TwistFrame::Base);
+    b.send_twist([0.0; 6], proto::TwistFrame::Base);
     let moving = v6([0.1, 0.1, 0.0, 0.0, 0.0, 0.3]);
-    let c = |n| AliveCounter::new(n).unwrap();
+    let c = |n| proto::AliveCounter::new(n).unwrap();
     // Bad CRC on both halves (counter 1).
-    for f in encode_twist(&moving, TwistFrame::Base, c(1)).unwrap() {
+    for f in proto::encode_twist(&moving, proto::TwistFrame::Base, c(1)).unwrap() {
         let mut d: [u8; 8] = f.data().try_into().unwrap();
         d[7] ^= 0x01;
         b.send(&CanFrame::standard(f.standard_id().unwrap(), &d).unwrap());
     }
     // Repeated counter 0.
-    for f in encode_twist(&moving, TwistFrame::Base, c(0)).unwrap() {
+    for f in proto::encode_twist(&moving, proto::TwistFrame::Base, c(0)).unwrap() {
         b.send(&f);
     }
     // Stale: counter 0 - 1 = 15 (step 15 > 7).
-    for f in encode_twist(&moving, TwistFrame::Base, c(15)).unwrap() {
+    for f in proto::encode_twist(&moving, proto::TwistFrame::Base, c(15)).unwrap() {
         b.send(&f);
     }
     // Wrong DLC: the first 7 bytes only; and a remote frame.
-    let [lin, _] = encode_twist(&moving, TwistFrame::Base, c(1)).unwrap();
+    let [lin, _] = proto::encode_twist(&moving, proto::TwistFrame::Base, c(1)).unwrap();
     b.send(&CanFrame::standard(0x100, &lin.data()[..7]).unwrap());
-    b.send(&CanFrame::new_remote(firmware_sim::StandardId::new(0x100).unwrap(), 8).unwrap());
+    b.send(
+        &CanFrame::new_remote(
+            firmware_sim::util::frame::StandardId::new(0x100).unwrap(),
+            8,
+        )
+        .unwrap(),
+    );
     // Invalid value (VX = -32768) with a correct CRC.
     let mut d = [0x00, 0x80, 0, 0, 0, 0, 0x01, 0];
-    d[7] = arm_frame_crc(0x100, &d[..7]);
+    d[7] = proto::frame_crc(0x100, &d[..7]);
     b.send(&CanFrame::standard(0x100, &d).unwrap());
     // Unassigned command id, and a status frame sent to the arm.
     let mut d = [0u8; 8];
-    d[7] = arm_frame_crc(0x102, &d[..7]);
+    d[7] = proto::frame_crc(0x102, &d[..7]);
     b.send(&CanFrame::standard(0x102, &d).unwrap());
-    let status = ArmFrame::new(ArmMessage::Status(ArmStatus::default()), c(0))
+    let status = proto::Frame::new(proto::Message::Status(proto::Status::default()), c(0))
         .encode()
         .unwrap();
     b.send(&status);
@@ -376,7 +386,7 @@ fn bad_crc_repeated_or_stale_counter_wrong_dlc_and_invalid_frames_are_refused_co
     let k = *b.arm.counters();
     assert_eq!(
         k,
-        ArmCounters {
+        firmware::Counters {
             frames_accepted: 2,
             rejected_bad_crc: 2,
             rejected_repeated_counter: 2,
@@ -400,22 +410,22 @@ fn bad_crc_repeated_or_stale_counter_wrong_dlc_and_invalid_frames_are_refused_co
 #[test]
 fn sending_two_twists_per_dsp_cycle_keeps_the_arm_moving_after_the_commands_stop() {
     let v = [0.05, 0.0, 0.0, 0.0, 0.0, 0.0];
-    let cfg = ArmConfig {
+    let cfg = firmware::Config {
         watchdog_timeout_s: 5.0,
         ..test_config()
     };
     // 2 per cycle for 500 ms: 100 queued, 50 executed, 50 left = 500 ms more motion.
     let mut fast = Bench::new(cfg.clone(), CartesianArm);
-    fast.command_ms(v, TwistFrame::Base, 500, 5);
+    fast.command_ms(v, proto::TwistFrame::Base, 500, 5);
     assert_eq!(fast.arm.fifo_len(), 50);
     fast.idle_ms(490); // t = 990 ms: the last queued twist executes now
     assert!(approx(fast.arm.qdot_target_radps()[0], 0.05, 1e-12));
     fast.idle_ms(20); // t = 1000 ms: FIFO empty
     assert_eq!(fast.arm.qdot_target_radps()[0], 0.0);
-    assert!(fast.arm.flags().contains(ArmFlags::FIFO_EMPTY));
+    assert!(fast.arm.flags().contains(proto::Flags::FIFO_EMPTY));
     // One per cycle: the arm stops at the first cycle after the last command.
     let mut paced = Bench::new(cfg, CartesianArm);
-    paced.command_ms(v, TwistFrame::Base, 500, 10);
+    paced.command_ms(v, proto::TwistFrame::Base, 500, 10);
     paced.idle_ms(11);
     assert_eq!(paced.arm.qdot_target_radps()[0], 0.0);
     assert!(fast.arm.q_rad()[0] > paced.arm.q_rad()[0] + 0.02);
@@ -423,25 +433,25 @@ fn sending_two_twists_per_dsp_cycle_keeps_the_arm_moving_after_the_commands_stop
 
 #[test]
 fn a_full_fifo_drops_new_twists_and_reports_the_overflow() {
-    let cfg = ArmConfig {
+    let cfg = firmware::Config {
         fifo_depth: 5,
         ..test_config()
     };
     let mut b = Bench::new(cfg, CartesianArm);
     for _ in 0..8 {
-        b.send_twist([0.01, 0.0, 0.0, 0.0, 0.0, 0.0], TwistFrame::Base);
+        b.send_twist([0.01, 0.0, 0.0, 0.0, 0.0, 0.0], proto::TwistFrame::Base);
     }
     assert_eq!(b.arm.counters().twists_queued, 5);
     assert_eq!(b.arm.counters().twists_dropped_fifo_full, 3);
     b.tick();
-    assert!(b.last_status().flags.contains(ArmFlags::FIFO_OVERFLOW));
+    assert!(b.last_status().flags.contains(proto::Flags::FIFO_OVERFLOW));
     b.idle_ms(10);
-    assert!(!b.last_status().flags.contains(ArmFlags::FIFO_OVERFLOW));
+    assert!(!b.last_status().flags.contains(proto::Flags::FIFO_OVERFLOW));
 }
 
 #[test]
 fn joints_2_and_3_stop_at_their_position_limits_and_raise_the_flag() {
-    let cfg = ArmConfig {
+    let cfg = firmware::Config {
         joint2_limits_rad: [-0.5, 0.05],
         joint3_limits_rad: [-0.04, 0.5],
         watchdog_timeout_s: 1.0,
@@ -450,14 +460,19 @@ fn joints_2_and_3_stop_at_their_position_limits_and_raise_the_flag() {
     let mut b = Bench::new(cfg, CartesianArm);
     let mut saw_flag = false;
     for _ in 0..200 {
-        b.command_ms([0.05, 0.1, -0.1, 0.0, 0.0, 0.0], TwistFrame::Base, 10, 10);
+        b.command_ms(
+            [0.05, 0.1, -0.1, 0.0, 0.0, 0.0],
+            proto::TwistFrame::Base,
+            10,
+            10,
+        );
         let q = b.arm.q_rad();
         assert!(q[1] <= 0.05 + 1e-12 && q[2] >= -0.04 - 1e-12, "{q:?}");
-        saw_flag |= b.last_status().flags.contains(ArmFlags::JOINT_LIMIT);
+        saw_flag |= b.last_status().flags.contains(proto::Flags::JOINT_LIMIT);
     }
     let q = b.arm.q_rad();
     assert!(saw_flag);
-    assert!(b.arm.flags().contains(ArmFlags::JOINT_LIMIT));
+    assert!(b.arm.flags().contains(proto::Flags::JOINT_LIMIT));
     assert!(
         q[1] > 0.03 && q[2] < -0.02,
         "joints got close to the limits: {q:?}"
@@ -469,12 +484,12 @@ fn joints_2_and_3_stop_at_their_position_limits_and_raise_the_flag() {
 #[test]
 fn cartesian_and_joint_speed_limits_clamp_the_command() {
     // Cartesian clamp: 0.5 m/s -> 0.2 m/s, 2 rad/s -> 0.5 rad/s, direction kept.
-    let cfg = ArmConfig {
+    let cfg = firmware::Config {
         angular_speed_limit_radps: 0.5,
         ..test_config()
     };
     let mut b = Bench::new(cfg, CartesianArm);
-    b.send_twist([0.3, 0.4, 0.0, 0.0, 0.0, 2.0], TwistFrame::Base);
+    b.send_twist([0.3, 0.4, 0.0, 0.0, 0.0, 2.0], proto::TwistFrame::Base);
     b.tick();
     let t = b.arm.qdot_target_radps();
     assert!(
@@ -482,17 +497,21 @@ fn cartesian_and_joint_speed_limits_clamp_the_command() {
         "{t:?}"
     );
     assert!(approx(t[5], 0.5, 1e-12));
-    assert!(b.arm.flags().contains(ArmFlags::CARTESIAN_SPEED_CLAMPED));
-    assert!(!b.arm.flags().contains(ArmFlags::JOINT_SPEED_CLAMPED));
+    assert!(
+        b.arm
+            .flags()
+            .contains(proto::Flags::CARTESIAN_SPEED_CLAMPED)
+    );
+    assert!(!b.arm.flags().contains(proto::Flags::JOINT_SPEED_CLAMPED));
     // Joint clamp: joint 1 limited to 0.1 rad/s scales the whole vector uniformly.
-    let mut limits = firmware_sim::ARM_JOINT_SPEED_MAX_RADPS;
+    let mut limits = firmware_sim::arm::firmware::JOINT_SPEED_MAX_RADPS;
     limits[0] = 0.1;
-    let cfg = ArmConfig {
+    let cfg = firmware::Config {
         joint_speed_limits_radps: limits,
         ..test_config()
     };
     let mut b = Bench::new(cfg, CartesianArm);
-    b.send_twist([0.15, 0.075, 0.0, 0.0, 0.0, 0.3], TwistFrame::Base);
+    b.send_twist([0.15, 0.075, 0.0, 0.0, 0.0, 0.3], proto::TwistFrame::Base);
     b.tick();
     let t = b.arm.qdot_target_radps();
     assert!(
@@ -501,8 +520,12 @@ fn cartesian_and_joint_speed_limits_clamp_the_command() {
     );
     assert!(approx(t[5], 0.2, 1e-12));
     assert!(approx(b.arm.last_cycle().speed_scale, 2.0 / 3.0, 1e-12));
-    assert!(b.arm.flags().contains(ArmFlags::JOINT_SPEED_CLAMPED));
-    assert!(!b.arm.flags().contains(ArmFlags::CARTESIAN_SPEED_CLAMPED));
+    assert!(b.arm.flags().contains(proto::Flags::JOINT_SPEED_CLAMPED));
+    assert!(
+        !b.arm
+            .flags()
+            .contains(proto::Flags::CARTESIAN_SPEED_CLAMPED)
+    );
 }
 
 #[test]
@@ -511,7 +534,7 @@ fn tool_frame_twists_are_rotated_into_the_base_frame_by_the_tool_rotation() {
     cfg.q0_rad[5] = core::f64::consts::FRAC_PI_2; // tool rotated 90 deg about base z
     let cmd = [0.1, 0.0, 0.02, 0.3, 0.0, 0.0];
     let mut base = Bench::new(cfg.clone(), CartesianArm);
-    base.send_twist(cmd, TwistFrame::Base);
+    base.send_twist(cmd, proto::TwistFrame::Base);
     base.tick();
     let tb = base.arm.qdot_target_radps();
     assert!(
@@ -519,7 +542,7 @@ fn tool_frame_twists_are_rotated_into_the_base_frame_by_the_tool_rotation() {
         "{tb:?}"
     );
     let mut tool = Bench::new(cfg, CartesianArm);
-    tool.send_twist(cmd, TwistFrame::Tool);
+    tool.send_twist(cmd, proto::TwistFrame::Tool);
     tool.tick();
     let tt = tool.arm.qdot_target_radps();
     // R_e = Rz(90 deg): tool x -> base y, tool z -> base z.
@@ -533,59 +556,73 @@ fn tool_frame_twists_are_rotated_into_the_base_frame_by_the_tool_rotation() {
 #[test]
 fn a_near_singular_jacobian_is_flagged_and_its_inverse_stays_bounded() {
     let mut b = Bench::new(test_config(), NearSingularArm);
-    b.send_twist([0.0, 0.0, 0.0, 0.0, 0.0, 0.5], TwistFrame::Base);
+    b.send_twist([0.0, 0.0, 0.0, 0.0, 0.0, 0.5], proto::TwistFrame::Base);
     b.tick();
-    assert!(b.arm.flags().contains(ArmFlags::NEAR_SINGULAR));
+    assert!(b.arm.flags().contains(proto::Flags::NEAR_SINGULAR));
     assert!(b.arm.last_cycle().damping > 0.0);
     // The exact inverse would ask for 500 rad/s; damped least squares asks for far less.
     assert!(b.arm.qdot_target_radps()[5].abs() < 1.0);
-    assert!(b.last_status().flags.contains(ArmFlags::NEAR_SINGULAR));
+    assert!(b.last_status().flags.contains(proto::Flags::NEAR_SINGULAR));
 }
 
 #[test]
 fn non_finite_kinematics_faults_the_arm_until_clear_fault() {
     let mut b = Bench::new(test_config(), BrokenArm);
-    b.send_twist([0.1, 0.0, 0.0, 0.0, 0.0, 0.0], TwistFrame::Base);
+    b.send_twist([0.1, 0.0, 0.0, 0.0, 0.0, 0.0], proto::TwistFrame::Base);
     b.tick();
-    assert_eq!(b.arm.mode(), ArmMode::Fault);
-    assert!(b.arm.faults().contains(firmware_sim::ArmFaults::KINEMATICS));
+    assert_eq!(b.arm.mode(), proto::Mode::Fault);
+    assert!(
+        b.arm
+            .faults()
+            .contains(firmware_sim::arm::proto::Faults::KINEMATICS)
+    );
     assert_eq!(b.arm.qdot_target_radps(), Vector6::zeros());
-    b.send_twist([0.1, 0.0, 0.0, 0.0, 0.0, 0.0], TwistFrame::Base);
+    b.send_twist([0.1, 0.0, 0.0, 0.0, 0.0, 0.0], proto::TwistFrame::Base);
     assert_eq!(b.arm.counters().twists_dropped_not_ready, 1);
-    b.send_control(ControlRequest::Enable);
+    b.send_control(proto::ControlRequest::Enable);
     assert_eq!(b.arm.counters().control_refused, 1);
-    assert_eq!(b.last_status().mode, ArmMode::Fault);
-    b.send_control(ControlRequest::ClearFault);
-    assert_eq!(b.arm.mode(), ArmMode::Ready);
+    assert_eq!(b.last_status().mode, proto::Mode::Fault);
+    b.send_control(proto::ControlRequest::ClearFault);
+    assert_eq!(b.arm.mode(), proto::Mode::Ready);
     assert!(b.arm.faults().is_empty());
     assert_eq!(b.arm.q_rad(), Vector6::zeros());
 }
 
 #[test]
 fn a_disabled_arm_refuses_twists_until_enabled_and_stop_empties_the_fifo() {
-    let cfg = ArmConfig {
+    let cfg = firmware::Config {
         start_enabled: false,
         ..test_config()
     };
     let mut b = Bench::new(cfg, CartesianArm);
-    assert_eq!(b.arm.mode(), ArmMode::Disabled);
-    b.command_ms([0.1, 0.0, 0.0, 0.0, 0.0, 0.0], TwistFrame::Base, 50, 10);
+    assert_eq!(b.arm.mode(), proto::Mode::Disabled);
+    b.command_ms(
+        [0.1, 0.0, 0.0, 0.0, 0.0, 0.0],
+        proto::TwistFrame::Base,
+        50,
+        10,
+    );
     assert_eq!(b.arm.counters().twists_dropped_not_ready, 5);
     assert_eq!(b.arm.q_rad(), Vector6::zeros());
-    b.send_control(ControlRequest::Enable);
-    assert_eq!(b.arm.mode(), ArmMode::Ready);
-    b.command_ms([0.1, 0.0, 0.0, 0.0, 0.0, 0.0], TwistFrame::Base, 50, 5);
+    b.send_control(proto::ControlRequest::Enable);
+    assert_eq!(b.arm.mode(), proto::Mode::Ready);
+    b.command_ms(
+        [0.1, 0.0, 0.0, 0.0, 0.0, 0.0],
+        proto::TwistFrame::Base,
+        50,
+        5,
+    );
     assert!(b.arm.q_rad()[0] > 0.0);
     assert!(b.arm.fifo_len() > 0);
-    b.send_control(ControlRequest::Stop);
+    b.send_control(proto::ControlRequest::Stop);
     assert_eq!(b.arm.fifo_len(), 0);
     b.idle_ms(10);
     assert_eq!(b.arm.qdot_target_radps(), Vector6::zeros());
-    assert_eq!(b.arm.mode(), ArmMode::Ready);
-    b.send_control(ControlRequest::Disable);
-    assert_eq!(b.last_status().mode, ArmMode::Ready);
+    assert_eq!(b.arm.mode(), proto::Mode::Ready);
+    b.send_control(proto::ControlRequest::Disable);
+    assert_eq!(b.last_status().mode, proto::Mode::Ready);
     b.idle_ms(10);
-    assert_eq!(b.last_status().mode, ArmMode::Disabled);
+    assert_eq!(b.last_status().mode, proto::Mode::Disabled);
 }
 
 #[test]
@@ -593,12 +630,17 @@ fn status_reports_come_at_the_report_rate_as_coherent_snapshots() {
     let mut cfg = test_config();
     cfg.q0_rad = [0.1, -0.2, 0.3, 0.0, 0.0, 0.5];
     let mut b = Bench::new(cfg, CartesianArm);
-    b.command_ms([0.02, 0.0, 0.0, 0.0, 0.0, 0.1], TwistFrame::Base, 1000, 10);
+    b.command_ms(
+        [0.02, 0.0, 0.0, 0.0, 0.0, 0.1],
+        proto::TwistFrame::Base,
+        1000,
+        10,
+    );
     b.tick(); // t = 1000 ms
     // Reports at 0, 10, ..., 1000 ms: 101 reports of 7 frames.
     assert_eq!(b.rx.len(), 101 * 7);
     assert_eq!(b.arm.counters().status_reports, 101);
-    let ids: Vec<u16> = ArmMessageKind::ALL
+    let ids: Vec<u16> = proto::MessageKind::ALL
         .iter()
         .filter(|k| !k.is_command())
         .map(|k| k.id())
@@ -607,7 +649,7 @@ fn status_reports_come_at_the_report_rate_as_coherent_snapshots() {
         let got: Vec<u16> = report.iter().map(|f| f.standard_id().unwrap()).collect();
         assert_eq!(got, ids);
         for f in report {
-            let d = ArmFrame::decode(f).expect("status frames decode");
+            let d = proto::Frame::decode(f).expect("status frames decode");
             assert_eq!(usize::from(d.counter.get()), n % 16);
         }
     }
@@ -616,8 +658,8 @@ fn status_reports_come_at_the_report_rate_as_coherent_snapshots() {
     let q = b.arm.q_rad();
     let pose = b.arm.tool_pose_base();
     for f in last {
-        match ArmFrame::decode(f).unwrap().message {
-            ArmMessage::JointPositions {
+        match proto::Frame::decode(f).unwrap().message {
+            proto::Message::JointPositions {
                 group,
                 position_rad,
             } => {
@@ -626,11 +668,11 @@ fn status_reports_come_at_the_report_rate_as_coherent_snapshots() {
                     assert!(approx(position_rad[i], want, 1e-4), "joint {i}");
                 }
             }
-            ArmMessage::ToolPosition { position_m } => {
+            proto::Message::ToolPosition { position_m } => {
                 assert!((position_m - pose.translation.vector).amax() <= 0.5e-4 + 1e-12);
             }
-            ArmMessage::ToolOrientation { rpy_rad } => {
-                let r = firmware_sim::rotation_from_rpy(&rpy_rad);
+            proto::Message::ToolOrientation { rpy_rad } => {
+                let r = firmware_sim::arm::proto::rotation_from_rpy(&rpy_rad);
                 assert!(r.angle_to(&pose.rotation) < 2e-4);
             }
             _ => {}
@@ -640,20 +682,20 @@ fn status_reports_come_at_the_report_rate_as_coherent_snapshots() {
 
 #[test]
 fn default_config_is_valid_and_round_trips_through_toml() {
-    let cfg = ArmConfig::default();
+    let cfg = firmware::Config::default();
     cfg.validate().unwrap();
     let text = toml::to_string(&cfg).unwrap();
-    let back: ArmConfig = toml::from_str(&text).unwrap();
+    let back: firmware::Config = toml::from_str(&text).unwrap();
     assert_eq!(back, cfg);
-    let partial: ArmConfig = toml::from_str("fifo_depth = 100").unwrap();
+    let partial: firmware::Config = toml::from_str("fifo_depth = 100").unwrap();
     assert_eq!(partial.fifo_depth, 100);
     assert_eq!(partial.dsp_period_s, 0.010);
-    assert!(toml::from_str::<ArmConfig>("fifo_size = 100").is_err());
+    assert!(toml::from_str::<firmware::Config>("fifo_size = 100").is_err());
 }
 
 #[test]
 fn invalid_config_values_are_rejected_naming_the_field() {
-    type Mutator = fn(&mut ArmConfig);
+    type Mutator = fn(&mut firmware::Config);
     let cases: &[(&str, Mutator)] = &[
         ("q0_rad[0]", |c| c.q0_rad[0] = f64::NAN),
         ("q0_rad[1]", |c| c.q0_rad[1] = 0.1), // below joint 2's 50 deg
@@ -698,15 +740,15 @@ fn invalid_config_values_are_rejected_naming_the_field() {
         ("max_damping", |c| c.max_damping = 2.0),
     ];
     for (field, mutate) in cases {
-        let mut cfg = ArmConfig::default();
+        let mut cfg = firmware::Config::default();
         mutate(&mut cfg);
         match cfg.validate() {
-            Err(ArmConfigError::OutOfBounds { field: f, .. }) => {
+            Err(firmware::ConfigError::OutOfBounds { field: f, .. }) => {
                 assert_eq!(&f, field, "wrong field named")
             }
             other => panic!("{field}: expected an error, got {other:?}"),
         }
-        assert!(ArmFirmware::new(cfg, CartesianArm).is_err());
+        assert!(firmware::Firmware::new(cfg, CartesianArm).is_err());
     }
 }
 
@@ -762,7 +804,7 @@ fn any_op() -> impl Strategy<Value = Op> {
 }
 
 /// The counters that classify frames, in a fixed order.
-fn buckets(k: &ArmCounters) -> [u64; 9] {
+fn buckets(k: &firmware::Counters) -> [u64; 9] {
     [
         k.frames_accepted,
         k.rejected_bad_crc,
@@ -787,13 +829,15 @@ fn build(op: &Op) -> Option<CanFrame> {
             fix_crc,
         } => {
             if fix_crc {
-                data[7] = arm_frame_crc(id, &data[..7]);
+                data[7] = proto::frame_crc(id, &data[..7]);
             }
             Some(match (extended, rtr) {
                 (true, _) => CanFrame::extended(u32::from(id), &data[..len]).unwrap(),
-                (false, true) => {
-                    CanFrame::new_remote(firmware_sim::StandardId::new(id).unwrap(), len).unwrap()
-                }
+                (false, true) => CanFrame::new_remote(
+                    firmware_sim::util::frame::StandardId::new(id).unwrap(),
+                    len,
+                )
+                .unwrap(),
                 (false, false) => CanFrame::standard(id, &data[..len]).unwrap(),
             })
         }
@@ -810,23 +854,23 @@ fn build(op: &Op) -> Option<CanFrame> {
                 f64::from(values[2].max(-32767)),
             );
             let message = match kind {
-                0 => ArmMessage::TwistLinear {
+                0 => proto::Message::TwistLinear {
                     linear_mps: v * 1e-4,
                     frame: if tool {
-                        TwistFrame::Tool
+                        proto::TwistFrame::Tool
                     } else {
-                        TwistFrame::Base
+                        proto::TwistFrame::Base
                     },
                 },
-                1 => ArmMessage::TwistAngular {
+                1 => proto::Message::TwistAngular {
                     angular_radps: v * 1e-3,
                 },
-                _ => ArmMessage::Control(
-                    ControlRequest::from_raw(request).unwrap_or(ControlRequest::Stop),
+                _ => proto::Message::Control(
+                    proto::ControlRequest::from_raw(request).unwrap_or(proto::ControlRequest::Stop),
                 ),
             };
             Some(
-                ArmFrame::new(message, AliveCounter::new(counter).unwrap())
+                proto::Frame::new(message, proto::AliveCounter::new(counter).unwrap())
                     .encode()
                     .unwrap(),
             )
@@ -841,14 +885,14 @@ fn expected_bucket(f: &CanFrame) -> Option<usize> {
     let Some(id) = f.standard_id() else {
         return Some(8);
     };
-    if !firmware_sim::is_arm_id(id) {
+    if !firmware_sim::arm::proto::is_arm_id(id) {
         return Some(8);
     }
-    match ArmFrame::decode(f) {
-        Err(ArmProtoError::BadCrc { .. }) => Some(1),
-        Err(ArmProtoError::WrongDlc { .. }) => Some(4),
-        Err(ArmProtoError::RemoteFrame { .. }) => Some(5),
-        Err(ArmProtoError::UnknownId { .. }) => Some(7),
+    match proto::Frame::decode(f) {
+        Err(proto::Error::BadCrc { .. }) => Some(1),
+        Err(proto::Error::WrongDlc { .. }) => Some(4),
+        Err(proto::Error::RemoteFrame { .. }) => Some(5),
+        Err(proto::Error::UnknownId { .. }) => Some(7),
         Err(_) => Some(6),
         Ok(d) if !d.message.kind().is_command() => Some(7),
         Ok(_) => None,
@@ -862,7 +906,7 @@ proptest! {
     fn random_frame_sequences_never_panic_and_every_frame_is_counted_exactly_once(
         ops in prop::collection::vec(any_op(), 1..250)
     ) {
-        let mut arm = ArmFirmware::new(test_config(), CartesianArm).unwrap();
+        let mut arm = firmware::Firmware::new(test_config(), CartesianArm).unwrap();
         let mut now_ms = 0u64;
         let mut frames = 0u64;
         for op in &ops {

@@ -1,38 +1,38 @@
 //! Behaviour of the sensor-plate contact model: what the F/T sensor reads when the tool presses,
 //! tilts, slides and spins against the constraint surfaces, in both contact laws.
 
-use firmware_sim::{
-    ContactModel, ContactModelKind, ContactOutput, ContactParams, Shape, Surface, Twist,
-};
+use firmware_sim::Twist;
+use firmware_sim::plant::contact;
+use firmware_sim::plant::surface;
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, Unit, UnitQuaternion, Vector3};
 use proptest::prelude::*;
 
 const K: f64 = 3000.0;
 const R: f64 = 0.035;
 
-fn model(kind: ContactModelKind) -> ContactModel {
-    ContactModel::new(ContactParams {
+fn model(kind: contact::ModelKind) -> contact::Model {
+    contact::Model::new(contact::Params {
         model: kind,
-        ..ContactParams::default()
+        ..contact::Params::default()
     })
     .expect("defaults are valid")
 }
 
-fn physical() -> ContactModel {
-    model(ContactModelKind::Physical)
+fn physical() -> contact::Model {
+    model(contact::ModelKind::Physical)
 }
 
-fn paper() -> ContactModel {
-    model(ContactModelKind::Paper)
+fn paper() -> contact::Model {
+    model(contact::ModelKind::Paper)
 }
 
-fn table() -> Surface {
-    Surface::new(Shape::Plane, Isometry3::identity()).expect("plane")
+fn table() -> surface::Surface {
+    surface::Surface::new(surface::Shape::Plane, Isometry3::identity()).expect("plane")
 }
 
-fn bottle() -> Surface {
-    Surface::new(
-        Shape::Cylinder {
+fn bottle() -> surface::Surface {
+    surface::Surface::new(
+        surface::Shape::Cylinder {
             radius_m: 0.035,
             half_height_m: 0.1,
         },
@@ -83,7 +83,7 @@ fn tilted(tilt: f64, azimuth: f64) -> UnitQuaternion<f64> {
     down() * UnitQuaternion::from_axis_angle(&axis, tilt)
 }
 
-fn assert_no_contact(out: &ContactOutput) {
+fn assert_no_contact(out: &contact::Output) {
     assert!(!out.in_contact);
     assert!(!out.invalid_input);
     assert_eq!(out.points_in_contact, 0);
@@ -102,7 +102,7 @@ proptest! {
         yaw in -3.1f64..3.1,
         depth in 1e-5f64..0.01,
     ) {
-        let surface = Surface::new(Shape::Plane, plane_pose).expect("plane");
+        let surface = surface::Surface::new(surface::Shape::Plane, plane_pose).expect("plane");
         let rot = plane_pose.rotation * down() * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
         let pose = at(plane_pose * Point3::new(xy[0], xy[1], -depth), rot);
         let a = physical().evaluate(&surface, &pose, &still());
@@ -112,7 +112,7 @@ proptest! {
         prop_assert!((a.wrench_sensor.force_n - Vector3::new(0.0, 0.0, -K * depth)).norm() < 1e-9);
         prop_assert!(a.wrench_sensor.torque_nm.norm() < 1e-9);
         prop_assert!(a.in_contact && b.in_contact);
-        prop_assert_eq!(a.points_in_contact as usize, ContactModel::QUADRATURE_POINTS);
+        prop_assert_eq!(a.points_in_contact as usize, contact::Model::QUADRATURE_POINTS);
         prop_assert!((a.depth_m - depth).abs() < 1e-12);
         prop_assert!(a.misalignment_rad < 1e-7 && b.misalignment_rad < 1e-7);
         let foot = plane_pose * Point3::new(xy[0], xy[1], 0.0);
@@ -325,8 +325,8 @@ fn pressing_the_bottle_side_near_the_cap_edge_gives_a_lateral_force() {
 #[test]
 fn pressing_down_on_the_cap_reads_negative_fz_in_both_modes() {
     // A bottle wider than the plate, so the whole plate is on the cap.
-    let wide = Surface::new(
-        Shape::Cylinder {
+    let wide = surface::Surface::new(
+        surface::Shape::Cylinder {
             radius_m: 0.05,
             half_height_m: 0.1,
         },
@@ -343,8 +343,8 @@ fn pressing_down_on_the_cap_reads_negative_fz_in_both_modes() {
 
 #[test]
 fn pressing_a_rounded_box_face_reads_nearly_k_times_depth() {
-    let sq = Surface::new(
-        Shape::Superquadric {
+    let sq = surface::Surface::new(
+        surface::Shape::Superquadric {
             half_extents_m: [0.12, 0.1, 0.04],
             e1: 0.3,
             e2: 0.3,
@@ -368,18 +368,18 @@ proptest! {
     #[test]
     fn pressing_along_the_inward_normal_reads_negative_fz(
         shape in prop_oneof![
-            Just(Shape::Plane),
-            (0.04f64..0.3).prop_map(|radius_m| Shape::Sphere { radius_m }),
+            Just(surface::Shape::Plane),
+            (0.04f64..0.3).prop_map(|radius_m| surface::Shape::Sphere { radius_m }),
             (0.03f64..0.2, 0.03f64..0.3)
-                .prop_map(|(radius_m, half_height_m)| Shape::Cylinder { radius_m, half_height_m }),
+                .prop_map(|(radius_m, half_height_m)| surface::Shape::Cylinder { radius_m, half_height_m }),
             (prop::array::uniform3(0.04f64..0.3), 0.1f64..=1.0, 0.1f64..=1.0)
-                .prop_map(|(half_extents_m, e1, e2)| Shape::Superquadric { half_extents_m, e1, e2 }),
+                .prop_map(|(half_extents_m, e1, e2)| surface::Shape::Superquadric { half_extents_m, e1, e2 }),
         ],
         surface_pose in pose_strategy(),
         probe in prop::array::uniform3(-0.4f64..0.4),
         depth in 0.0005f64..0.005,
     ) {
-        let s = Surface::new(shape, surface_pose).expect("valid");
+        let s = surface::Surface::new(shape, surface_pose).expect("valid");
         let q = s.query(&(surface_pose * Point3::new(probe[0], probe[1], probe[2])));
         let pose = at(q.closest_point_base - q.normal_base * depth, facing(&-q.normal_base));
         for m in [physical(), paper()] {
@@ -395,7 +395,7 @@ proptest! {
         q in prop::array::uniform4(prop_oneof![-1.0f64..1.0, Just(f64::NAN)]),
         v in prop::array::uniform6(prop_oneof![
             -1.0f64..1.0, Just(f64::NAN), Just(f64::NEG_INFINITY), Just(1e300)]),
-        kind in prop_oneof![Just(ContactModelKind::Physical), Just(ContactModelKind::Paper)],
+        kind in prop_oneof![Just(contact::ModelKind::Physical), Just(contact::ModelKind::Paper)],
     ) {
         let rot = UnitQuaternion::new_unchecked(Quaternion::new(q[0], q[1], q[2], q[3]));
         let pose = Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), rot);

@@ -6,10 +6,9 @@
 use std::collections::BTreeMap;
 
 use can_dbc::{ByteOrder, Comment, Dbc, Message, MessageId, NumericValue, Signal, ValueType};
-use firmware_sim::{
-    AliveCounter, ArmFrame, ArmMessage, ArmMessageKind, ArmMode, CanFrame, ControlRequest, Rng,
-    TwistFrame, arm_frame_crc,
-};
+use firmware_sim::arm::proto;
+use firmware_sim::ft::netcanoem;
+use firmware_sim::{CanFrame, Rng};
 
 fn load_dbc() -> Dbc {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../hil/can/hilbench.dbc");
@@ -92,30 +91,30 @@ fn num(v: NumericValue) -> f64 {
 
 /// What the codec says each DBC signal of `frame` is, in the DBC's units.
 fn codec_signals(frame: &CanFrame) -> BTreeMap<String, f64> {
-    let decoded = ArmFrame::decode(frame).expect("frame decodes");
+    let decoded = proto::Frame::decode(frame).expect("frame decodes");
     let id = frame.standard_id().expect("standard id");
     let mut m = BTreeMap::new();
     let mut put = |name: &str, v: f64| {
         m.insert(name.to_string(), v);
     };
     put("COUNTER", f64::from(decoded.counter.get()));
-    put("CRC", f64::from(arm_frame_crc(id, frame.data())));
+    put("CRC", f64::from(proto::frame_crc(id, frame.data())));
     let put3 = |put: &mut dyn FnMut(&str, f64), names: [&str; 3], v: [f64; 3]| {
         for i in 0..3 {
             put(names[i], v[i]);
         }
     };
     match decoded.message {
-        ArmMessage::TwistLinear { linear_mps, frame } => {
+        proto::Message::TwistLinear { linear_mps, frame } => {
             put3(&mut put, ["VX", "VY", "VZ"], linear_mps.into());
             put("FRAME", f64::from(frame.raw()));
         }
-        ArmMessage::TwistAngular { angular_radps } => {
+        proto::Message::TwistAngular { angular_radps } => {
             put3(&mut put, ["WX", "WY", "WZ"], angular_radps.into());
         }
-        ArmMessage::Control(r) => put("REQUEST", f64::from(r.raw())),
-        ArmMessage::Status(s) => {
-            use firmware_sim::{ArmFaults as Fa, ArmFlags as Fl};
+        proto::Message::Control(r) => put("REQUEST", f64::from(r.raw())),
+        proto::Message::Status(s) => {
+            use proto::{Faults as Fa, Flags as Fl};
             let b = |x: bool| if x { 1.0 } else { 0.0 };
             put("MODE", f64::from(s.mode.raw()));
             put("FLT_KINEMATICS", b(s.faults.contains(Fa::KINEMATICS)));
@@ -137,7 +136,7 @@ fn codec_signals(frame: &CanFrame) -> BTreeMap<String, f64> {
             put("REJ_COUNTER", f64::from(s.rejected_counter));
             put("REJ_FORMAT", f64::from(s.rejected_format));
         }
-        ArmMessage::JointPositions {
+        proto::Message::JointPositions {
             group,
             position_rad,
         } => {
@@ -150,7 +149,7 @@ fn codec_signals(frame: &CanFrame) -> BTreeMap<String, f64> {
             ][k];
             put3(&mut put, names, position_rad.map(f64::to_degrees).into());
         }
-        ArmMessage::JointVelocities {
+        proto::Message::JointVelocities {
             group,
             velocity_radps,
         } => {
@@ -163,10 +162,10 @@ fn codec_signals(frame: &CanFrame) -> BTreeMap<String, f64> {
             ][k];
             put3(&mut put, names, velocity_radps.map(f64::to_degrees).into());
         }
-        ArmMessage::ToolPosition { position_m } => {
+        proto::Message::ToolPosition { position_m } => {
             put3(&mut put, ["X", "Y", "Z"], position_m.into());
         }
-        ArmMessage::ToolOrientation { rpy_rad } => {
+        proto::Message::ToolOrientation { rpy_rad } => {
             put3(&mut put, ["ROLL", "PITCH", "YAW"], rpy_rad.into());
         }
     }
@@ -174,42 +173,42 @@ fn codec_signals(frame: &CanFrame) -> BTreeMap<String, f64> {
 }
 
 /// A valid frame of each kind, to modify one signal at a time.
-fn typical_frame(kind: ArmMessageKind) -> CanFrame {
+fn typical_frame(kind: proto::MessageKind) -> CanFrame {
     use nalgebra::Vector3;
     let z = Vector3::zeros();
     let msg = match kind {
-        ArmMessageKind::TwistLinear => ArmMessage::TwistLinear {
+        proto::MessageKind::TwistLinear => proto::Message::TwistLinear {
             linear_mps: z,
-            frame: TwistFrame::Base,
+            frame: proto::TwistFrame::Base,
         },
-        ArmMessageKind::TwistAngular => ArmMessage::TwistAngular { angular_radps: z },
-        ArmMessageKind::Control => ArmMessage::Control(ControlRequest::Enable),
-        ArmMessageKind::Status => ArmMessage::Status(Default::default()),
-        ArmMessageKind::JointPositions(group) => ArmMessage::JointPositions {
+        proto::MessageKind::TwistAngular => proto::Message::TwistAngular { angular_radps: z },
+        proto::MessageKind::Control => proto::Message::Control(proto::ControlRequest::Enable),
+        proto::MessageKind::Status => proto::Message::Status(Default::default()),
+        proto::MessageKind::JointPositions(group) => proto::Message::JointPositions {
             group,
             position_rad: z,
         },
-        ArmMessageKind::JointVelocities(group) => ArmMessage::JointVelocities {
+        proto::MessageKind::JointVelocities(group) => proto::Message::JointVelocities {
             group,
             velocity_radps: z,
         },
-        ArmMessageKind::ToolPosition => ArmMessage::ToolPosition { position_m: z },
-        ArmMessageKind::ToolOrientation => ArmMessage::ToolOrientation { rpy_rad: z },
+        proto::MessageKind::ToolPosition => proto::Message::ToolPosition { position_m: z },
+        proto::MessageKind::ToolOrientation => proto::Message::ToolOrientation { rpy_rad: z },
     };
-    ArmFrame::new(msg, AliveCounter::default())
+    proto::Frame::new(msg, proto::AliveCounter::default())
         .encode()
         .expect("typical frame encodes")
 }
 
 fn with_crc(id: u16, mut d: [u8; 8]) -> CanFrame {
-    d[7] = arm_frame_crc(id, &d[..7]);
+    d[7] = proto::frame_crc(id, &d[..7]);
     CanFrame::standard(id, &d).expect("valid frame")
 }
 
 #[test]
 fn every_arm_message_of_the_codec_is_in_the_dbc_with_dlc_8_and_no_other() {
     let dbc = load_dbc();
-    for kind in ArmMessageKind::ALL {
+    for kind in proto::MessageKind::ALL {
         let m = message(&dbc, kind.id());
         assert_eq!(m.name, kind.dbc_name(), "name of {:#05X}", kind.id());
         assert_eq!(m.size, 8, "{} DLC", m.name);
@@ -220,9 +219,9 @@ fn every_arm_message_of_the_codec_is_in_the_dbc_with_dlc_8_and_no_other() {
         let MessageId::Standard(id) = m.id else {
             panic!("{} has an extended id", m.name)
         };
-        if firmware_sim::is_arm_id(id) {
+        if firmware_sim::arm::proto::is_arm_id(id) {
             assert!(
-                ArmMessageKind::from_id(id).is_some(),
+                proto::MessageKind::from_id(id).is_some(),
                 "DBC message {} ({id:#05X}) is unknown to the codec",
                 m.name
             );
@@ -233,7 +232,7 @@ fn every_arm_message_of_the_codec_is_in_the_dbc_with_dlc_8_and_no_other() {
 #[test]
 fn arm_signals_fit_their_frames_without_overlap_and_carry_counter_and_crc() {
     let dbc = load_dbc();
-    for kind in ArmMessageKind::ALL {
+    for kind in proto::MessageKind::ALL {
         let m = message(&dbc, kind.id());
         let mut used = [false; 64];
         for s in &m.signals {
@@ -262,7 +261,7 @@ fn arm_signals_fit_their_frames_without_overlap_and_carry_counter_and_crc() {
 fn dbc_decoder_agrees_with_the_arm_codec_on_random_frames() {
     let dbc = load_dbc();
     let mut rng = Rng::seed_from_u64(0xDBC);
-    for kind in ArmMessageKind::ALL {
+    for kind in proto::MessageKind::ALL {
         let m = message(&dbc, kind.id());
         let mut checked = 0;
         let mut attempts = 0;
@@ -278,11 +277,11 @@ fn dbc_decoder_agrees_with_the_arm_codec_on_random_frames() {
             if rng.uniform() < 0.5 {
                 d[6] &= 0x1F;
                 match kind {
-                    ArmMessageKind::Control => {
+                    proto::MessageKind::Control => {
                         d[0] &= 0x07;
                         d[1..6].fill(0);
                     }
-                    ArmMessageKind::Status => {
+                    proto::MessageKind::Status => {
                         d[0] &= 0x03;
                         d[1] &= 0x03;
                         d[2] &= 0x7F;
@@ -291,7 +290,7 @@ fn dbc_decoder_agrees_with_the_arm_codec_on_random_frames() {
                 }
             }
             let random = with_crc(kind.id(), d);
-            let Ok(decoded) = ArmFrame::decode(&random) else {
+            let Ok(decoded) = proto::Frame::decode(&random) else {
                 continue;
             };
             // The frame the encoder produces from that content.
@@ -326,7 +325,7 @@ fn dbc_decoder_agrees_with_the_arm_codec_on_random_frames() {
 #[test]
 fn dbc_min_and_max_are_exactly_the_codec_limits() {
     let dbc = load_dbc();
-    for kind in ArmMessageKind::ALL {
+    for kind in proto::MessageKind::ALL {
         let m = message(&dbc, kind.id());
         let base: [u8; 8] = typical_frame(kind).data().try_into().unwrap();
         for s in m.signals.iter().filter(|s| s.name != "CRC") {
@@ -340,7 +339,7 @@ fn dbc_min_and_max_are_exactly_the_codec_limits() {
             let decodes = |raw: i64| {
                 let mut d = base;
                 set_raw_bits(s, &mut d, raw as u64 & ((1u64 << len) - 1));
-                ArmFrame::decode(&with_crc(kind.id(), d)).is_ok()
+                proto::Frame::decode(&with_crc(kind.id(), d)).is_ok()
             };
             assert!(decodes(raw_min), "{}.{} min refused", m.name, s.name);
             assert!(decodes(raw_max), "{}.{} max refused", m.name, s.name);
@@ -375,11 +374,11 @@ fn dbc_value_tables_name_the_codec_enums() {
             .collect()
     };
     for (raw, name) in table(0x180, "MODE") {
-        let mode = ArmMode::from_raw(raw as u8).expect("MODE value in codec");
+        let mode = proto::Mode::from_raw(raw as u8).expect("MODE value in codec");
         assert_eq!(format!("{mode:?}").to_uppercase(), name);
     }
     for (raw, name) in table(0x104, "REQUEST") {
-        let r = ControlRequest::from_raw(raw as u8).expect("REQUEST value in codec");
+        let r = proto::ControlRequest::from_raw(raw as u8).expect("REQUEST value in codec");
         assert_eq!(
             format!("{r:?}").to_uppercase(),
             name.replace('_', ""),
@@ -387,7 +386,7 @@ fn dbc_value_tables_name_the_codec_enums() {
         );
     }
     for (raw, name) in table(0x100, "FRAME") {
-        let f = TwistFrame::from_raw(raw as u8).expect("FRAME value in codec");
+        let f = proto::TwistFrame::from_raw(raw as u8).expect("FRAME value in codec");
         assert_eq!(format!("{f:?}").to_uppercase(), name);
     }
     assert_eq!(table(0x180, "MODE").len(), 3);
@@ -548,7 +547,6 @@ fn netcanoem_ids_are_base_0x20_shifted_by_four_plus_opcode_and_shared_ids_are_do
 /// and `netcanoem.rs` describe the same bytes.
 #[test]
 fn dbc_decodes_what_the_netcanoem_codec_encodes() {
-    use firmware_sim::{NetCanOemResponse, NetCanOemSgReading};
     let dbc = load_dbc();
     let base = 0x20;
     let decode = |f: &CanFrame| decode_all(&dbc, f.standard_id().unwrap(), f.data());
@@ -559,7 +557,7 @@ fn dbc_decodes_what_the_netcanoem_codec_encodes() {
             *v = (rng.next_u64() & 0xFFFF) as u16 as i16;
         }
         let status = (rng.next_u64() & 0xFFFF) as u16;
-        let [a, b] = NetCanOemSgReading { status, gauges: g }.to_frames(base);
+        let [a, b] = netcanoem::SgReading { status, gauges: g }.to_frames(base);
         let da = decode(&a);
         let db = decode(&b);
         assert_eq!(da["STATUS"], f64::from(status));
@@ -574,7 +572,7 @@ fn dbc_decodes_what_the_netcanoem_codec_encodes() {
             rng.uniform_range(-1e4, 1e4) as f32,
         ];
         for part in 0..3u8 {
-            let f = NetCanOemResponse::MatrixPart {
+            let f = netcanoem::Response::MatrixPart {
                 part,
                 coefficients: c,
             }
@@ -586,7 +584,7 @@ fn dbc_decodes_what_the_netcanoem_codec_encodes() {
         }
         let cpf = (rng.next_u64() & 0xFFFF_FFFF) as u32;
         let cpt = (rng.next_u64() & 0xFFFF_FFFF) as u32;
-        let f = NetCanOemResponse::CountsPerUnit {
+        let f = netcanoem::Response::CountsPerUnit {
             counts_per_force: cpf,
             counts_per_torque: cpt,
         }
@@ -597,7 +595,7 @@ fn dbc_decodes_what_the_netcanoem_codec_encodes() {
             (f64::from(cpf), f64::from(cpt))
         );
         let build = (rng.next_u64() & 0xFFFF) as u16;
-        let f = NetCanOemResponse::FirmwareVersion {
+        let f = netcanoem::Response::FirmwareVersion {
             major: 3,
             minor: 7,
             build,

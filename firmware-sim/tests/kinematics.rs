@@ -3,12 +3,11 @@
 
 use std::f64::consts::PI;
 
-use firmware_sim::{
-    Chain, IkOptions, Kinematics, KinematicsError, MICO_BASE_LINK, MICO_READY_Q, MICO_TIP_LINK,
-    MICO_URDF, dls,
-};
 use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 use proptest::prelude::*;
+
+use firmware_sim::arm::chain;
+use firmware_sim::arm::kinematics::{self, Kinematics};
 
 const DEG: f64 = PI / 180.0;
 
@@ -59,7 +58,7 @@ fn pose_error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
 
 /// Central finite differences of the FK: linear part from positions, angular part from the
 /// rotation log of `R(q + h e_i) R(q - h e_i)^T`.
-fn finite_difference_jacobian(chain: &Chain, q: &Vector6<f64>, h: f64) -> Matrix6<f64> {
+fn finite_difference_jacobian(chain: &chain::Chain, q: &Vector6<f64>, h: f64) -> Matrix6<f64> {
     let mut j = Matrix6::zeros();
     for i in 0..6 {
         let mut qp = *q;
@@ -84,7 +83,7 @@ proptest! {
 
     #[test]
     fn fk_agrees_with_kinovas_dh_table(q in reachable_q()) {
-        let chain = Chain::mico();
+        let chain = chain::Chain::mico();
         let (dp_m, dr_rad) = pose_error(&chain.fk(&q), &kinova_dh_fk(&q));
         prop_assert!(dp_m < 0.5e-3, "position differs by {dp_m} m at {q:?}");
         prop_assert!(dr_rad < 1e-3, "orientation differs by {dr_rad} rad at {q:?}");
@@ -94,14 +93,14 @@ proptest! {
     fn dh_end_frame_and_urdf_tool_frame_have_identical_orientation(q in reachable_q()) {
         // The two models differ only in two small lengths, never in a rotation: no constant
         // frame offset is needed between the DH end frame and the URDF end_effector frame.
-        let chain = Chain::mico();
+        let chain = chain::Chain::mico();
         let (_, dr_rad) = pose_error(&chain.fk(&q), &kinova_dh_fk(&q));
         prop_assert!(dr_rad < 1e-9, "orientation differs by {dr_rad} rad at {q:?}");
     }
 
     #[test]
     fn jacobian_matches_finite_differences_of_fk(q in reachable_q()) {
-        let chain = Chain::mico();
+        let chain = chain::Chain::mico();
         let (pose, j) = chain.fk_jacobian(&q);
         let (dp_m, dr_rad) = pose_error(&pose, &chain.fk(&q));
         prop_assert!(dp_m < 1e-15 && dr_rad < 1e-12);
@@ -112,22 +111,22 @@ proptest! {
 
     #[test]
     fn loading_arbitrary_text_returns_an_error_instead_of_panicking(text in ".{0,200}") {
-        prop_assert!(Chain::from_urdf_str(&text, "base", "end_effector").is_err());
+        prop_assert!(chain::Chain::from_urdf_str(&text, "base", "end_effector").is_err());
     }
 
     #[test]
     fn loading_a_mangled_mico_urdf_never_panics(cut in 0usize..4000, junk in "[<>/\"= a-z0-9.]{0,12}") {
-        let cut = cut.min(MICO_URDF.len());
-        let cut = (0..=cut).rev().find(|&i| MICO_URDF.is_char_boundary(i)).unwrap_or(0);
-        let text = format!("{}{}{}", &MICO_URDF[..cut], junk, &MICO_URDF[cut..]);
+        let cut = cut.min(chain::MICO_URDF.len());
+        let cut = (0..=cut).rev().find(|&i| chain::MICO_URDF.is_char_boundary(i)).unwrap_or(0);
+        let text = format!("{}{}{}", &chain::MICO_URDF[..cut], junk, &chain::MICO_URDF[cut..]);
         // Ok or Err are both fine; the point is that it returns.
-        let _ = Chain::from_urdf_str(&text, MICO_BASE_LINK, MICO_TIP_LINK);
+        let _ = chain::Chain::from_urdf_str(&text, chain::MICO_BASE_LINK, chain::MICO_TIP_LINK);
     }
 }
 
 #[test]
 fn straight_up_configuration_puts_the_tool_almost_a_metre_above_the_base() {
-    let chain = Chain::mico();
+    let chain = chain::Chain::mico();
     let q = Vector6::new(180.0, 180.0, 180.0, 0.0, 0.0, 0.0) * DEG;
     let pose = chain.fk(&q);
     let expect = Vector3::new(0.0, -0.0671, 0.977);
@@ -143,8 +142,8 @@ fn straight_up_configuration_puts_the_tool_almost_a_metre_above_the_base() {
 
 #[test]
 fn ready_configuration_points_the_tool_down_in_front_of_the_base() {
-    let chain = Chain::mico();
-    let q = Vector6::from(MICO_READY_Q);
+    let chain = chain::Chain::mico();
+    let q = Vector6::from(chain::MICO_READY_Q);
     let (pose, j) = chain.fk_jacobian(&q);
     let approach = pose.rotation * Vector3::z();
     let tilt_rad = approach.angle(&-Vector3::z());
@@ -182,8 +181,8 @@ fn ready_configuration_points_the_tool_down_in_front_of_the_base() {
 
 #[test]
 fn increasing_joint_1_turns_the_pose_clockwise_seen_from_above() {
-    let chain = Chain::mico();
-    let q = Vector6::from(MICO_READY_Q);
+    let chain = chain::Chain::mico();
+    let q = Vector6::from(chain::MICO_READY_Q);
     let mut q2 = q;
     q2[0] += 0.1;
     let (a, b) = (chain.fk(&q), chain.fk(&q2));
@@ -193,10 +192,10 @@ fn increasing_joint_1_turns_the_pose_clockwise_seen_from_above() {
 
 #[test]
 fn dls_realises_a_twist_exactly_at_the_ready_configuration() {
-    let chain = Chain::mico();
-    let (_, j) = chain.fk_jacobian(&Vector6::from(MICO_READY_Q));
+    let chain = chain::Chain::mico();
+    let (_, j) = chain.fk_jacobian(&Vector6::from(chain::MICO_READY_Q));
     let twist = Vector6::new(0.02, -0.01, 0.03, 0.05, -0.1, 0.2);
-    let s = dls(&j, &twist, 0.02, 0.05);
+    let s = kinematics::dls(&j, &twist, 0.02, 0.05);
     assert!(!s.near_singular, "sigma_min {}", s.sigma_min);
     assert_eq!(s.damping, 0.0);
     let err = (j * s.qdot_radps - twist).norm();
@@ -205,7 +204,13 @@ fn dls_realises_a_twist_exactly_at_the_ready_configuration() {
 
 /// Bisects on the sign of det J along joint `i` between `lo` and `hi` (a bracket of a sign
 /// change) and returns the singular configuration.
-fn singular_along(chain: &Chain, q: Vector6<f64>, i: usize, lo: f64, hi: f64) -> Vector6<f64> {
+fn singular_along(
+    chain: &chain::Chain,
+    q: Vector6<f64>,
+    i: usize,
+    lo: f64,
+    hi: f64,
+) -> Vector6<f64> {
     let det = |x: f64| {
         let mut qq = q;
         qq[i] = x;
@@ -232,15 +237,15 @@ fn singular_along(chain: &Chain, q: Vector6<f64>, i: usize, lo: f64, hi: f64) ->
 
 #[test]
 fn dls_stays_bounded_at_elbow_and_wrist_singularities() {
-    let chain = Chain::mico();
-    let ready = Vector6::from(MICO_READY_Q);
+    let chain = chain::Chain::mico();
+    let ready = Vector6::from(chain::MICO_READY_Q);
     // Elbow: along joint 3 from the ready pose det J changes sign near 194 deg. With this
     // non-spherical wrist the angle depends on joints 4 and 5 (with joint 4 at 0 it is the
     // straight elbow, 180 deg). Wrist: along joint 5 det J changes sign near -5 deg, where the
     // axes of joints 4 and 6 are nearly parallel (at exactly 0 they are parallel).
     let elbow = singular_along(&chain, ready, 2, 160.0 * DEG, 200.0 * DEG);
     let wrist = singular_along(&chain, ready, 4, -20.0 * DEG, 20.0 * DEG);
-    let to_wrist_rad = (MICO_READY_Q[4] - wrist[4]).abs();
+    let to_wrist_rad = (chain::MICO_READY_Q[4] - wrist[4]).abs();
     assert!(
         to_wrist_rad > 100.0 * DEG,
         "ready pose only {} deg from it",
@@ -266,7 +271,7 @@ fn dls_stays_bounded_at_elbow_and_wrist_singularities() {
         let (k, _) = svd.singular_values.argmin();
         let bad_direction: Vector6<f64> = u.column(k).into_owned() * 0.05;
         for twist in [bad_direction, Vector6::repeat(0.05)] {
-            let s = dls(&j, &twist, threshold, lambda_max);
+            let s = kinematics::dls(&j, &twist, threshold, lambda_max);
             assert!(s.near_singular, "{name}");
             assert!(s.qdot_radps.iter().all(|v| v.is_finite()), "{name}");
             assert!(
@@ -280,7 +285,7 @@ fn dls_stays_bounded_at_elbow_and_wrist_singularities() {
 
 #[test]
 fn non_finite_joint_values_give_non_finite_output_without_panicking() {
-    let chain = Chain::mico();
+    let chain = chain::Chain::mico();
     let q = Vector6::new(f64::NAN, 3.0, 2.0, f64::INFINITY, 0.0, 0.0);
     let (pose, j) = chain.fk_jacobian(&q);
     assert!(!pose.translation.vector.iter().all(|v| v.is_finite()));
@@ -311,17 +316,18 @@ fn loading_reports_what_is_wrong_with_the_urdf() {
     let five = toy_urdf(5, "revolute");
     let seven = toy_urdf(7, "revolute");
     let prismatic = toy_urdf(6, "prismatic");
-    let swapped_limits = MICO_URDF.replace(
+    let swapped_limits = chain::MICO_URDF.replace(
         "lower=\"0.8726646259971648\" upper=\"5.410520681182422\"",
         "lower=\"5.410520681182422\" upper=\"0.8726646259971648\"",
     );
-    let zero_speed = MICO_URDF.replace(
+    let zero_speed = chain::MICO_URDF.replace(
         "effort=\"20\" velocity=\"0.8377580409572782\"",
         "effort=\"20\" velocity=\"0\"",
     );
-    let nan_origin = MICO_URDF.replace("xyz=\"0 -0.290 0\"", "xyz=\"0 NaN 0\"");
-    let zero_axis = MICO_URDF.replacen("<axis xyz=\"0 0 1\"/>", "<axis xyz=\"0 0 0\"/>", 1);
-    let two_parents = MICO_URDF.replace("<child link=\"link_1\"/>", "<child link=\"link_2\"/>");
+    let nan_origin = chain::MICO_URDF.replace("xyz=\"0 -0.290 0\"", "xyz=\"0 NaN 0\"");
+    let zero_axis = chain::MICO_URDF.replacen("<axis xyz=\"0 0 1\"/>", "<axis xyz=\"0 0 0\"/>", 1);
+    let two_parents =
+        chain::MICO_URDF.replace("<child link=\"link_1\"/>", "<child link=\"link_2\"/>");
     let cases: [(&str, &str, &str, &str); 12] = [
         (
             "malformed XML",
@@ -330,51 +336,76 @@ fn loading_reports_what_is_wrong_with_the_urdf() {
             "a",
         ),
         ("not a robot", "<html><body/></html>", "a", "b"),
-        ("missing tip link", MICO_URDF, MICO_BASE_LINK, "gripper"),
-        ("missing base link", MICO_URDF, "world", MICO_TIP_LINK),
-        ("tip above base", MICO_URDF, MICO_TIP_LINK, MICO_BASE_LINK),
+        (
+            "missing tip link",
+            chain::MICO_URDF,
+            chain::MICO_BASE_LINK,
+            "gripper",
+        ),
+        (
+            "missing base link",
+            chain::MICO_URDF,
+            "world",
+            chain::MICO_TIP_LINK,
+        ),
+        (
+            "tip above base",
+            chain::MICO_URDF,
+            chain::MICO_TIP_LINK,
+            chain::MICO_BASE_LINK,
+        ),
         ("five joints", &five, "l0", "tool"),
         ("seven joints", &seven, "l0", "tool"),
         ("prismatic joint", &prismatic, "l0", "tool"),
         (
             "swapped limits",
             &swapped_limits,
-            MICO_BASE_LINK,
-            MICO_TIP_LINK,
+            chain::MICO_BASE_LINK,
+            chain::MICO_TIP_LINK,
         ),
         (
             "zero speed limit",
             &zero_speed,
-            MICO_BASE_LINK,
-            MICO_TIP_LINK,
+            chain::MICO_BASE_LINK,
+            chain::MICO_TIP_LINK,
         ),
-        ("NaN origin", &nan_origin, MICO_BASE_LINK, MICO_TIP_LINK),
-        ("zero axis", &zero_axis, MICO_BASE_LINK, MICO_TIP_LINK),
+        (
+            "NaN origin",
+            &nan_origin,
+            chain::MICO_BASE_LINK,
+            chain::MICO_TIP_LINK,
+        ),
+        (
+            "zero axis",
+            &zero_axis,
+            chain::MICO_BASE_LINK,
+            chain::MICO_TIP_LINK,
+        ),
     ];
     for (what, text, base, tip) in cases {
-        let err = Chain::from_urdf_str(text, base, tip).expect_err(what);
+        let err = chain::Chain::from_urdf_str(text, base, tip).expect_err(what);
         let ok = match (what, &err) {
-            ("malformed XML", KinematicsError::Parse { .. }) => true,
+            ("malformed XML", chain::Error::Parse { .. }) => true,
             // urdf-rs reads any root element as a robot; it then has no links
-            ("not a robot", KinematicsError::MissingLink { known, .. }) => known == "none",
-            ("missing tip link", KinematicsError::MissingLink { role, link, .. }) => {
+            ("not a robot", chain::Error::MissingLink { known, .. }) => known == "none",
+            ("missing tip link", chain::Error::MissingLink { role, link, .. }) => {
                 *role == "tip" && link == "gripper"
             }
-            ("missing base link", KinematicsError::MissingLink { role, link, .. }) => {
+            ("missing base link", chain::Error::MissingLink { role, link, .. }) => {
                 *role == "base" && link == "world"
             }
-            ("tip above base", KinematicsError::NoPath { link, .. }) => link == "root",
-            ("five joints", KinematicsError::JointCount { found, .. }) => *found == 5,
-            ("seven joints", KinematicsError::JointCount { found, .. }) => *found == 7,
-            ("prismatic joint", KinematicsError::UnsupportedJoint { joint, kind }) => {
+            ("tip above base", chain::Error::NoPath { link, .. }) => link == "root",
+            ("five joints", chain::Error::JointCount { found, .. }) => *found == 5,
+            ("seven joints", chain::Error::JointCount { found, .. }) => *found == 7,
+            ("prismatic joint", chain::Error::UnsupportedJoint { joint, kind }) => {
                 joint == "j1" && kind == "prismatic"
             }
-            ("swapped limits", KinematicsError::InvalidLimit { joint, .. }) => joint == "joint_2",
-            ("zero speed limit", KinematicsError::InvalidLimit { joint, .. }) => joint == "joint_4",
-            ("NaN origin", KinematicsError::InvalidGeometry { joint, what }) => {
+            ("swapped limits", chain::Error::InvalidLimit { joint, .. }) => joint == "joint_2",
+            ("zero speed limit", chain::Error::InvalidLimit { joint, .. }) => joint == "joint_4",
+            ("NaN origin", chain::Error::InvalidGeometry { joint, what }) => {
                 joint == "joint_3" && *what == "origin"
             }
-            ("zero axis", KinematicsError::InvalidGeometry { joint, what }) => {
+            ("zero axis", chain::Error::InvalidGeometry { joint, what }) => {
                 joint == "joint_1" && *what == "axis"
             }
             _ => false,
@@ -383,53 +414,58 @@ fn loading_reports_what_is_wrong_with_the_urdf() {
         assert!(!err.to_string().is_empty());
     }
     let err =
-        Chain::from_urdf_str(&two_parents, MICO_BASE_LINK, MICO_TIP_LINK).expect_err("two parents");
+        chain::Chain::from_urdf_str(&two_parents, chain::MICO_BASE_LINK, chain::MICO_TIP_LINK)
+            .expect_err("two parents");
     assert!(
-        matches!(&err, KinematicsError::NotATree { link } if link == "link_2"),
+        matches!(&err, chain::Error::NotATree { link } if link == "link_2"),
         "{err:?}"
     );
 }
 
 #[test]
 fn error_messages_name_the_problem() {
-    let err = Chain::from_urdf_str(MICO_URDF, MICO_BASE_LINK, "gripper").expect_err("missing");
+    let err = chain::Chain::from_urdf_str(chain::MICO_URDF, chain::MICO_BASE_LINK, "gripper")
+        .expect_err("missing");
     let msg = err.to_string();
     assert!(
         msg.contains("gripper") && msg.contains("end_effector"),
         "{msg}"
     );
-    let err = Chain::from_urdf_str(&toy_urdf(5, "continuous"), "l0", "tool").expect_err("five");
+    let err =
+        chain::Chain::from_urdf_str(&toy_urdf(5, "continuous"), "l0", "tool").expect_err("five");
     assert!(err.to_string().contains("5 movable joints"), "{err}");
 }
 
 #[test]
 fn a_chain_with_a_fixed_root_joint_and_a_deeper_base_loads_the_same_arm() {
     // Starting at `root` (one fixed identity joint above `base`) gives the same kinematics.
-    let from_root = Chain::from_urdf_str(MICO_URDF, "root", MICO_TIP_LINK).expect("loads");
-    let mico = Chain::mico();
-    let q = Vector6::from(MICO_READY_Q);
+    let from_root =
+        chain::Chain::from_urdf_str(chain::MICO_URDF, "root", chain::MICO_TIP_LINK).expect("loads");
+    let mico = chain::Chain::mico();
+    let q = Vector6::from(chain::MICO_READY_Q);
     let (a, b) = (from_root.fk_jacobian(&q), mico.fk_jacobian(&q));
     assert!((a.1 - b.1).abs().max() < 1e-15);
     assert_eq!(from_root.joint_names(), mico.joint_names());
     // and a translated root moves the pose by exactly that much
-    let shifted = MICO_URDF.replace(
+    let shifted = chain::MICO_URDF.replace(
         "<origin xyz=\"0 0 0\" rpy=\"0 0 0\"/>",
         "<origin xyz=\"0.5 0 0.1\" rpy=\"0 0 0\"/>",
     );
-    let shifted = Chain::from_urdf_str(&shifted, "root", MICO_TIP_LINK).expect("loads");
+    let shifted =
+        chain::Chain::from_urdf_str(&shifted, "root", chain::MICO_TIP_LINK).expect("loads");
     let d = shifted.fk(&q).translation.vector - mico.fk(&q).translation.vector;
     assert!((d - Vector3::new(0.5, 0.0, 0.1)).norm() < 1e-12);
 }
 
 // ---- inverse kinematics ----
 
-fn ready_pose(chain: &Chain) -> Isometry3<f64> {
-    chain.fk(&Vector6::from(MICO_READY_Q))
+fn ready_pose(chain: &chain::Chain) -> Isometry3<f64> {
+    chain.fk(&Vector6::from(chain::MICO_READY_Q))
 }
 
 /// `ready_pose` tilted in the tool frame by `rx` about tool x, then `ry` about tool y, and
 /// shifted by `shift_m` in the base frame.
-fn tilted_target(chain: &Chain, rx: f64, ry: f64, shift_m: Vector3<f64>) -> Isometry3<f64> {
+fn tilted_target(chain: &chain::Chain, rx: f64, ry: f64, shift_m: Vector3<f64>) -> Isometry3<f64> {
     let tilt = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), rx)
         * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), ry);
     let mut target = ready_pose(chain) * Isometry3::from_parts(Translation3::identity(), tilt);
@@ -442,18 +478,18 @@ proptest! {
 
     #[test]
     fn ik_reaches_tilted_and_shifted_ready_poses_within_tolerance_and_limits(
-        // the envelope documented at MICO_READY_Q: +rx folds the 60 degree wrist
+        // the envelope documented at chain::MICO_READY_Q: +rx folds the 60 degree wrist
         rx in -30.0 * DEG..8.0 * DEG,
         ry in -30.0 * DEG..30.0 * DEG,
         dx in -0.01..0.01f64,
         dy in -0.01..0.01f64,
         dz in -0.01..0.01f64,
     ) {
-        let chain = Chain::mico();
+        let chain = chain::Chain::mico();
         let target = tilted_target(&chain, rx, ry, Vector3::new(dx, dy, dz));
-        let opts = IkOptions::default();
+        let opts = chain::IkOptions::default();
         let q = chain
-            .inverse_kinematics(&target, &Vector6::from(MICO_READY_Q), &opts)
+            .inverse_kinematics(&target, &Vector6::from(chain::MICO_READY_Q), &opts)
             .map_err(|e| TestCaseError::fail(e.to_string()))?;
         prop_assert!(chain.within_limits(&q), "q = {q:?} leaves the joint limits");
         let (dp, dr) = pose_error(&chain.fk(&q), &target);
@@ -468,8 +504,8 @@ proptest! {
     ) {
         // Tool straight down 0.225 m in front of the base at 0.275 m, tool x along base +x: its
         // wrist sits mid-way between the two joint-5 singularities (joint 5 at 89 deg), so the
-        // full +-30 deg square is reachable, unlike from MICO_READY_Q.
-        let chain = Chain::mico();
+        // full +-30 deg square is reachable, unlike from chain::MICO_READY_Q.
+        let chain = chain::Chain::mico();
         let seed = Vector6::new(
             4.444743835828186,
             3.226045656351281,
@@ -484,7 +520,7 @@ proptest! {
             * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), ry);
         let target = start * Isometry3::from_parts(Translation3::identity(), tilt);
         let q = chain
-            .inverse_kinematics(&target, &seed, &IkOptions::default())
+            .inverse_kinematics(&target, &seed, &chain::IkOptions::default())
             .map_err(|e| TestCaseError::fail(e.to_string()))?;
         prop_assert!(chain.within_limits(&q));
         let (dp, dr) = pose_error(&chain.fk(&q), &target);
@@ -495,16 +531,16 @@ proptest! {
     fn ik_result_is_within_limits_or_an_error_for_any_fk_pose(q_goal in reachable_q()) {
         // Every pose the arm can take, seeded from the ready configuration: whether or not the
         // solver finds it from there, it must not return a configuration outside the limits.
-        let chain = Chain::mico();
+        let chain = chain::Chain::mico();
         let target = chain.fk(&q_goal);
-        match chain.inverse_kinematics(&target, &Vector6::from(MICO_READY_Q), &IkOptions::default()) {
+        match chain.inverse_kinematics(&target, &Vector6::from(chain::MICO_READY_Q), &chain::IkOptions::default()) {
             Ok(q) => {
                 prop_assert!(chain.within_limits(&q));
                 let (dp, dr) = pose_error(&chain.fk(&q), &target);
                 prop_assert!(dp <= 1e-6 && dr <= 1e-6, "{dp} m {dr} rad");
             }
             Err(e) => prop_assert!(
-                matches!(e, KinematicsError::IkNotConverged { .. }),
+                matches!(e, chain::Error::IkNotConverged { .. }),
                 "unexpected error {e}"
             ),
         }
@@ -515,12 +551,15 @@ proptest! {
 fn ik_reports_tilts_toward_the_base_beyond_the_wrist_fold_as_not_converged() {
     // 15 and 30 deg about +tool x from the ready pose would fold the wrist past its 120 deg
     // limit: no configuration of the arm reaches these (checked offline on all four branches).
-    let chain = Chain::mico();
+    let chain = chain::Chain::mico();
     for rx_deg in [15.0, 30.0] {
         let target = tilted_target(&chain, rx_deg * DEG, 0.0, Vector3::zeros());
-        match chain.inverse_kinematics(&target, &Vector6::from(MICO_READY_Q), &IkOptions::default())
-        {
-            Err(KinematicsError::IkNotConverged {
+        match chain.inverse_kinematics(
+            &target,
+            &Vector6::from(chain::MICO_READY_Q),
+            &chain::IkOptions::default(),
+        ) {
+            Err(chain::Error::IkNotConverged {
                 position_error_m,
                 orientation_error_rad,
                 ..
@@ -535,30 +574,34 @@ fn ik_reports_tilts_toward_the_base_beyond_the_wrist_fold_as_not_converged() {
 
 #[test]
 fn ik_from_the_answer_returns_the_seed_unchanged() {
-    let chain = Chain::mico();
-    let seed = Vector6::from(MICO_READY_Q);
+    let chain = chain::Chain::mico();
+    let seed = Vector6::from(chain::MICO_READY_Q);
     let q = chain
-        .inverse_kinematics(&ready_pose(&chain), &seed, &IkOptions::default())
+        .inverse_kinematics(&ready_pose(&chain), &seed, &chain::IkOptions::default())
         .expect("the seed already solves its own pose");
     assert_eq!(q, seed);
 }
 
 #[test]
 fn ik_reports_the_residual_for_a_target_two_metres_away() {
-    let chain = Chain::mico();
+    let chain = chain::Chain::mico();
     let mut target = ready_pose(&chain);
     target.translation.vector += Vector3::new(2.0, 0.0, 0.0);
     let err = chain
-        .inverse_kinematics(&target, &Vector6::from(MICO_READY_Q), &IkOptions::default())
+        .inverse_kinematics(
+            &target,
+            &Vector6::from(chain::MICO_READY_Q),
+            &chain::IkOptions::default(),
+        )
         .expect_err("the Mico reaches less than 1 m");
     match err {
-        KinematicsError::IkNotConverged {
+        chain::Error::IkNotConverged {
             iterations,
             position_error_m,
             orientation_error_rad,
             ..
         } => {
-            assert_eq!(iterations, IkOptions::default().max_iterations);
+            assert_eq!(iterations, chain::IkOptions::default().max_iterations);
             // the reach is under 1 m, so the tool stays more than 1 m short of a point 2 m out
             assert!(
                 position_error_m > 1.0 && position_error_m < 2.5,
@@ -573,9 +616,9 @@ fn ik_reports_the_residual_for_a_target_two_metres_away() {
 
 #[test]
 fn ik_rejects_non_finite_targets_and_seeds() {
-    let chain = Chain::mico();
-    let seed = Vector6::from(MICO_READY_Q);
-    let opts = IkOptions::default();
+    let chain = chain::Chain::mico();
+    let seed = Vector6::from(chain::MICO_READY_Q);
+    let opts = chain::IkOptions::default();
     let mut nan_pos = ready_pose(&chain);
     nan_pos.translation.vector.y = f64::NAN;
     let mut inf_pos = ready_pose(&chain);
@@ -591,7 +634,7 @@ fn ik_rejects_non_finite_targets_and_seeds() {
     for target in [nan_pos, inf_pos, nan_rot, long_rot] {
         let res = chain.inverse_kinematics(&target, &seed, &opts);
         assert!(
-            matches!(res, Err(KinematicsError::InvalidIkTarget { .. })),
+            matches!(res, Err(chain::Error::InvalidIkTarget { .. })),
             "{target:?} gave {res:?}"
         );
     }
@@ -599,18 +642,18 @@ fn ik_rejects_non_finite_targets_and_seeds() {
     bad_seed[4] = f64::NAN;
     assert_eq!(
         chain.inverse_kinematics(&ready_pose(&chain), &bad_seed, &opts),
-        Err(KinematicsError::InvalidIkSeed { joint: 4 })
+        Err(chain::Error::InvalidIkSeed { joint: 4 })
     );
 }
 
 #[test]
 fn ik_clamps_a_seed_outside_the_limits_and_still_converges() {
-    let chain = Chain::mico();
-    let mut seed = Vector6::from(MICO_READY_Q);
+    let chain = chain::Chain::mico();
+    let mut seed = Vector6::from(chain::MICO_READY_Q);
     seed[2] = 400.0 * DEG; // beyond the elbow's 325 deg stop
     let target = tilted_target(&chain, 0.0, 0.0, Vector3::zeros());
     let q = chain
-        .inverse_kinematics(&target, &seed, &IkOptions::default())
+        .inverse_kinematics(&target, &seed, &chain::IkOptions::default())
         .expect("the ready pose is reachable from inside the limits");
     assert!(chain.within_limits(&q));
     let (dp, dr) = pose_error(&chain.fk(&q), &target);
@@ -619,15 +662,19 @@ fn ik_clamps_a_seed_outside_the_limits_and_still_converges() {
 
 #[test]
 fn ik_rejects_invalid_options() {
-    let chain = Chain::mico();
-    let opts = IkOptions {
+    let chain = chain::Chain::mico();
+    let opts = chain::IkOptions {
         max_iterations: 0,
-        ..IkOptions::default()
+        ..chain::IkOptions::default()
     };
-    let res = chain.inverse_kinematics(&ready_pose(&chain), &Vector6::from(MICO_READY_Q), &opts);
+    let res = chain.inverse_kinematics(
+        &ready_pose(&chain),
+        &Vector6::from(chain::MICO_READY_Q),
+        &opts,
+    );
     assert!(matches!(
         res,
-        Err(KinematicsError::InvalidIkOptions {
+        Err(chain::Error::InvalidIkOptions {
             field: "max_iterations",
             ..
         })

@@ -1,10 +1,8 @@
 //! The Rig as a whole: frames in, physics, frames out.
 
-use firmware_sim::{
-    AliveCounter, CanFrame, Device, NetCanOemCalibration, NetCanOemOpcode, NetCanOemRequest,
-    NetCanOemSgReading, Rig, RigConfig, SimTime, Twist, TwistFrame, encode_twist, netcanoem_id,
-    netcanoem_wrench_from_gauges,
-};
+use firmware_sim::arm::proto;
+use firmware_sim::ft::netcanoem;
+use firmware_sim::{CanFrame, Device, Rig, RigConfig, SimTime, Twist};
 use nalgebra::Vector3;
 use proptest::prelude::*;
 
@@ -12,7 +10,7 @@ const BASE: u8 = 0x20;
 
 fn quiet_config() -> RigConfig {
     let mut c = RigConfig::default();
-    c.netcanoem.sensor = firmware_sim::SensorConfig::ideal();
+    c.netcanoem.sensor = firmware_sim::ft::sensor::Config::ideal();
     c
 }
 
@@ -23,18 +21,18 @@ fn drive(
     start_tick: u64,
     ticks: u64,
     twist: &Twist,
-    counter: &mut AliveCounter,
+    counter: &mut proto::AliveCounter,
 ) -> Vec<CanFrame> {
     let mut out = Vec::new();
     for k in start_tick..start_tick + ticks {
         let now = SimTime::from_millis(k);
         if k % 10 == 0 {
             *counter = counter.next();
-            for f in encode_twist(twist, TwistFrame::Tool, *counter).unwrap() {
+            for f in proto::encode_twist(twist, proto::TwistFrame::Tool, *counter).unwrap() {
                 rig.handle_frame(now, &f);
             }
         }
-        rig.handle_frame(now, &NetCanOemRequest::ReadSg.to_frame(BASE));
+        rig.handle_frame(now, &netcanoem::Request::ReadSg.to_frame(BASE));
         rig.handle_tick(now);
         while let Some(f) = rig.poll_transmit() {
             out.push(f);
@@ -43,12 +41,12 @@ fn drive(
     out
 }
 
-fn last_sg(frames: &[CanFrame]) -> Option<NetCanOemSgReading> {
-    let a = netcanoem_id(BASE, NetCanOemOpcode::ReadSgA);
-    let b = netcanoem_id(BASE, NetCanOemOpcode::ReadSgB);
+fn last_sg(frames: &[CanFrame]) -> Option<netcanoem::SgReading> {
+    let a = netcanoem::can_id(BASE, netcanoem::Opcode::ReadSgA);
+    let b = netcanoem::can_id(BASE, netcanoem::Opcode::ReadSgB);
     let ia = frames.iter().rposition(|f| f.standard_id() == Some(a))?;
     let fb = frames[ia..].iter().find(|f| f.standard_id() == Some(b))?;
-    NetCanOemSgReading::from_frames(BASE, &frames[ia], fb).ok()
+    netcanoem::SgReading::from_frames(BASE, &frames[ia], fb).ok()
 }
 
 #[test]
@@ -58,7 +56,7 @@ fn pressing_down_builds_contact_force_that_the_sensor_reports() {
         !rig.truth().contact.in_contact,
         "the default plane starts 20 mm below the tool"
     );
-    let mut counter = AliveCounter::new(0).unwrap();
+    let mut counter = proto::AliveCounter::new(0).unwrap();
     // Along the tool's approach axis at 2 cm/s: contact after about one second.
     let down = Twist {
         linear_mps: Vector3::new(0.0, 0.0, 0.02),
@@ -71,8 +69,8 @@ fn pressing_down_builds_contact_force_that_the_sensor_reports() {
     assert!(fz < -1.0, "pressing reads F_z < 0, got {fz}");
     // The host-side conversion of the last gauge reading gives back the true wrench.
     let reading = last_sg(&frames).expect("READ_SG replies");
-    let cal = NetCanOemCalibration::default();
-    let w = netcanoem_wrench_from_gauges(&reading.gauges, &[0.0; 6], &cal).unwrap();
+    let cal = netcanoem::Calibration::default();
+    let w = netcanoem::wrench_from_gauges(&reading.gauges, &[0.0; 6], &cal).unwrap();
     // The reply answers the request sent before this tick's physics, so allow one tick of motion.
     assert!(
         (w.force_n.z - fz).abs() < 0.05 * fz.abs() + 0.1,
@@ -87,7 +85,7 @@ fn pressing_down_builds_contact_force_that_the_sensor_reports() {
 fn same_seed_gives_identical_frames_and_other_seeds_differ() {
     let run = |seed| {
         let mut rig = Rig::new(&RigConfig::default(), seed).unwrap();
-        let mut c = AliveCounter::new(0).unwrap();
+        let mut c = proto::AliveCounter::new(0).unwrap();
         let t = Twist {
             linear_mps: Vector3::new(0.0, 0.01, 0.02),
             angular_radps: Vector3::new(0.0, 0.05, 0.0),
@@ -119,7 +117,7 @@ proptest! {
         for (i, (id, data, rtr)) in frames.iter().enumerate() {
             let now = SimTime::from_millis(i as u64);
             let f = if *rtr {
-                CanFrame::new_remote(firmware_sim::StandardId::new(*id).unwrap(), data.len()).unwrap()
+                CanFrame::new_remote(firmware_sim::util::frame::StandardId::new(*id).unwrap(), data.len()).unwrap()
             } else {
                 CanFrame::standard(*id, data).unwrap()
             };
@@ -133,7 +131,7 @@ proptest! {
         let arm = rig.arm_counters();
         let ft = rig.netcanoem_status();
         let ft_frames = frames.iter().filter(|(id, _, _)| (0x200..=0x20F).contains(id)).count() as u64;
-        let arm_frames = frames.iter().filter(|(id, _, _)| firmware_sim::is_arm_id(*id)).count() as u64;
+        let arm_frames = frames.iter().filter(|(id, _, _)| firmware_sim::arm::proto::is_arm_id(*id)).count() as u64;
         prop_assert_eq!(rig.counters().foreign_frames, frames.len() as u64 - ft_frames - arm_frames);
         prop_assert_eq!(arm.frames_total(), arm_frames);
         prop_assert!(ft.invalid_frames() + ft.requests_served + ft.dropped_while_resetting <= ft_frames);

@@ -7,9 +7,10 @@
 //! equally near); a superquadric's centre and its local coordinate planes (with an exponent
 //! above 1 the second derivative is unbounded there, so a finite difference is not accurate).
 
-use firmware_sim::{Shape, Surface};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use proptest::prelude::*;
+
+use firmware_sim::plant::surface;
 
 fn pose() -> impl Strategy<Value = Isometry3<f64>> {
     (
@@ -24,20 +25,22 @@ fn pose() -> impl Strategy<Value = Isometry3<f64>> {
         })
 }
 
-fn shape() -> impl Strategy<Value = Shape> {
+fn shape() -> impl Strategy<Value = surface::Shape> {
     prop_oneof![
-        Just(Shape::Plane),
-        (0.02f64..0.3).prop_map(|radius_m| Shape::Sphere { radius_m }),
-        (0.02f64..0.2, 0.02f64..0.3).prop_map(|(radius_m, half_height_m)| Shape::Cylinder {
-            radius_m,
-            half_height_m
+        Just(surface::Shape::Plane),
+        (0.02f64..0.3).prop_map(|radius_m| surface::Shape::Sphere { radius_m }),
+        (0.02f64..0.2, 0.02f64..0.3).prop_map(|(radius_m, half_height_m)| {
+            surface::Shape::Cylinder {
+                radius_m,
+                half_height_m,
+            }
         }),
         (
             prop::array::uniform3(0.02f64..0.3),
             0.1f64..2.0,
             0.1f64..2.0
         )
-            .prop_map(|(half_extents_m, e1, e2)| Shape::Superquadric {
+            .prop_map(|(half_extents_m, e1, e2)| surface::Shape::Superquadric {
                 half_extents_m,
                 e1,
                 e2
@@ -53,15 +56,15 @@ fn direction() -> impl Strategy<Value = Vector3<f64>> {
 
 /// A local point in a band around the surface (scale factor 0.3 to 3 of the surface along a
 /// ray from the centre, or plus/minus 0.3 m from a plane).
-fn local_point(shape: &Shape) -> BoxedStrategy<Vector3<f64>> {
+fn local_point(shape: &surface::Shape) -> BoxedStrategy<Vector3<f64>> {
     match *shape {
-        Shape::Plane => prop::array::uniform3(-0.3f64..0.3)
+        surface::Shape::Plane => prop::array::uniform3(-0.3f64..0.3)
             .prop_map(|a| Vector3::new(a[0], a[1], a[2]))
             .boxed(),
-        Shape::Sphere { radius_m } => (direction(), 0.3f64..3.0)
+        surface::Shape::Sphere { radius_m } => (direction(), 0.3f64..3.0)
             .prop_map(move |(d, s)| d.normalize() * radius_m * s)
             .boxed(),
-        Shape::Cylinder {
+        surface::Shape::Cylinder {
             radius_m,
             half_height_m,
         } => (
@@ -71,7 +74,7 @@ fn local_point(shape: &Shape) -> BoxedStrategy<Vector3<f64>> {
         )
             .prop_map(|(a, rho, z)| Vector3::new(rho * a.cos(), rho * a.sin(), z))
             .boxed(),
-        Shape::Superquadric { half_extents_m, .. } => (direction(), 0.3f64..3.0)
+        surface::Shape::Superquadric { half_extents_m, .. } => (direction(), 0.3f64..3.0)
             .prop_map(move |(d, s)| {
                 let d = d.normalize() * s;
                 Vector3::new(
@@ -85,11 +88,11 @@ fn local_point(shape: &Shape) -> BoxedStrategy<Vector3<f64>> {
 }
 
 /// True when `p` (local) is at least `margin` away from every kink of `phi`.
-fn smooth_at(shape: &Shape, p: &Vector3<f64>, margin: f64) -> bool {
+fn smooth_at(shape: &surface::Shape, p: &Vector3<f64>, margin: f64) -> bool {
     match *shape {
-        Shape::Plane => true,
-        Shape::Sphere { radius_m } => p.norm() > 0.2 * radius_m,
-        Shape::Cylinder {
+        surface::Shape::Plane => true,
+        surface::Shape::Sphere { radius_m } => p.norm() > 0.2 * radius_m,
+        surface::Shape::Cylinder {
             radius_m,
             half_height_m,
         } => {
@@ -103,15 +106,15 @@ fn smooth_at(shape: &Shape, p: &Vector3<f64>, margin: f64) -> bool {
                 (dr.abs() < margin && dz > 0.0) || (dz.abs() < margin && dr > 0.0);
             rho > margin && !near_ridge && !near_edge && !near_edge_region
         }
-        Shape::Superquadric { .. } => true, // ensured by `direction()`
+        surface::Shape::Superquadric { .. } => true, // ensured by `direction()`
     }
 }
 
-fn place(shape: Shape, pose: Isometry3<f64>) -> Surface {
-    Surface::new(shape, pose).expect("strategy only produces valid shapes")
+fn place(shape: surface::Shape, pose: Isometry3<f64>) -> surface::Surface {
+    surface::Surface::new(shape, pose).expect("strategy only produces valid shapes")
 }
 
-fn case() -> impl Strategy<Value = (Shape, Isometry3<f64>, Vector3<f64>)> {
+fn case() -> impl Strategy<Value = (surface::Shape, Isometry3<f64>, Vector3<f64>)> {
     shape().prop_flat_map(|s| (Just(s), pose(), local_point(&s)))
 }
 
@@ -160,7 +163,7 @@ proptest! {
         let q = s.query(&p);
         prop_assert!(s.phi(&q.closest_point_base).abs() < 1e-9,
             "phi at closest point = {}", s.phi(&q.closest_point_base));
-        if matches!(shape, Shape::Superquadric { .. }) {
+        if matches!(shape, surface::Shape::Superquadric { .. }) {
             return Ok(()); // approximate projection: see the next property
         }
         // Exact shapes: the point is the closest point moved by the signed distance along the
@@ -183,7 +186,7 @@ proptest! {
         dir in direction(),
         frac in 0.0f64..0.02,
     ) {
-        let shape = Shape::Superquadric { half_extents_m, e1, e2 };
+        let shape = surface::Shape::Superquadric { half_extents_m, e1, e2 };
         let local = place(shape, Isometry3::identity());
         // A point on the surface (radial projection), pushed inward along the normal.
         let d = Point3::from(Vector3::new(
@@ -216,7 +219,7 @@ proptest! {
         let fast = s.query_fast(&p);
         prop_assert!((fast.normal_base.norm() - 1.0).abs() < 1e-12);
         prop_assert_eq!(fast.signed_distance_m < 0.0, s.phi(&p) < 0.0);
-        if !matches!(shape, Shape::Superquadric { .. }) {
+        if !matches!(shape, surface::Shape::Superquadric { .. }) {
             prop_assert_eq!(fast, s.query(&p));
         }
     }
@@ -263,7 +266,7 @@ fn plane_normal_is_the_local_z_axis_in_the_base_frame() {
         Translation3::new(0.0, 0.0, 0.1),
         UnitQuaternion::from_euler_angles(std::f64::consts::FRAC_PI_2, 0.0, 0.0),
     );
-    let s = place(Shape::Plane, pose);
+    let s = place(surface::Shape::Plane, pose);
     // Rolled by 90 degrees the local +z points along base -y.
     let q = s.query(&Point3::new(0.3, -0.02, 0.5));
     assert!((q.normal_base - Vector3::new(0.0, -1.0, 0.0)).norm() < 1e-12);

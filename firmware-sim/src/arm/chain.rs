@@ -46,8 +46,8 @@ use nalgebra::{
     Isometry3, Matrix3, Matrix6, Rotation3, Translation3, Unit, UnitQuaternion, Vector3, Vector6,
 };
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
+use crate::arm::kinematics;
 use crate::arm::kinematics::Kinematics;
 
 /// The Kinova Mico 6-DOF (m1n6s300) kinematic model, as URDF text (also in `hil/urdf/mico.urdf`).
@@ -121,9 +121,9 @@ impl JointLimit {
 }
 
 /// Why a URDF could not be turned into a [`Chain`], or why inverse kinematics found no answer.
-#[derive(Debug, Clone, PartialEq, Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
-pub enum KinematicsError {
+pub enum Error {
     /// The text is not a URDF urdf-rs can read.
     #[error(
         "could not parse the URDF: {message}; check that it is well-formed XML with a <robot> \
@@ -292,11 +292,10 @@ impl IkOptions {
     /// Checks every field against its bounds.
     ///
     /// # Errors
-    /// [`KinematicsError::InvalidIkOptions`] naming the first field out of bounds.
-    pub fn validate(&self) -> Result<(), KinematicsError> {
-        let bad = |field: &'static str, reason: String| {
-            Err(KinematicsError::InvalidIkOptions { field, reason })
-        };
+    /// [`Error::InvalidIkOptions`] naming the first field out of bounds.
+    pub fn validate(&self) -> Result<(), Error> {
+        let bad =
+            |field: &'static str, reason: String| Err(Error::InvalidIkOptions { field, reason });
         let in_range = |v: f64, lo_open: bool, lo: f64, hi: f64| {
             v.is_finite() && (if lo_open { v > lo } else { v >= lo }) && v <= hi
         };
@@ -376,7 +375,7 @@ impl Frame {
 /// A serial chain of six revolute joints from a base link to a tip link.
 ///
 /// Build one with [`Chain::from_urdf_str`] or [`Chain::mico`]; evaluate it through
-/// [`Kinematics`]. Joint `i` of `q` is the i-th movable joint counted from the base.
+/// [`kinematics::Kinematics`]. Joint `i` of `q` is the i-th movable joint counted from the base.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Chain {
     /// Transform from joint i-1's rotated frame (the base for i = 0) to joint i's frame, whose z
@@ -397,11 +396,11 @@ struct MovableJoint {
     limit: JointLimit,
 }
 
-fn frame_of_origin(joint: &urdf_rs::Joint) -> Result<Frame, KinematicsError> {
+fn frame_of_origin(joint: &urdf_rs::Joint) -> Result<Frame, Error> {
     let xyz = joint.origin.xyz.0;
     let rpy = joint.origin.rpy.0;
     if xyz.iter().chain(rpy.iter()).any(|v| !v.is_finite()) {
-        return Err(KinematicsError::InvalidGeometry {
+        return Err(Error::InvalidGeometry {
             joint: joint.name.clone(),
             what: "origin",
         });
@@ -413,11 +412,11 @@ fn frame_of_origin(joint: &urdf_rs::Joint) -> Result<Frame, KinematicsError> {
 }
 
 /// A constant rotation whose z axis is the joint axis, so the joint turns about local z.
-fn axis_alignment(joint: &urdf_rs::Joint) -> Result<Matrix3<f64>, KinematicsError> {
+fn axis_alignment(joint: &urdf_rs::Joint) -> Result<Matrix3<f64>, Error> {
     let a = Vector3::from(joint.axis.xyz.0);
     let norm = a.norm();
     if !norm.is_finite() || norm < 1e-9 {
-        return Err(KinematicsError::InvalidGeometry {
+        return Err(Error::InvalidGeometry {
             joint: joint.name.clone(),
             what: "axis",
         });
@@ -434,9 +433,9 @@ fn axis_alignment(joint: &urdf_rs::Joint) -> Result<Matrix3<f64>, KinematicsErro
     Ok(rot.into_inner())
 }
 
-fn limit_of(joint: &urdf_rs::Joint) -> Result<JointLimit, KinematicsError> {
+fn limit_of(joint: &urdf_rs::Joint) -> Result<JointLimit, Error> {
     let l = &joint.limit;
-    let bad = |reason: String| KinematicsError::InvalidLimit {
+    let bad = |reason: String| Error::InvalidLimit {
         joint: joint.name.clone(),
         reason,
     };
@@ -478,20 +477,16 @@ impl Chain {
     /// become the chain's joints, in order from the base. Joints off the path are ignored.
     ///
     /// # Errors
-    /// [`KinematicsError`] when the text is not a URDF, a link is missing, the tip is not below
+    /// [`Error`] when the text is not a URDF, a link is missing, the tip is not below
     /// the base, a joint on the path has another type or bad numbers, or the path does not have
     /// exactly six movable joints.
-    pub fn from_urdf_str(
-        urdf: &str,
-        base_link: &str,
-        tip_link: &str,
-    ) -> Result<Chain, KinematicsError> {
-        let robot = urdf_rs::read_from_string(urdf).map_err(|e| KinematicsError::Parse {
+    pub fn from_urdf_str(urdf: &str, base_link: &str, tip_link: &str) -> Result<Chain, Error> {
+        let robot = urdf_rs::read_from_string(urdf).map_err(|e| Error::Parse {
             message: e.to_string(),
         })?;
         for (role, link) in [("base", base_link), ("tip", tip_link)] {
             if !robot.links.iter().any(|l| l.name == link) {
-                return Err(KinematicsError::MissingLink {
+                return Err(Error::MissingLink {
                     role,
                     link: link.to_owned(),
                     known: if robot.links.is_empty() {
@@ -514,14 +509,14 @@ impl Chain {
         while link != base_link {
             let mut parents = robot.joints.iter().filter(|j| j.child.link == link);
             let Some(joint) = parents.next() else {
-                return Err(KinematicsError::NoPath {
+                return Err(Error::NoPath {
                     base: base_link.to_owned(),
                     tip: tip_link.to_owned(),
                     link: link.to_owned(),
                 });
             };
             if parents.next().is_some() || path.len() >= robot.joints.len() {
-                return Err(KinematicsError::NotATree {
+                return Err(Error::NotATree {
                     link: link.to_owned(),
                 });
             }
@@ -555,7 +550,7 @@ impl Chain {
                     };
                 }
                 ref other => {
-                    return Err(KinematicsError::UnsupportedJoint {
+                    return Err(Error::UnsupportedJoint {
                         joint: joint.name.clone(),
                         kind: format!("{other:?}").to_lowercase(),
                     });
@@ -564,7 +559,7 @@ impl Chain {
         }
         let found = movable.len();
         let Ok(movable): Result<[MovableJoint; 6], _> = movable.try_into() else {
-            return Err(KinematicsError::JointCount {
+            return Err(Error::JointCount {
                 base: base_link.to_owned(),
                 tip: tip_link.to_owned(),
                 found,
@@ -670,7 +665,7 @@ impl Chain {
     /// each limited joint is clamped back to its range and the iteration continues from there
     /// (the other joints compensate if they can). A returned configuration is therefore always
     /// inside the limits; a target that needs a joint beyond them ends in
-    /// [`KinematicsError::IkNotConverged`]. Continuous joints are not wrapped: they end near the
+    /// [`Error::IkNotConverged`]. Continuous joints are not wrapped: they end near the
     /// seed, which also picks which of the arm's several solutions is found.
     ///
     /// Reach: on the Mico the non-spherical wrist bounds how far the tool can tilt; see
@@ -681,10 +676,10 @@ impl Chain {
     /// solves (tens of microseconds in all for a typical start pose; it allocates nothing).
     ///
     /// # Errors
-    /// - [`KinematicsError::InvalidIkOptions`] when `opts` fails [`IkOptions::validate`];
-    /// - [`KinematicsError::InvalidIkTarget`] when the target has a non-finite or non-unit part;
-    /// - [`KinematicsError::InvalidIkSeed`] when a seed angle is not finite;
-    /// - [`KinematicsError::IkNotConverged`] with the smallest residual seen, when the target is
+    /// - [`Error::InvalidIkOptions`] when `opts` fails [`IkOptions::validate`];
+    /// - [`Error::InvalidIkTarget`] when the target has a non-finite or non-unit part;
+    /// - [`Error::InvalidIkSeed`] when a seed angle is not finite;
+    /// - [`Error::IkNotConverged`] with the smallest residual seen, when the target is
     ///   not reached within the iteration budget (out of reach, beyond the joint limits, or a
     ///   seed too far away).
     pub fn inverse_kinematics(
@@ -692,26 +687,26 @@ impl Chain {
         target_base: &Isometry3<f64>,
         seed: &Vector6<f64>,
         opts: &IkOptions,
-    ) -> Result<Vector6<f64>, KinematicsError> {
+    ) -> Result<Vector6<f64>, Error> {
         opts.validate()?;
         if !target_base.translation.vector.iter().all(|v| v.is_finite()) {
-            return Err(KinematicsError::InvalidIkTarget {
+            return Err(Error::InvalidIkTarget {
                 reason: "the translation is not finite",
             });
         }
         let quat = target_base.rotation.quaternion();
         if !quat.coords.iter().all(|v| v.is_finite()) {
-            return Err(KinematicsError::InvalidIkTarget {
+            return Err(Error::InvalidIkTarget {
                 reason: "the rotation is not finite",
             });
         }
         if (quat.norm() - 1.0).abs() > 1e-6 {
-            return Err(KinematicsError::InvalidIkTarget {
+            return Err(Error::InvalidIkTarget {
                 reason: "the rotation quaternion is not of unit length",
             });
         }
         if let Some(joint) = seed.iter().position(|v| !v.is_finite()) {
-            return Err(KinematicsError::InvalidIkSeed { joint });
+            return Err(Error::InvalidIkSeed { joint });
         }
 
         let mut q = *seed;
@@ -755,7 +750,7 @@ impl Chain {
         if score < best_score {
             best = (dist_m, angle_rad);
         }
-        Err(KinematicsError::IkNotConverged {
+        Err(Error::IkNotConverged {
             iterations,
             position_error_m: best.0,
             orientation_error_rad: best.1,
@@ -857,7 +852,7 @@ fn to_isometry(rot: &Matrix3<f64>, pos: &Vector3<f64>) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::from(*pos), q)
 }
 
-impl Kinematics for Chain {
+impl kinematics::Kinematics for Chain {
     fn fk_jacobian(&self, q: &Vector6<f64>) -> (Isometry3<f64>, Matrix6<f64>) {
         let sc = sin_cos6(q);
         let mut axes = [Vector3::zeros(); 6];
@@ -1110,7 +1105,7 @@ mod tests {
         ];
         for (field, opts) in cases {
             match opts.validate() {
-                Err(KinematicsError::InvalidIkOptions { field: f, .. }) => {
+                Err(Error::InvalidIkOptions { field: f, .. }) => {
                     assert_eq!(f, *field, "{opts:?}")
                 }
                 other => panic!("{opts:?}: expected an error on {field}, got {other:?}"),

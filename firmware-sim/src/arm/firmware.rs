@@ -31,7 +31,7 @@
 //!   commands were flowing, the FIFO is emptied, the arm halts and the `WATCHDOG` flag latches
 //!   until the next complete twist. Set a long timeout to see the pure FIFO behaviour.
 //! - End-to-end protection of every frame (CRC and alive counter, see the protocol module).
-//!   The alive counter of each command id must advance by 1 to [`ARM_MAX_COUNTER_STEP`]
+//!   The alive counter of each command id must advance by 1 to [`MAX_COUNTER_STEP`]
 //!   (mod 16) from the last accepted frame on that id: a step of 0 is a *repeated* frame, a
 //!   larger step a *stale* (out-of-order) one; both are refused. A counter history older than
 //!   the watchdog timeout has expired, so a restarted sender is accepted with any counter.
@@ -39,7 +39,7 @@
 //! # Frame accounting
 //!
 //! Every frame given to [`Device::handle_frame`] lands in exactly one counter of
-//! [`ArmCounters`]: `ignored_foreign` (29-bit ids and 11-bit ids outside 0x100-0x10F and
+//! [`Counters`]: `ignored_foreign` (29-bit ids and 11-bit ids outside 0x100-0x10F and
 //! 0x180-0x18F: not for the arm), one of the `rejected_*` counters, or `frames_accepted`.
 //! Unassigned ids inside the arm ranges and status frames (which only the arm may send) count
 //! as `rejected_unknown_id`.
@@ -67,18 +67,17 @@ use core::time::Duration;
 use nalgebra::{Isometry3, Matrix6, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
-use crate::arm::proto::{
-    AliveCounter, ArmFaults, ArmFlags, ArmFrame, ArmMessage, ArmMode, ArmProtoError, ArmStatus,
-    ControlRequest, JointGroup, TwistFrame, is_arm_id,
-};
-use crate::{CanFrame, Device, FrameQueue, Kinematics, SimTime, Twist, dls};
+use crate::arm::kinematics;
+use crate::arm::proto;
+use crate::util::ring;
+use crate::{CanFrame, Device, SimTime, Twist};
 
 /// Largest accepted alive-counter step between two accepted frames on one id.
-pub const ARM_MAX_COUNTER_STEP: u8 = 7;
+pub const MAX_COUNTER_STEP: u8 = 7;
 
 /// The Kinova maximum joint speeds (rad/s): 36 deg/s for the big actuators (joints 1-3), 48
 /// deg/s for the small ones (joints 4-6). Configured limits may not exceed these.
-pub const ARM_JOINT_SPEED_MAX_RADPS: [f64; 6] = [
+pub const JOINT_SPEED_MAX_RADPS: [f64; 6] = [
     36.0 * DEG,
     36.0 * DEG,
     36.0 * DEG,
@@ -88,7 +87,7 @@ pub const ARM_JOINT_SPEED_MAX_RADPS: [f64; 6] = [
 ];
 
 /// Capacity of the transmit queue (frames). A report is 7 frames.
-pub const ARM_TX_CAPACITY: usize = 32;
+pub const TX_CAPACITY: usize = 32;
 
 const DEG: f64 = core::f64::consts::PI / 180.0;
 const LINEAR_SPEED_MAX_MPS: f64 = 0.2;
@@ -103,7 +102,7 @@ const STATUS_POSITION_MAX_M: f64 = 3.2767;
 /// Configuration of the emulated arm.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct ArmConfig {
+pub struct Config {
     /// Initial joint angles (rad), URDF convention (= Kinova API angle in radians). Default
     /// `[270, 180, 90, 180, 180, 0]` deg converted to rad, a bent posture inside the joint 2/3
     /// limits; scenarios normally set their own. Each must be finite, `q0_rad[1]` within
@@ -149,9 +148,9 @@ pub struct ArmConfig {
     pub max_damping: f64,
 }
 
-impl Default for ArmConfig {
+impl Default for Config {
     fn default() -> Self {
-        ArmConfig {
+        Config {
             q0_rad: [
                 270.0 * DEG,
                 180.0 * DEG,
@@ -184,10 +183,10 @@ impl Default for ArmConfig {
     }
 }
 
-/// An invalid [`ArmConfig`].
+/// An invalid [`Config`].
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
-pub enum ArmConfigError {
+pub enum ConfigError {
     /// A field is outside its bounds.
     #[error(
         "arm config: {field} = {value} is out of bounds: {bounds}; fix the scenario's [arm] table"
@@ -207,11 +206,11 @@ fn check(
     field: impl Into<String>,
     value: f64,
     bounds: &'static str,
-) -> Result<(), ArmConfigError> {
+) -> Result<(), ConfigError> {
     if ok {
         Ok(())
     } else {
-        Err(ArmConfigError::OutOfBounds {
+        Err(ConfigError::OutOfBounds {
             field: field.into(),
             value,
             bounds,
@@ -223,9 +222,9 @@ fn within(v: f64, lo: f64, hi: f64) -> bool {
     v >= lo && v <= hi
 }
 
-impl ArmConfig {
+impl Config {
     /// Checks every field against its documented bounds.
-    pub fn validate(&self) -> Result<(), ArmConfigError> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         for (i, &q) in self.q0_rad.iter().enumerate() {
             check(q.is_finite(), format!("q0_rad[{i}]"), q, "finite")?;
         }
@@ -244,7 +243,7 @@ impl ArmConfig {
         for (i, (&v, &max)) in self
             .joint_speed_limits_radps
             .iter()
-            .zip(ARM_JOINT_SPEED_MAX_RADPS.iter())
+            .zip(JOINT_SPEED_MAX_RADPS.iter())
             .enumerate()
         {
             check(
@@ -328,14 +327,14 @@ impl ArmConfig {
 /// What the arm did with every frame and command, since start. Host-readable ground truth;
 /// `ARM_STATUS` carries saturating 8-bit sums of the `rejected_*` counters.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-pub struct ArmCounters {
+pub struct Counters {
     /// Frames that passed every check (commands of the arm).
     pub frames_accepted: u64,
     /// Frames refused: CRC mismatch.
     pub rejected_bad_crc: u64,
     /// Frames refused: alive counter equal to the last accepted one on that id.
     pub rejected_repeated_counter: u64,
-    /// Frames refused: alive counter more than [`ARM_MAX_COUNTER_STEP`] ahead (out of order).
+    /// Frames refused: alive counter more than [`MAX_COUNTER_STEP`] ahead (out of order).
     pub rejected_stale_counter: u64,
     /// Frames refused: DLC other than 8.
     pub rejected_wrong_dlc: u64,
@@ -375,7 +374,7 @@ pub struct ArmCounters {
     pub time_regressions: u64,
 }
 
-impl ArmCounters {
+impl Counters {
     /// Sum of every `rejected_*` counter.
     pub fn rejected_total(&self) -> u64 {
         self.rejected_bad_crc
@@ -395,7 +394,7 @@ impl ArmCounters {
 
 /// What the last DSP cycle computed (for recording and tests).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct ArmDspCycle {
+pub struct DspCycle {
     /// When it ran.
     pub at: SimTime,
     /// True when it executed a twist from the FIFO (false: FIFO empty or arm not `Ready`).
@@ -416,7 +415,7 @@ pub struct ArmDspCycle {
 struct QueuedTwist {
     at: SimTime,
     twist: Vector6<f64>,
-    frame: TwistFrame,
+    frame: proto::TwistFrame,
 }
 
 /// Fixed-capacity ring of twists, allocated once.
@@ -469,12 +468,12 @@ const SLOT_ANG: usize = 1;
 const SLOT_CONTROL: usize = 2;
 
 // Flags that describe the last DSP cycle (replaced every cycle).
-const CYCLE_FLAGS: ArmFlags = ArmFlags::from_bits_truncate(
-    ArmFlags::NEAR_SINGULAR.bits()
-        | ArmFlags::JOINT_LIMIT.bits()
-        | ArmFlags::JOINT_SPEED_CLAMPED.bits()
-        | ArmFlags::CARTESIAN_SPEED_CLAMPED.bits()
-        | ArmFlags::FIFO_EMPTY.bits(),
+const CYCLE_FLAGS: proto::Flags = proto::Flags::from_bits_truncate(
+    proto::Flags::NEAR_SINGULAR.bits()
+        | proto::Flags::JOINT_LIMIT.bits()
+        | proto::Flags::JOINT_SPEED_CLAMPED.bits()
+        | proto::Flags::CARTESIAN_SPEED_CLAMPED.bits()
+        | proto::Flags::FIFO_EMPTY.bits(),
 );
 
 fn secs_to_ns(s: f64) -> u64 {
@@ -492,8 +491,8 @@ fn sat_u8(v: u64) -> u8 {
 /// Implements [`Device`]. After construction nothing allocates: the FIFO is allocated once at
 /// its configured depth, the transmit queue is a fixed array.
 #[derive(Debug)]
-pub struct ArmFirmware<K: Kinematics> {
-    cfg: ArmConfig,
+pub struct Firmware<K: kinematics::Kinematics> {
+    cfg: Config,
     kin: K,
     dsp_period_ns: u64,
     status_period_ns: u64,
@@ -504,20 +503,20 @@ pub struct ArmFirmware<K: Kinematics> {
     t_plant: SimTime,
     next_dsp: SimTime,
     next_status: SimTime,
-    mode: ArmMode,
-    faults: ArmFaults,
-    flags: ArmFlags,
+    mode: proto::Mode,
+    faults: proto::Faults,
+    flags: proto::Flags,
     fifo: Fifo,
-    pending_lin: Option<(AliveCounter, Vector3<f64>, TwistFrame)>,
-    pending_ang: Option<(AliveCounter, Vector3<f64>)>,
-    counter_history: [Option<(AliveCounter, SimTime)>; 3],
+    pending_lin: Option<(proto::AliveCounter, Vector3<f64>, proto::TwistFrame)>,
+    pending_ang: Option<(proto::AliveCounter, Vector3<f64>)>,
+    counter_history: [Option<(proto::AliveCounter, SimTime)>; 3],
     last_twist_at: Option<SimTime>,
     limit_stop_hit: bool,
     overflow_since_report: bool,
-    status_counter: AliveCounter,
-    tx: FrameQueue<ARM_TX_CAPACITY>,
-    counters: ArmCounters,
-    last_cycle: ArmDspCycle,
+    status_counter: proto::AliveCounter,
+    tx: ring::FrameQueue<TX_CAPACITY>,
+    counters: Counters,
+    last_cycle: DspCycle,
     /// Pose and Jacobian at the current `q`, once computed (cleared whenever `q` moves), so a
     /// tick evaluates the kinematics once for the DSP cycle, the report and the plant.
     kin_at_q: Option<(Isometry3<f64>, Matrix6<f64>)>,
@@ -525,12 +524,12 @@ pub struct ArmFirmware<K: Kinematics> {
     lag_decay: (u64, f64),
 }
 
-impl<K: Kinematics> ArmFirmware<K> {
+impl<K: kinematics::Kinematics> Firmware<K> {
     /// An arm at rest at `config.q0_rad`, at time zero.
-    pub fn new(config: ArmConfig, kinematics: K) -> Result<Self, ArmConfigError> {
+    pub fn new(config: Config, kinematics: K) -> Result<Self, ConfigError> {
         config.validate()?;
         let q = Vector6::from_column_slice(&config.q0_rad);
-        Ok(ArmFirmware {
+        Ok(Firmware {
             dsp_period_ns: secs_to_ns(config.dsp_period_s).max(1),
             status_period_ns: secs_to_ns(1.0 / config.status_rate_hz).max(1),
             watchdog_ns: secs_to_ns(config.watchdog_timeout_s),
@@ -541,12 +540,12 @@ impl<K: Kinematics> ArmFirmware<K> {
             next_dsp: SimTime::ZERO,
             next_status: SimTime::ZERO,
             mode: if config.start_enabled {
-                ArmMode::Ready
+                proto::Mode::Ready
             } else {
-                ArmMode::Disabled
+                proto::Mode::Disabled
             },
-            faults: ArmFaults::empty(),
-            flags: ArmFlags::empty(),
+            faults: proto::Faults::empty(),
+            flags: proto::Flags::empty(),
             fifo: Fifo::new(config.fifo_depth),
             pending_lin: None,
             pending_ang: None,
@@ -554,12 +553,12 @@ impl<K: Kinematics> ArmFirmware<K> {
             last_twist_at: None,
             limit_stop_hit: false,
             overflow_since_report: false,
-            status_counter: AliveCounter::default(),
-            tx: FrameQueue::new(),
-            counters: ArmCounters::default(),
-            last_cycle: ArmDspCycle {
+            status_counter: proto::AliveCounter::default(),
+            tx: ring::FrameQueue::new(),
+            counters: Counters::default(),
+            last_cycle: DspCycle {
                 speed_scale: 1.0,
-                ..ArmDspCycle::default()
+                ..DspCycle::default()
             },
             kin_at_q: None,
             lag_decay: (0, 1.0),
@@ -569,7 +568,7 @@ impl<K: Kinematics> ArmFirmware<K> {
     }
 
     /// The configuration in use.
-    pub fn config(&self) -> &ArmConfig {
+    pub fn config(&self) -> &Config {
         &self.cfg
     }
 
@@ -630,24 +629,24 @@ impl<K: Kinematics> ArmFirmware<K> {
     }
 
     /// Operating mode.
-    pub fn mode(&self) -> ArmMode {
+    pub fn mode(&self) -> proto::Mode {
         self.mode
     }
 
     /// Fault bits.
-    pub fn faults(&self) -> ArmFaults {
+    pub fn faults(&self) -> proto::Faults {
         self.faults
     }
 
     /// Condition flags as the next `ARM_STATUS` will report them.
-    pub fn flags(&self) -> ArmFlags {
+    pub fn flags(&self) -> proto::Flags {
         let mut f = self.flags;
-        f.set(ArmFlags::FIFO_OVERFLOW, self.overflow_since_report);
+        f.set(proto::Flags::FIFO_OVERFLOW, self.overflow_since_report);
         f
     }
 
     /// Frame and command counters.
-    pub fn counters(&self) -> &ArmCounters {
+    pub fn counters(&self) -> &Counters {
         &self.counters
     }
 
@@ -657,7 +656,7 @@ impl<K: Kinematics> ArmFirmware<K> {
     }
 
     /// What the last DSP cycle computed.
-    pub fn last_cycle(&self) -> &ArmDspCycle {
+    pub fn last_cycle(&self) -> &DspCycle {
         &self.last_cycle
     }
 
@@ -666,21 +665,21 @@ impl<K: Kinematics> ArmFirmware<K> {
         self.t_plant
     }
 
-    fn count_rejection(&mut self, e: &ArmProtoError) {
+    fn count_rejection(&mut self, e: &proto::Error) {
         let c = &mut self.counters;
         match e {
-            ArmProtoError::UnknownId { .. } => c.rejected_unknown_id += 1,
-            ArmProtoError::RemoteFrame { .. } => c.rejected_remote += 1,
-            ArmProtoError::WrongDlc { .. } => c.rejected_wrong_dlc += 1,
-            ArmProtoError::BadCrc { .. } => c.rejected_bad_crc += 1,
-            ArmProtoError::InvalidValue { .. }
-            | ArmProtoError::ReservedBits { .. }
-            | ArmProtoError::Unencodable { .. } => c.rejected_invalid_value += 1,
+            proto::Error::UnknownId { .. } => c.rejected_unknown_id += 1,
+            proto::Error::RemoteFrame { .. } => c.rejected_remote += 1,
+            proto::Error::WrongDlc { .. } => c.rejected_wrong_dlc += 1,
+            proto::Error::BadCrc { .. } => c.rejected_bad_crc += 1,
+            proto::Error::InvalidValue { .. }
+            | proto::Error::ReservedBits { .. }
+            | proto::Error::Unencodable { .. } => c.rejected_invalid_value += 1,
         }
     }
 
     /// Alive-counter check for one command id; records the counter when it passes.
-    fn accept_counter(&mut self, slot: usize, counter: AliveCounter, now: SimTime) -> bool {
+    fn accept_counter(&mut self, slot: usize, counter: proto::AliveCounter, now: SimTime) -> bool {
         if let Some((last, at)) = self.counter_history[slot] {
             let fresh = now.as_nanos().saturating_sub(at.as_nanos()) <= self.watchdog_ns;
             if fresh {
@@ -689,7 +688,7 @@ impl<K: Kinematics> ArmFirmware<K> {
                         self.counters.rejected_repeated_counter += 1;
                         return false;
                     }
-                    d if d > ARM_MAX_COUNTER_STEP => {
+                    d if d > MAX_COUNTER_STEP => {
                         self.counters.rejected_stale_counter += 1;
                         return false;
                     }
@@ -708,11 +707,11 @@ impl<K: Kinematics> ArmFirmware<K> {
         self.last_twist_at = None;
     }
 
-    fn enter_fault(&mut self, fault: ArmFaults) {
-        if self.mode != ArmMode::Fault {
+    fn enter_fault(&mut self, fault: proto::Faults) {
+        if self.mode != proto::Mode::Fault {
             self.counters.faults += 1;
         }
-        self.mode = ArmMode::Fault;
+        self.mode = proto::Mode::Fault;
         self.faults = self.faults | fault;
         self.qdot_target = Vector6::zeros();
         self.halt_and_flush();
@@ -723,14 +722,14 @@ impl<K: Kinematics> ArmFirmware<K> {
         now: SimTime,
         lin: Vector3<f64>,
         ang: Vector3<f64>,
-        frame: TwistFrame,
+        frame: proto::TwistFrame,
     ) {
-        if self.mode != ArmMode::Ready {
+        if self.mode != proto::Mode::Ready {
             self.counters.twists_dropped_not_ready += 1;
             return;
         }
         self.last_twist_at = Some(now);
-        self.flags.set(ArmFlags::WATCHDOG, false);
+        self.flags.set(proto::Flags::WATCHDOG, false);
         let twist = Vector6::new(lin.x, lin.y, lin.z, ang.x, ang.y, ang.z);
         if self.fifo.push(QueuedTwist {
             at: now,
@@ -744,21 +743,26 @@ impl<K: Kinematics> ArmFirmware<K> {
         }
     }
 
-    fn control(&mut self, req: ControlRequest) {
+    fn control(&mut self, req: proto::ControlRequest) {
         match (req, self.mode) {
-            (ControlRequest::Enable, ArmMode::Disabled) => self.mode = ArmMode::Ready,
-            (ControlRequest::Enable, ArmMode::Ready) => {}
-            (ControlRequest::Disable, ArmMode::Ready | ArmMode::Disabled) => {
-                self.mode = ArmMode::Disabled;
+            (proto::ControlRequest::Enable, proto::Mode::Disabled) => {
+                self.mode = proto::Mode::Ready
+            }
+            (proto::ControlRequest::Enable, proto::Mode::Ready) => {}
+            (proto::ControlRequest::Disable, proto::Mode::Ready | proto::Mode::Disabled) => {
+                self.mode = proto::Mode::Disabled;
                 self.halt_and_flush();
             }
-            (ControlRequest::ClearFault, ArmMode::Fault) => {
-                self.mode = ArmMode::Ready;
-                self.faults = ArmFaults::empty();
+            (proto::ControlRequest::ClearFault, proto::Mode::Fault) => {
+                self.mode = proto::Mode::Ready;
+                self.faults = proto::Faults::empty();
             }
-            (ControlRequest::ClearFault, _) => {}
-            (ControlRequest::Stop, _) => self.halt_and_flush(),
-            (ControlRequest::Enable | ControlRequest::Disable, ArmMode::Fault) => {
+            (proto::ControlRequest::ClearFault, _) => {}
+            (proto::ControlRequest::Stop, _) => self.halt_and_flush(),
+            (
+                proto::ControlRequest::Enable | proto::ControlRequest::Disable,
+                proto::Mode::Fault,
+            ) => {
                 self.counters.control_refused += 1;
             }
         }
@@ -812,32 +816,32 @@ impl<K: Kinematics> ArmFirmware<K> {
         if !(self.q.iter().all(|x| x.is_finite()) && self.qdot.iter().all(|x| x.is_finite())) {
             self.q = q_prev;
             self.qdot = Vector6::zeros();
-            self.enter_fault(ArmFaults::STATE);
+            self.enter_fault(proto::Faults::STATE);
         }
     }
 
     fn dsp_cycle(&mut self, t: SimTime) {
         self.counters.dsp_cycles += 1;
-        let mut cycle = ArmFlags::empty();
+        let mut cycle = proto::Flags::empty();
         if let Some(at) = self.last_twist_at {
             if t.as_nanos().saturating_sub(at.as_nanos()) > self.watchdog_ns {
                 self.counters.watchdog_trips += 1;
-                self.flags.set(ArmFlags::WATCHDOG, true);
+                self.flags.set(proto::Flags::WATCHDOG, true);
                 self.halt_and_flush();
             }
         }
-        cycle.set(ArmFlags::JOINT_LIMIT, self.limit_stop_hit);
+        cycle.set(proto::Flags::JOINT_LIMIT, self.limit_stop_hit);
         self.limit_stop_hit = false;
-        let mut report = ArmDspCycle {
+        let mut report = DspCycle {
             at: t,
             speed_scale: 1.0,
-            ..ArmDspCycle::default()
+            ..DspCycle::default()
         };
-        let cmd = if self.mode == ArmMode::Ready {
+        let cmd = if self.mode == proto::Mode::Ready {
             let c = self.fifo.pop_due(t);
             if c.is_none() {
                 self.counters.fifo_empty_cycles += 1;
-                cycle.set(ArmFlags::FIFO_EMPTY, true);
+                cycle.set(proto::Flags::FIFO_EMPTY, true);
             }
             c
         } else {
@@ -856,15 +860,15 @@ impl<K: Kinematics> ArmFirmware<K> {
                 report.qdot_target_radps = qd;
             }
             None => {
-                self.enter_fault(ArmFaults::KINEMATICS);
-                report = ArmDspCycle {
+                self.enter_fault(proto::Faults::KINEMATICS);
+                report = DspCycle {
                     at: t,
                     speed_scale: 1.0,
-                    ..ArmDspCycle::default()
+                    ..DspCycle::default()
                 };
             }
         }
-        self.flags = ArmFlags::from_bits_truncate(
+        self.flags = proto::Flags::from_bits_truncate(
             (self.flags.bits() & !CYCLE_FLAGS.bits()) | (cycle.bits() & CYCLE_FLAGS.bits()),
         );
         self.last_cycle = report;
@@ -876,8 +880,8 @@ impl<K: Kinematics> ArmFirmware<K> {
         pose: &Isometry3<f64>,
         j: &Matrix6<f64>,
         cmd: &QueuedTwist,
-        cycle: &mut ArmFlags,
-        report: &mut ArmDspCycle,
+        cycle: &mut proto::Flags,
+        report: &mut DspCycle,
     ) -> Option<Vector6<f64>> {
         let pose_ok = pose.translation.vector.iter().all(|x| x.is_finite())
             && pose.rotation.coords.iter().all(|x| x.is_finite());
@@ -892,19 +896,19 @@ impl<K: Kinematics> ArmFirmware<K> {
         );
         if v.norm() > vmax {
             v *= vmax / v.norm();
-            cycle.set(ArmFlags::CARTESIAN_SPEED_CLAMPED, true);
+            cycle.set(proto::Flags::CARTESIAN_SPEED_CLAMPED, true);
         }
         if w.norm() > wmax {
             w *= wmax / w.norm();
-            cycle.set(ArmFlags::CARTESIAN_SPEED_CLAMPED, true);
+            cycle.set(proto::Flags::CARTESIAN_SPEED_CLAMPED, true);
         }
-        if cmd.frame == TwistFrame::Tool {
+        if cmd.frame == proto::TwistFrame::Tool {
             // Paper eq. 9: twist_base = blockdiag(R_e, R_e) twist_tool.
             v = pose.rotation * v;
             w = pose.rotation * w;
         }
         let twist_base = Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z);
-        let sol = dls(
+        let sol = kinematics::dls(
             j,
             &twist_base,
             self.cfg.singular_sigma_threshold,
@@ -914,7 +918,7 @@ impl<K: Kinematics> ArmFirmware<K> {
         if !qd.iter().all(|x| x.is_finite()) {
             return None;
         }
-        cycle.set(ArmFlags::NEAR_SINGULAR, sol.near_singular);
+        cycle.set(proto::Flags::NEAR_SINGULAR, sol.near_singular);
         // Zero a joint 2/3 velocity that would carry the joint past its limit within one
         // cycle plus the lag of the velocity response.
         let horizon = self.cfg.dsp_period_s + self.cfg.velocity_time_constant_s;
@@ -925,7 +929,7 @@ impl<K: Kinematics> ArmFirmware<K> {
             let predicted = self.q[i] + qd[i] * horizon;
             if (qd[i] > 0.0 && predicted > lim[1]) || (qd[i] < 0.0 && predicted < lim[0]) {
                 qd[i] = 0.0;
-                cycle.set(ArmFlags::JOINT_LIMIT, true);
+                cycle.set(proto::Flags::JOINT_LIMIT, true);
             }
         }
         let mut scale = 1.0f64;
@@ -936,9 +940,9 @@ impl<K: Kinematics> ArmFirmware<K> {
         }
         if scale < 1.0 {
             qd *= scale;
-            cycle.set(ArmFlags::JOINT_SPEED_CLAMPED, true);
+            cycle.set(proto::Flags::JOINT_SPEED_CLAMPED, true);
         }
-        *report = ArmDspCycle {
+        *report = DspCycle {
             at: report.at,
             executed: true,
             twist_base: Twist::from_vector(&twist_base),
@@ -950,8 +954,8 @@ impl<K: Kinematics> ArmFirmware<K> {
         Some(qd)
     }
 
-    fn queue(&mut self, msg: ArmMessage, counter: AliveCounter) {
-        match ArmFrame::new(msg, counter).encode() {
+    fn queue(&mut self, msg: proto::Message, counter: proto::AliveCounter) {
+        match proto::Frame::new(msg, counter).encode() {
             Ok(f) => {
                 if !self.tx.push(f) {
                     self.counters.tx_overflow += 1;
@@ -966,7 +970,7 @@ impl<K: Kinematics> ArmFirmware<K> {
         self.status_counter = c.next();
         self.counters.status_reports += 1;
         let k = &self.counters;
-        let status = ArmStatus {
+        let status = proto::Status {
             mode: self.mode,
             faults: self.faults,
             flags: self.flags(),
@@ -980,24 +984,24 @@ impl<K: Kinematics> ArmFirmware<K> {
             ),
         };
         self.overflow_since_report = false;
-        self.queue(ArmMessage::Status(status), c);
-        for group in [JointGroup::Joints1To3, JointGroup::Joints4To6] {
+        self.queue(proto::Message::Status(status), c);
+        for group in [proto::JointGroup::Joints1To3, proto::JointGroup::Joints4To6] {
             let i = group.first_index();
             let position_rad: Vector3<f64> = self.q.fixed_rows::<3>(i).into();
             self.queue(
-                ArmMessage::JointPositions {
+                proto::Message::JointPositions {
                     group,
                     position_rad,
                 },
                 c,
             );
         }
-        for group in [JointGroup::Joints1To3, JointGroup::Joints4To6] {
+        for group in [proto::JointGroup::Joints1To3, proto::JointGroup::Joints4To6] {
             let i = group.first_index();
             let v: Vector3<f64> = self.qdot.fixed_rows::<3>(i).into();
             let m = STATUS_JOINT_SPEED_MAX_RADPS;
             self.queue(
-                ArmMessage::JointVelocities {
+                proto::Message::JointVelocities {
                     group,
                     velocity_radps: v.map(|x| x.clamp(-m, m)),
                 },
@@ -1007,26 +1011,26 @@ impl<K: Kinematics> ArmFirmware<K> {
         let (pose, _) = self.kin_now();
         let m = STATUS_POSITION_MAX_M;
         self.queue(
-            ArmMessage::ToolPosition {
+            proto::Message::ToolPosition {
                 position_m: pose.translation.vector.map(|x| x.clamp(-m, m)),
             },
             c,
         );
-        self.queue(ArmMessage::tool_orientation(&pose.rotation), c);
+        self.queue(proto::Message::tool_orientation(&pose.rotation), c);
     }
 }
 
-impl<K: Kinematics> Device for ArmFirmware<K> {
+impl<K: kinematics::Kinematics> Device for Firmware<K> {
     fn handle_frame(&mut self, now: SimTime, frame: &CanFrame) {
         let Some(id) = frame.standard_id() else {
             self.counters.ignored_foreign += 1;
             return;
         };
-        if !is_arm_id(id) {
+        if !proto::is_arm_id(id) {
             self.counters.ignored_foreign += 1;
             return;
         }
-        let f = match ArmFrame::decode(frame) {
+        let f = match proto::Frame::decode(frame) {
             Ok(f) => f,
             Err(e) => {
                 self.count_rejection(&e);
@@ -1034,9 +1038,9 @@ impl<K: Kinematics> Device for ArmFirmware<K> {
             }
         };
         let slot = match f.message {
-            ArmMessage::TwistLinear { .. } => SLOT_LIN,
-            ArmMessage::TwistAngular { .. } => SLOT_ANG,
-            ArmMessage::Control(_) => SLOT_CONTROL,
+            proto::Message::TwistLinear { .. } => SLOT_LIN,
+            proto::Message::TwistAngular { .. } => SLOT_ANG,
+            proto::Message::Control(_) => SLOT_CONTROL,
             _ => {
                 // A status frame: only the arm sends those.
                 self.counters.rejected_unknown_id += 1;
@@ -1048,7 +1052,7 @@ impl<K: Kinematics> Device for ArmFirmware<K> {
         }
         self.counters.frames_accepted += 1;
         match f.message {
-            ArmMessage::TwistLinear { linear_mps, frame } => {
+            proto::Message::TwistLinear { linear_mps, frame } => {
                 if self.pending_lin.take().is_some() {
                     self.counters.unpaired_halves += 1;
                 }
@@ -1060,7 +1064,7 @@ impl<K: Kinematics> Device for ArmFirmware<K> {
                     _ => self.pending_lin = Some((f.counter, linear_mps, frame)),
                 }
             }
-            ArmMessage::TwistAngular { angular_radps } => {
+            proto::Message::TwistAngular { angular_radps } => {
                 if self.pending_ang.take().is_some() {
                     self.counters.unpaired_halves += 1;
                 }
@@ -1072,7 +1076,7 @@ impl<K: Kinematics> Device for ArmFirmware<K> {
                     _ => self.pending_ang = Some((f.counter, angular_radps)),
                 }
             }
-            ArmMessage::Control(req) => self.control(req),
+            proto::Message::Control(req) => self.control(req),
             _ => {}
         }
     }

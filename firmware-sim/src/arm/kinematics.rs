@@ -330,7 +330,8 @@ fn dls_svd(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{Chain, Rng};
+    use crate::Rng;
+    use crate::arm::chain;
 
     /// The damped least-squares solution by an independent route: the singular values alone
     /// for `sigma_min`, and the least-squares problem `[J; lambda I] qdot = [twist; 0]` by
@@ -410,7 +411,7 @@ mod tests {
 
     #[test]
     fn fast_dls_matches_the_reference_on_mico_jacobians() {
-        let chain = Chain::mico();
+        let chain = chain::Chain::mico();
         let mut rng = Rng::seed_from_u64(11);
         let mut fast = 0;
         let n = 2000;

@@ -53,8 +53,8 @@
 //!   0.2 mrad everywhere, gimbal lock included.
 //! - `ARM_CONTROL` request: 1 enable, 2 disable, 3 clear fault, 4 stop (empty the FIFO and halt);
 //!   0 and 5..=255 are invalid.
-//! - `ARM_STATUS` mode: 0 disabled, 1 ready, 2 fault. Fault bits ([`ArmFaults`]), flag bits
-//!   ([`ArmFlags`]); the three rejection counters saturate at 255.
+//! - `ARM_STATUS` mode: 0 disabled, 1 ready, 2 fault. Fault bits ([`Faults`]), flag bits
+//!   ([`Flags`]); the three rejection counters saturate at 255.
 //!
 //! A twist is sent as the pair `ARM_TWIST_LIN` + `ARM_TWIST_ANG` carrying the **same** alive
 //! counter value, in either order; the arm applies it once both halves of one counter value
@@ -62,33 +62,35 @@
 //! coherent snapshot.
 //!
 //! ```
-//! use firmware_sim::{AliveCounter, ArmFrame, ArmMessage, Twist, TwistFrame, encode_twist};
+//! use firmware_sim::Twist;
+//! use firmware_sim::arm::proto::{AliveCounter, Frame, Message, TwistFrame, encode_twist};
 //! use nalgebra::Vector3;
 //!
 //! let twist = Twist { linear_mps: Vector3::new(0.1, 0.0, 0.0), angular_radps: Vector3::zeros() };
 //! let [lin, ang] = encode_twist(&twist, TwistFrame::Tool, AliveCounter::default()).unwrap();
 //! assert_eq!(format!("{lin:?}"), "100#E8030000000010E6");
-//! let decoded = ArmFrame::decode(&ang).unwrap();
-//! assert_eq!(decoded.message, ArmMessage::TwistAngular { angular_radps: Vector3::zeros() });
+//! let decoded = Frame::decode(&ang).unwrap();
+//! assert_eq!(decoded.message, Message::TwistAngular { angular_radps: Vector3::zeros() });
 //! ```
 
 use nalgebra::{UnitQuaternion, Vector3};
 
-use crate::{CanFrame, Twist, crc8_j1850_update};
+use crate::util::crc;
+use crate::{CanFrame, Twist};
 
 /// Lowest command id (host -> arm).
-pub const ARM_COMMAND_ID_FIRST: u16 = 0x100;
+pub const COMMAND_ID_FIRST: u16 = 0x100;
 /// Highest id of the command range.
-pub const ARM_COMMAND_ID_LAST: u16 = 0x10F;
+pub const COMMAND_ID_LAST: u16 = 0x10F;
 /// Lowest status id (arm -> host).
-pub const ARM_STATUS_ID_FIRST: u16 = 0x180;
+pub const STATUS_ID_FIRST: u16 = 0x180;
 /// Highest id of the status range.
-pub const ARM_STATUS_ID_LAST: u16 = 0x18F;
+pub const STATUS_ID_LAST: u16 = 0x18F;
 
 /// True when `id` lies in the arm's command or status range (assigned or not).
 pub fn is_arm_id(id: u16) -> bool {
-    (ARM_COMMAND_ID_FIRST..=ARM_COMMAND_ID_LAST).contains(&id)
-        || (ARM_STATUS_ID_FIRST..=ARM_STATUS_ID_LAST).contains(&id)
+    (COMMAND_ID_FIRST..=COMMAND_ID_LAST).contains(&id)
+        || (STATUS_ID_FIRST..=STATUS_ID_LAST).contains(&id)
 }
 
 const TWIST_LIN_MPS_PER_BIT: f64 = 1e-4;
@@ -101,14 +103,14 @@ const JOINT_POS_RAW_MAX: u16 = 35_999;
 const RPY_RAW_PI: i16 = 31_416;
 const RPY_RAW_HALF_PI: i16 = 15_708;
 /// Raw value of a signed 16-bit signal that means "invalid".
-pub const ARM_INVALID_I16: i16 = i16::MIN;
+pub const INVALID_I16: i16 = i16::MIN;
 /// Raw value of an unsigned 16-bit signal that means "invalid".
-pub const ARM_INVALID_U16: u16 = u16::MAX;
+pub const INVALID_U16: u16 = u16::MAX;
 
 /// Error of the arm codec, on either side of the wire.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
-pub enum ArmProtoError {
+pub enum Error {
     /// The id is not one of the arm's assigned ids (or the frame has a 29-bit id).
     #[error(
         "CAN id {id:#X}{} is not an arm frame (commands 0x100, 0x101, 0x104; status 0x180-0x186); check the sender's id table",
@@ -295,7 +297,7 @@ impl ControlRequest {
 
 /// Operating mode of the arm (`ARM_STATUS` byte 0).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
-pub enum ArmMode {
+pub enum Mode {
     /// 0: powered and holding still; twists are refused (counted) until `Enable`.
     Disabled,
     /// 1: velocity mode; twists go into the FIFO and are executed.
@@ -305,22 +307,22 @@ pub enum ArmMode {
     Fault,
 }
 
-impl ArmMode {
+impl Mode {
     /// Wire code.
     pub const fn raw(self) -> u8 {
         match self {
-            ArmMode::Disabled => 0,
-            ArmMode::Ready => 1,
-            ArmMode::Fault => 2,
+            Mode::Disabled => 0,
+            Mode::Ready => 1,
+            Mode::Fault => 2,
         }
     }
 
     /// From the wire code; `None` for 3..=255.
     pub const fn from_raw(raw: u8) -> Option<Self> {
         match raw {
-            0 => Some(ArmMode::Disabled),
-            1 => Some(ArmMode::Ready),
-            2 => Some(ArmMode::Fault),
+            0 => Some(Mode::Disabled),
+            1 => Some(Mode::Ready),
+            2 => Some(Mode::Fault),
             _ => None,
         }
     }
@@ -411,7 +413,7 @@ macro_rules! bitset {
 bitset!(
     /// Fault bits (`ARM_STATUS` byte 1). Set together with mode `Fault`, cleared by
     /// `ClearFault`.
-    ArmFaults, reserved = 0xFC, {
+    Faults, reserved = 0xFC, {
         /// Bit 0: forward kinematics, Jacobian or its inverse produced a non-finite number.
         KINEMATICS = 0,
         /// Bit 1: the joint state became non-finite.
@@ -421,7 +423,7 @@ bitset!(
 
 bitset!(
     /// Condition flags (`ARM_STATUS` byte 2).
-    ArmFlags, reserved = 0x80, {
+    Flags, reserved = 0x80, {
         /// Bit 0: the command watchdog tripped (latched until the next complete twist).
         WATCHDOG = 0,
         /// Bit 1: the last DSP cycle found the Jacobian near singular and damped its inverse.
@@ -442,13 +444,13 @@ bitset!(
 
 /// Content of `ARM_STATUS` (0x180).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
-pub struct ArmStatus {
+pub struct Status {
     /// Operating mode (byte 0).
-    pub mode: ArmMode,
+    pub mode: Mode,
     /// Fault bits (byte 1).
-    pub faults: ArmFaults,
+    pub faults: Faults,
     /// Condition flags (byte 2).
-    pub flags: ArmFlags,
+    pub flags: Flags,
     /// Frames refused for a bad CRC since start, saturating at 255 (byte 3).
     pub rejected_crc: u8,
     /// Frames refused for a repeated or stale alive counter since start, saturating (byte 4).
@@ -479,7 +481,7 @@ impl JointGroup {
 
 /// The kinds of arm frame, one per assigned id.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum ArmMessageKind {
+pub enum MessageKind {
     /// 0x100 `ARM_TWIST_LIN`.
     TwistLinear,
     /// 0x101 `ARM_TWIST_ANG`.
@@ -498,55 +500,55 @@ pub enum ArmMessageKind {
     ToolOrientation,
 }
 
-impl ArmMessageKind {
+impl MessageKind {
     /// Every kind, in id order.
-    pub const ALL: [ArmMessageKind; 10] = [
-        ArmMessageKind::TwistLinear,
-        ArmMessageKind::TwistAngular,
-        ArmMessageKind::Control,
-        ArmMessageKind::Status,
-        ArmMessageKind::JointPositions(JointGroup::Joints1To3),
-        ArmMessageKind::JointPositions(JointGroup::Joints4To6),
-        ArmMessageKind::JointVelocities(JointGroup::Joints1To3),
-        ArmMessageKind::JointVelocities(JointGroup::Joints4To6),
-        ArmMessageKind::ToolPosition,
-        ArmMessageKind::ToolOrientation,
+    pub const ALL: [MessageKind; 10] = [
+        MessageKind::TwistLinear,
+        MessageKind::TwistAngular,
+        MessageKind::Control,
+        MessageKind::Status,
+        MessageKind::JointPositions(JointGroup::Joints1To3),
+        MessageKind::JointPositions(JointGroup::Joints4To6),
+        MessageKind::JointVelocities(JointGroup::Joints1To3),
+        MessageKind::JointVelocities(JointGroup::Joints4To6),
+        MessageKind::ToolPosition,
+        MessageKind::ToolOrientation,
     ];
 
     /// The 11-bit CAN id.
     pub const fn id(self) -> u16 {
         match self {
-            ArmMessageKind::TwistLinear => 0x100,
-            ArmMessageKind::TwistAngular => 0x101,
-            ArmMessageKind::Control => 0x104,
-            ArmMessageKind::Status => 0x180,
-            ArmMessageKind::JointPositions(JointGroup::Joints1To3) => 0x181,
-            ArmMessageKind::JointPositions(JointGroup::Joints4To6) => 0x182,
-            ArmMessageKind::JointVelocities(JointGroup::Joints1To3) => 0x183,
-            ArmMessageKind::JointVelocities(JointGroup::Joints4To6) => 0x184,
-            ArmMessageKind::ToolPosition => 0x185,
-            ArmMessageKind::ToolOrientation => 0x186,
+            MessageKind::TwistLinear => 0x100,
+            MessageKind::TwistAngular => 0x101,
+            MessageKind::Control => 0x104,
+            MessageKind::Status => 0x180,
+            MessageKind::JointPositions(JointGroup::Joints1To3) => 0x181,
+            MessageKind::JointPositions(JointGroup::Joints4To6) => 0x182,
+            MessageKind::JointVelocities(JointGroup::Joints1To3) => 0x183,
+            MessageKind::JointVelocities(JointGroup::Joints4To6) => 0x184,
+            MessageKind::ToolPosition => 0x185,
+            MessageKind::ToolOrientation => 0x186,
         }
     }
 
     /// The kind assigned to `id`, if any.
     pub fn from_id(id: u16) -> Option<Self> {
-        ArmMessageKind::ALL.into_iter().find(|k| k.id() == id)
+        MessageKind::ALL.into_iter().find(|k| k.id() == id)
     }
 
     /// The message name in `hilbench.dbc`.
     pub const fn dbc_name(self) -> &'static str {
         match self {
-            ArmMessageKind::TwistLinear => "ARM_TWIST_LIN",
-            ArmMessageKind::TwistAngular => "ARM_TWIST_ANG",
-            ArmMessageKind::Control => "ARM_CONTROL",
-            ArmMessageKind::Status => "ARM_STATUS",
-            ArmMessageKind::JointPositions(JointGroup::Joints1To3) => "ARM_JOINT_POS_A",
-            ArmMessageKind::JointPositions(JointGroup::Joints4To6) => "ARM_JOINT_POS_B",
-            ArmMessageKind::JointVelocities(JointGroup::Joints1To3) => "ARM_JOINT_VEL_A",
-            ArmMessageKind::JointVelocities(JointGroup::Joints4To6) => "ARM_JOINT_VEL_B",
-            ArmMessageKind::ToolPosition => "ARM_TOOL_POS",
-            ArmMessageKind::ToolOrientation => "ARM_TOOL_ORIENT",
+            MessageKind::TwistLinear => "ARM_TWIST_LIN",
+            MessageKind::TwistAngular => "ARM_TWIST_ANG",
+            MessageKind::Control => "ARM_CONTROL",
+            MessageKind::Status => "ARM_STATUS",
+            MessageKind::JointPositions(JointGroup::Joints1To3) => "ARM_JOINT_POS_A",
+            MessageKind::JointPositions(JointGroup::Joints4To6) => "ARM_JOINT_POS_B",
+            MessageKind::JointVelocities(JointGroup::Joints1To3) => "ARM_JOINT_VEL_A",
+            MessageKind::JointVelocities(JointGroup::Joints4To6) => "ARM_JOINT_VEL_B",
+            MessageKind::ToolPosition => "ARM_TOOL_POS",
+            MessageKind::ToolOrientation => "ARM_TOOL_ORIENT",
         }
     }
 
@@ -554,14 +556,14 @@ impl ArmMessageKind {
     pub const fn is_command(self) -> bool {
         matches!(
             self,
-            ArmMessageKind::TwistLinear | ArmMessageKind::TwistAngular | ArmMessageKind::Control
+            MessageKind::TwistLinear | MessageKind::TwistAngular | MessageKind::Control
         )
     }
 }
 
 /// The content of one arm frame (without its alive counter), in SI units.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ArmMessage {
+pub enum Message {
     /// 0x100: linear half of a twist.
     TwistLinear {
         /// Linear velocity (m/s) in `frame`.
@@ -577,7 +579,7 @@ pub enum ArmMessage {
     /// 0x104: a mode request.
     Control(ControlRequest),
     /// 0x180: mode, faults, flags, rejection counters.
-    Status(ArmStatus),
+    Status(Status),
     /// 0x181 / 0x182: three joint angles (rad). Decoded angles lie in [0, 2π).
     JointPositions {
         /// Which joints.
@@ -605,18 +607,18 @@ pub enum ArmMessage {
     },
 }
 
-impl ArmMessage {
+impl Message {
     /// The message kind (and so the id).
-    pub const fn kind(&self) -> ArmMessageKind {
+    pub const fn kind(&self) -> MessageKind {
         match self {
-            ArmMessage::TwistLinear { .. } => ArmMessageKind::TwistLinear,
-            ArmMessage::TwistAngular { .. } => ArmMessageKind::TwistAngular,
-            ArmMessage::Control(_) => ArmMessageKind::Control,
-            ArmMessage::Status(_) => ArmMessageKind::Status,
-            ArmMessage::JointPositions { group, .. } => ArmMessageKind::JointPositions(*group),
-            ArmMessage::JointVelocities { group, .. } => ArmMessageKind::JointVelocities(*group),
-            ArmMessage::ToolPosition { .. } => ArmMessageKind::ToolPosition,
-            ArmMessage::ToolOrientation { .. } => ArmMessageKind::ToolOrientation,
+            Message::TwistLinear { .. } => MessageKind::TwistLinear,
+            Message::TwistAngular { .. } => MessageKind::TwistAngular,
+            Message::Control(_) => MessageKind::Control,
+            Message::Status(_) => MessageKind::Status,
+            Message::JointPositions { group, .. } => MessageKind::JointPositions(*group),
+            Message::JointVelocities { group, .. } => MessageKind::JointVelocities(*group),
+            Message::ToolPosition { .. } => MessageKind::ToolPosition,
+            Message::ToolOrientation { .. } => MessageKind::ToolOrientation,
         }
     }
 
@@ -624,7 +626,7 @@ impl ArmMessage {
     /// `euler_angles`, which matches the wire convention).
     pub fn tool_orientation(r: &UnitQuaternion<f64>) -> Self {
         let (roll, pitch, yaw) = r.euler_angles();
-        ArmMessage::ToolOrientation {
+        Message::ToolOrientation {
             rpy_rad: Vector3::new(roll, pitch, yaw),
         }
     }
@@ -637,9 +639,9 @@ pub fn rotation_from_rpy(rpy_rad: &Vector3<f64>) -> UnitQuaternion<f64> {
 
 /// One arm frame: a message and its alive counter.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ArmFrame {
+pub struct Frame {
     /// The content.
-    pub message: ArmMessage,
+    pub message: Message,
     /// Alive counter (byte 6 bits 0-3).
     pub counter: AliveCounter,
 }
@@ -647,11 +649,11 @@ pub struct ArmFrame {
 /// The CRC an arm frame carries in byte 7: CRC-8/SAE-J1850 over the data id (`id & 0xFF`,
 /// `id >> 8`) followed by `payload[0..7]`. Bytes of `payload` past index 6 are ignored; a
 /// shorter `payload` is used as is.
-pub fn arm_frame_crc(id: u16, payload: &[u8]) -> u8 {
+pub fn frame_crc(id: u16, payload: &[u8]) -> u8 {
     let [lo, hi] = id.to_le_bytes();
-    let reg = crc8_j1850_update(0xFF, &[lo, hi]);
+    let reg = crc::j1850_update(0xFF, &[lo, hi]);
     let n = payload.len().min(7);
-    crc8_j1850_update(reg, &payload[..n]) ^ 0xFF
+    crc::j1850_update(reg, &payload[..n]) ^ 0xFF
 }
 
 fn enc_i16(
@@ -659,12 +661,12 @@ fn enc_i16(
     value: f64,
     per_bit: f64,
     unit: &'static str,
-) -> Result<i16, ArmProtoError> {
+) -> Result<i16, Error> {
     let raw = (value / per_bit).round();
     if raw.is_finite() && (-32767.0..=32767.0).contains(&raw) {
         Ok(raw as i16)
     } else {
-        Err(ArmProtoError::Unencodable {
+        Err(Error::Unencodable {
             signal,
             value,
             min: -32767.0 * per_bit,
@@ -674,13 +676,13 @@ fn enc_i16(
     }
 }
 
-fn enc_rpy(signal: &'static str, value: f64, raw_limit: i16) -> Result<i16, ArmProtoError> {
+fn enc_rpy(signal: &'static str, value: f64, raw_limit: i16) -> Result<i16, Error> {
     let raw = (value / TOOL_RPY_RAD_PER_BIT).round();
     let lim = f64::from(raw_limit);
     if raw.is_finite() && (-lim..=lim).contains(&raw) {
         Ok(raw as i16)
     } else {
-        Err(ArmProtoError::Unencodable {
+        Err(Error::Unencodable {
             signal,
             value,
             min: -lim * TOOL_RPY_RAD_PER_BIT,
@@ -690,9 +692,9 @@ fn enc_rpy(signal: &'static str, value: f64, raw_limit: i16) -> Result<i16, ArmP
     }
 }
 
-fn enc_joint_angle(signal: &'static str, value_rad: f64) -> Result<u16, ArmProtoError> {
+fn enc_joint_angle(signal: &'static str, value_rad: f64) -> Result<u16, Error> {
     if !value_rad.is_finite() {
-        return Err(ArmProtoError::Unencodable {
+        return Err(Error::Unencodable {
             signal,
             value: value_rad,
             min: f64::NEG_INFINITY,
@@ -715,10 +717,10 @@ fn get_u16(d: &[u8; 8], at: usize) -> u16 {
     u16::from_le_bytes([d[at], d[at + 1]])
 }
 
-fn dec_i16(id: u16, d: &[u8; 8], at: usize, signal: &'static str) -> Result<i16, ArmProtoError> {
+fn dec_i16(id: u16, d: &[u8; 8], at: usize, signal: &'static str) -> Result<i16, Error> {
     let raw = get_i16(d, at);
-    if raw == ARM_INVALID_I16 {
-        Err(ArmProtoError::InvalidValue {
+    if raw == INVALID_I16 {
+        Err(Error::InvalidValue {
             id,
             signal,
             raw: i64::from(raw),
@@ -734,10 +736,10 @@ fn dec_rpy(
     at: usize,
     signal: &'static str,
     limit: i16,
-) -> Result<f64, ArmProtoError> {
+) -> Result<f64, Error> {
     let raw = get_i16(d, at);
     if raw < -limit || raw > limit {
-        Err(ArmProtoError::InvalidValue {
+        Err(Error::InvalidValue {
             id,
             signal,
             raw: i64::from(raw),
@@ -747,15 +749,10 @@ fn dec_rpy(
     }
 }
 
-fn dec_joint_angle(
-    id: u16,
-    d: &[u8; 8],
-    at: usize,
-    signal: &'static str,
-) -> Result<f64, ArmProtoError> {
+fn dec_joint_angle(id: u16, d: &[u8; 8], at: usize, signal: &'static str) -> Result<f64, Error> {
     let raw = get_u16(d, at);
     if raw > JOINT_POS_RAW_MAX {
-        Err(ArmProtoError::InvalidValue {
+        Err(Error::InvalidValue {
             id,
             signal,
             raw: i64::from(raw),
@@ -771,9 +768,9 @@ fn put3_i16(buf: &mut [u8; 8], raws: [i16; 3]) {
     }
 }
 
-fn check_reserved(id: u16, byte: u8, value: u8, mask: u8) -> Result<(), ArmProtoError> {
+fn check_reserved(id: u16, byte: u8, value: u8, mask: u8) -> Result<(), Error> {
     if value & mask != 0 {
-        Err(ArmProtoError::ReservedBits {
+        Err(Error::ReservedBits {
             id,
             byte,
             bits: value & mask,
@@ -784,26 +781,26 @@ fn check_reserved(id: u16, byte: u8, value: u8, mask: u8) -> Result<(), ArmProto
 }
 
 /// DBC signal names of the three 16-bit signals of a frame kind (bytes 0-1, 2-3, 4-5).
-const fn triple_names(kind: ArmMessageKind) -> [&'static str; 3] {
+const fn triple_names(kind: MessageKind) -> [&'static str; 3] {
     match kind {
-        ArmMessageKind::TwistLinear => ["VX", "VY", "VZ"],
-        ArmMessageKind::TwistAngular => ["WX", "WY", "WZ"],
-        ArmMessageKind::JointPositions(JointGroup::Joints1To3) => ["Q1", "Q2", "Q3"],
-        ArmMessageKind::JointPositions(JointGroup::Joints4To6) => ["Q4", "Q5", "Q6"],
-        ArmMessageKind::JointVelocities(JointGroup::Joints1To3) => ["QD1", "QD2", "QD3"],
-        ArmMessageKind::JointVelocities(JointGroup::Joints4To6) => ["QD4", "QD5", "QD6"],
-        ArmMessageKind::ToolPosition => ["X", "Y", "Z"],
-        ArmMessageKind::ToolOrientation => ["ROLL", "PITCH", "YAW"],
-        ArmMessageKind::Control | ArmMessageKind::Status => ["", "", ""],
+        MessageKind::TwistLinear => ["VX", "VY", "VZ"],
+        MessageKind::TwistAngular => ["WX", "WY", "WZ"],
+        MessageKind::JointPositions(JointGroup::Joints1To3) => ["Q1", "Q2", "Q3"],
+        MessageKind::JointPositions(JointGroup::Joints4To6) => ["Q4", "Q5", "Q6"],
+        MessageKind::JointVelocities(JointGroup::Joints1To3) => ["QD1", "QD2", "QD3"],
+        MessageKind::JointVelocities(JointGroup::Joints4To6) => ["QD4", "QD5", "QD6"],
+        MessageKind::ToolPosition => ["X", "Y", "Z"],
+        MessageKind::ToolOrientation => ["ROLL", "PITCH", "YAW"],
+        MessageKind::Control | MessageKind::Status => ["", "", ""],
     }
 }
 
 fn enc3(
-    kind: ArmMessageKind,
+    kind: MessageKind,
     v: &Vector3<f64>,
     per_bit: f64,
     unit: &'static str,
-) -> Result<[i16; 3], ArmProtoError> {
+) -> Result<[i16; 3], Error> {
     let n = triple_names(kind);
     Ok([
         enc_i16(n[0], v.x, per_bit, unit)?,
@@ -812,7 +809,7 @@ fn enc3(
     ])
 }
 
-fn dec3(kind: ArmMessageKind, d: &[u8; 8], per_bit: f64) -> Result<Vector3<f64>, ArmProtoError> {
+fn dec3(kind: MessageKind, d: &[u8; 8], per_bit: f64) -> Result<Vector3<f64>, Error> {
     let n = triple_names(kind);
     let id = kind.id();
     Ok(Vector3::new(
@@ -822,33 +819,33 @@ fn dec3(kind: ArmMessageKind, d: &[u8; 8], per_bit: f64) -> Result<Vector3<f64>,
     ))
 }
 
-impl ArmFrame {
+impl Frame {
     /// A frame of `message` with `counter`.
-    pub const fn new(message: ArmMessage, counter: AliveCounter) -> Self {
-        ArmFrame { message, counter }
+    pub const fn new(message: Message, counter: AliveCounter) -> Self {
+        Frame { message, counter }
     }
 
     /// The 8 payload bytes, CRC included.
-    pub fn encode_payload(&self) -> Result<[u8; 8], ArmProtoError> {
+    pub fn encode_payload(&self) -> Result<[u8; 8], Error> {
         let kind = self.message.kind();
         let mut b = [0u8; 8];
         let mut hi_nibble = 0u8;
         match &self.message {
-            ArmMessage::TwistLinear { linear_mps, frame } => {
+            Message::TwistLinear { linear_mps, frame } => {
                 put3_i16(
                     &mut b,
                     enc3(kind, linear_mps, TWIST_LIN_MPS_PER_BIT, "m/s")?,
                 );
                 hi_nibble = frame.raw();
             }
-            ArmMessage::TwistAngular { angular_radps } => {
+            Message::TwistAngular { angular_radps } => {
                 put3_i16(
                     &mut b,
                     enc3(kind, angular_radps, TWIST_ANG_RADPS_PER_BIT, "rad/s")?,
                 );
             }
-            ArmMessage::Control(req) => b[0] = req.raw(),
-            ArmMessage::Status(s) => {
+            Message::Control(req) => b[0] = req.raw(),
+            Message::Status(s) => {
                 b[0] = s.mode.raw();
                 b[1] = s.faults.bits();
                 b[2] = s.flags.bits();
@@ -856,14 +853,14 @@ impl ArmFrame {
                 b[4] = s.rejected_counter;
                 b[5] = s.rejected_format;
             }
-            ArmMessage::JointPositions { position_rad, .. } => {
+            Message::JointPositions { position_rad, .. } => {
                 let n = triple_names(kind);
                 for i in 0..3 {
                     let raw = enc_joint_angle(n[i], position_rad[i])?;
                     b[2 * i..2 * i + 2].copy_from_slice(&raw.to_le_bytes());
                 }
             }
-            ArmMessage::JointVelocities { velocity_radps, .. } => {
+            Message::JointVelocities { velocity_radps, .. } => {
                 let n = triple_names(kind);
                 let mut raws = [0i16; 3];
                 for i in 0..3 {
@@ -874,9 +871,9 @@ impl ArmFrame {
                         "deg/s",
                     )
                     .map_err(|e| match e {
-                        ArmProtoError::Unencodable {
+                        Error::Unencodable {
                             signal, min, max, ..
-                        } => ArmProtoError::Unencodable {
+                        } => Error::Unencodable {
                             signal,
                             value: velocity_radps[i],
                             min: min.to_radians(),
@@ -888,10 +885,10 @@ impl ArmFrame {
                 }
                 put3_i16(&mut b, raws);
             }
-            ArmMessage::ToolPosition { position_m } => {
+            Message::ToolPosition { position_m } => {
                 put3_i16(&mut b, enc3(kind, position_m, TOOL_POS_M_PER_BIT, "m")?);
             }
-            ArmMessage::ToolOrientation { rpy_rad } => {
+            Message::ToolOrientation { rpy_rad } => {
                 put3_i16(
                     &mut b,
                     [
@@ -903,15 +900,15 @@ impl ArmFrame {
             }
         }
         b[6] = self.counter.get() | (hi_nibble << 4);
-        b[7] = arm_frame_crc(kind.id(), &b[..7]);
+        b[7] = frame_crc(kind.id(), &b[..7]);
         Ok(b)
     }
 
     /// The CAN frame.
-    pub fn encode(&self) -> Result<CanFrame, ArmProtoError> {
+    pub fn encode(&self) -> Result<CanFrame, Error> {
         let payload = self.encode_payload()?;
         let id = self.message.kind().id();
-        CanFrame::standard(id, &payload).ok_or(ArmProtoError::UnknownId {
+        CanFrame::standard(id, &payload).ok_or(Error::UnknownId {
             id: u32::from(id),
             extended: false,
         })
@@ -919,43 +916,40 @@ impl ArmFrame {
 
     /// Decodes an arm frame. Checks, in order: assigned id, data frame, DLC 8, CRC, reserved
     /// bits and values. It does not judge the alive counter: that needs the receiver's history.
-    pub fn decode(frame: &CanFrame) -> Result<ArmFrame, ArmProtoError> {
+    pub fn decode(frame: &CanFrame) -> Result<Frame, Error> {
         let Some(id) = frame.standard_id() else {
-            return Err(ArmProtoError::UnknownId {
+            return Err(Error::UnknownId {
                 id: frame.raw_id(),
                 extended: true,
             });
         };
-        if ArmMessageKind::from_id(id).is_none() {
-            return Err(ArmProtoError::UnknownId {
+        if MessageKind::from_id(id).is_none() {
+            return Err(Error::UnknownId {
                 id: u32::from(id),
                 extended: false,
             });
         }
         if frame.is_remote() {
-            return Err(ArmProtoError::RemoteFrame { id });
+            return Err(Error::RemoteFrame { id });
         }
-        let d: [u8; 8] = frame
-            .data()
-            .try_into()
-            .map_err(|_| ArmProtoError::WrongDlc {
-                id,
-                dlc: frame.dlc(),
-            })?;
-        ArmFrame::decode_payload(id, &d)
+        let d: [u8; 8] = frame.data().try_into().map_err(|_| Error::WrongDlc {
+            id,
+            dlc: frame.dlc(),
+        })?;
+        Frame::decode_payload(id, &d)
     }
 
-    /// Decodes the 8 payload bytes of a frame received on `id` (see [`ArmFrame::decode`]).
-    pub fn decode_payload(id: u16, d: &[u8; 8]) -> Result<ArmFrame, ArmProtoError> {
-        let Some(kind) = ArmMessageKind::from_id(id) else {
-            return Err(ArmProtoError::UnknownId {
+    /// Decodes the 8 payload bytes of a frame received on `id` (see [`Frame::decode`]).
+    pub fn decode_payload(id: u16, d: &[u8; 8]) -> Result<Frame, Error> {
+        let Some(kind) = MessageKind::from_id(id) else {
+            return Err(Error::UnknownId {
                 id: u32::from(id),
                 extended: false,
             });
         };
-        let expected = arm_frame_crc(id, &d[..7]);
+        let expected = frame_crc(id, &d[..7]);
         if expected != d[7] {
-            return Err(ArmProtoError::BadCrc {
+            return Err(Error::BadCrc {
                 id,
                 expected,
                 got: d[7],
@@ -964,59 +958,59 @@ impl ArmFrame {
         let counter = AliveCounter::from_low_nibble(d[6]);
         let hi = d[6] & 0xF0;
         let message = match kind {
-            ArmMessageKind::TwistLinear => {
+            MessageKind::TwistLinear => {
                 check_reserved(id, 6, hi, 0xC0)?;
                 let frame_raw = (hi >> 4) & 0x03;
-                let frame = TwistFrame::from_raw(frame_raw).ok_or(ArmProtoError::InvalidValue {
+                let frame = TwistFrame::from_raw(frame_raw).ok_or(Error::InvalidValue {
                     id,
                     signal: "FRAME",
                     raw: i64::from(frame_raw),
                 })?;
-                ArmMessage::TwistLinear {
+                Message::TwistLinear {
                     linear_mps: dec3(kind, d, TWIST_LIN_MPS_PER_BIT)?,
                     frame,
                 }
             }
-            ArmMessageKind::TwistAngular => {
+            MessageKind::TwistAngular => {
                 check_reserved(id, 6, hi, 0xF0)?;
-                ArmMessage::TwistAngular {
+                Message::TwistAngular {
                     angular_radps: dec3(kind, d, TWIST_ANG_RADPS_PER_BIT)?,
                 }
             }
-            ArmMessageKind::Control => {
+            MessageKind::Control => {
                 for (i, &byte) in d.iter().enumerate().take(6).skip(1) {
                     check_reserved(id, i as u8, byte, 0xFF)?;
                 }
                 check_reserved(id, 6, hi, 0xF0)?;
-                let req = ControlRequest::from_raw(d[0]).ok_or(ArmProtoError::InvalidValue {
+                let req = ControlRequest::from_raw(d[0]).ok_or(Error::InvalidValue {
                     id,
                     signal: "REQUEST",
                     raw: i64::from(d[0]),
                 })?;
-                ArmMessage::Control(req)
+                Message::Control(req)
             }
-            ArmMessageKind::Status => {
+            MessageKind::Status => {
                 check_reserved(id, 6, hi, 0xF0)?;
-                let mode = ArmMode::from_raw(d[0]).ok_or(ArmProtoError::InvalidValue {
+                let mode = Mode::from_raw(d[0]).ok_or(Error::InvalidValue {
                     id,
                     signal: "MODE",
                     raw: i64::from(d[0]),
                 })?;
-                check_reserved(id, 1, d[1], ArmFaults::RESERVED_MASK)?;
-                check_reserved(id, 2, d[2], ArmFlags::RESERVED_MASK)?;
-                ArmMessage::Status(ArmStatus {
+                check_reserved(id, 1, d[1], Faults::RESERVED_MASK)?;
+                check_reserved(id, 2, d[2], Flags::RESERVED_MASK)?;
+                Message::Status(Status {
                     mode,
-                    faults: ArmFaults(d[1]),
-                    flags: ArmFlags(d[2]),
+                    faults: Faults(d[1]),
+                    flags: Flags(d[2]),
                     rejected_crc: d[3],
                     rejected_counter: d[4],
                     rejected_format: d[5],
                 })
             }
-            ArmMessageKind::JointPositions(group) => {
+            MessageKind::JointPositions(group) => {
                 check_reserved(id, 6, hi, 0xF0)?;
                 let n = triple_names(kind);
-                ArmMessage::JointPositions {
+                Message::JointPositions {
                     group,
                     position_rad: Vector3::new(
                         dec_joint_angle(id, d, 0, n[0])?,
@@ -1025,22 +1019,22 @@ impl ArmFrame {
                     ),
                 }
             }
-            ArmMessageKind::JointVelocities(group) => {
+            MessageKind::JointVelocities(group) => {
                 check_reserved(id, 6, hi, 0xF0)?;
-                ArmMessage::JointVelocities {
+                Message::JointVelocities {
                     group,
                     velocity_radps: dec3(kind, d, JOINT_VEL_DEGPS_PER_BIT)?.map(f64::to_radians),
                 }
             }
-            ArmMessageKind::ToolPosition => {
+            MessageKind::ToolPosition => {
                 check_reserved(id, 6, hi, 0xF0)?;
-                ArmMessage::ToolPosition {
+                Message::ToolPosition {
                     position_m: dec3(kind, d, TOOL_POS_M_PER_BIT)?,
                 }
             }
-            ArmMessageKind::ToolOrientation => {
+            MessageKind::ToolOrientation => {
                 check_reserved(id, 6, hi, 0xF0)?;
-                ArmMessage::ToolOrientation {
+                Message::ToolOrientation {
                     rpy_rad: Vector3::new(
                         dec_rpy(id, d, 0, "ROLL", RPY_RAW_PI)?,
                         dec_rpy(id, d, 2, "PITCH", RPY_RAW_HALF_PI)?,
@@ -1049,7 +1043,7 @@ impl ArmFrame {
                 }
             }
         };
-        Ok(ArmFrame { message, counter })
+        Ok(Frame { message, counter })
     }
 }
 
@@ -1059,17 +1053,17 @@ pub fn encode_twist(
     twist: &Twist,
     frame: TwistFrame,
     counter: AliveCounter,
-) -> Result<[CanFrame; 2], ArmProtoError> {
-    let lin = ArmFrame::new(
-        ArmMessage::TwistLinear {
+) -> Result<[CanFrame; 2], Error> {
+    let lin = Frame::new(
+        Message::TwistLinear {
             linear_mps: twist.linear_mps,
             frame,
         },
         counter,
     )
     .encode()?;
-    let ang = ArmFrame::new(
-        ArmMessage::TwistAngular {
+    let ang = Frame::new(
+        Message::TwistAngular {
             angular_radps: twist.angular_radps,
         },
         counter,
@@ -1079,11 +1073,8 @@ pub fn encode_twist(
 }
 
 /// An `ARM_CONTROL` frame.
-pub fn encode_control(
-    request: ControlRequest,
-    counter: AliveCounter,
-) -> Result<CanFrame, ArmProtoError> {
-    ArmFrame::new(ArmMessage::Control(request), counter).encode()
+pub fn encode_control(request: ControlRequest, counter: AliveCounter) -> Result<CanFrame, Error> {
+    Frame::new(Message::Control(request), counter).encode()
 }
 
 #[cfg(test)]
@@ -1099,11 +1090,11 @@ mod tests {
         CanFrame::standard(id, &d).unwrap()
     }
 
-    fn roundtrip_bytes(f: ArmFrame, id: u16, bytes: [u8; 8]) {
+    fn roundtrip_bytes(f: Frame, id: u16, bytes: [u8; 8]) {
         let enc = f.encode().unwrap();
         assert_eq!(enc.standard_id(), Some(id));
         assert_eq!(enc.data(), &bytes, "encode of {f:?}");
-        let dec = ArmFrame::decode(&frame(id, bytes)).unwrap();
+        let dec = Frame::decode(&frame(id, bytes)).unwrap();
         assert_eq!(dec.counter, f.counter);
         assert_eq!(dec.message.kind(), f.message.kind());
     }
@@ -1115,8 +1106,8 @@ mod tests {
     fn twist_linear_frame_matches_hand_written_bytes() {
         // vx = +0.1 m/s = 1000 = E8 03, vy = -0.0001 m/s = -1 = FF FF, vz = 3.2767 m/s = 7F FF
         // byte 6: tool frame (1 << 4) | counter 5 = 0x15.
-        let f = ArmFrame::new(
-            ArmMessage::TwistLinear {
+        let f = Frame::new(
+            Message::TwistLinear {
                 linear_mps: Vector3::new(0.1, -0.0001, 3.2767),
                 frame: TwistFrame::Tool,
             },
@@ -1124,8 +1115,8 @@ mod tests {
         );
         let bytes = [0xE8, 0x03, 0xFF, 0xFF, 0xFF, 0x7F, 0x15, 0x40];
         roundtrip_bytes(f, 0x100, bytes);
-        let ArmMessage::TwistLinear { linear_mps, frame } =
-            ArmFrame::decode(&super::tests::frame(0x100, bytes))
+        let Message::TwistLinear { linear_mps, frame } =
+            Frame::decode(&super::tests::frame(0x100, bytes))
                 .unwrap()
                 .message
         else {
@@ -1138,16 +1129,16 @@ mod tests {
     #[test]
     fn twist_angular_frame_matches_hand_written_bytes() {
         // wx = -0.5 rad/s = -500 = 0C FE, wy = 0, wz = 1.234 rad/s = 1234 = D2 04, counter 15.
-        let f = ArmFrame::new(
-            ArmMessage::TwistAngular {
+        let f = Frame::new(
+            Message::TwistAngular {
                 angular_radps: Vector3::new(-0.5, 0.0, 1.234),
             },
             c(15),
         );
         let bytes = [0x0C, 0xFE, 0x00, 0x00, 0xD2, 0x04, 0x0F, 0x9F];
         roundtrip_bytes(f, 0x101, bytes);
-        let ArmMessage::TwistAngular { angular_radps } =
-            ArmFrame::decode(&frame(0x101, bytes)).unwrap().message
+        let Message::TwistAngular { angular_radps } =
+            Frame::decode(&frame(0x101, bytes)).unwrap().message
         else {
             panic!("wrong kind")
         };
@@ -1158,32 +1149,32 @@ mod tests {
     fn control_frame_matches_hand_written_bytes() {
         let bytes = [0x03, 0, 0, 0, 0, 0, 0x02, 0x77];
         roundtrip_bytes(
-            ArmFrame::new(ArmMessage::Control(ControlRequest::ClearFault), c(2)),
+            Frame::new(Message::Control(ControlRequest::ClearFault), c(2)),
             0x104,
             bytes,
         );
         assert_eq!(
-            ArmFrame::decode(&frame(0x104, bytes)).unwrap().message,
-            ArmMessage::Control(ControlRequest::ClearFault)
+            Frame::decode(&frame(0x104, bytes)).unwrap().message,
+            Message::Control(ControlRequest::ClearFault)
         );
     }
 
     #[test]
     fn status_frame_matches_hand_written_bytes() {
         // mode ready, no faults, flags WATCHDOG|FIFO_EMPTY = 0x41, counters 3, 255, 0, counter 9.
-        let s = ArmStatus {
-            mode: ArmMode::Ready,
-            faults: ArmFaults::empty(),
-            flags: ArmFlags::WATCHDOG | ArmFlags::FIFO_EMPTY,
+        let s = Status {
+            mode: Mode::Ready,
+            faults: Faults::empty(),
+            flags: Flags::WATCHDOG | Flags::FIFO_EMPTY,
             rejected_crc: 3,
             rejected_counter: 255,
             rejected_format: 0,
         };
         let bytes = [0x01, 0x00, 0x41, 0x03, 0xFF, 0x00, 0x09, 0x3A];
-        roundtrip_bytes(ArmFrame::new(ArmMessage::Status(s), c(9)), 0x180, bytes);
+        roundtrip_bytes(Frame::new(Message::Status(s), c(9)), 0x180, bytes);
         assert_eq!(
-            ArmFrame::decode(&frame(0x180, bytes)).unwrap().message,
-            ArmMessage::Status(s)
+            Frame::decode(&frame(0x180, bytes)).unwrap().message,
+            Message::Status(s)
         );
     }
 
@@ -1198,8 +1189,8 @@ mod tests {
         );
         let bytes = [0x28, 0x23, 0x78, 0x69, 0x9F, 0x8C, 0x00, 0xBE];
         roundtrip_bytes(
-            ArmFrame::new(
-                ArmMessage::JointPositions {
+            Frame::new(
+                Message::JointPositions {
                     group: JointGroup::Joints4To6,
                     position_rad: q,
                 },
@@ -1208,10 +1199,10 @@ mod tests {
             0x182,
             bytes,
         );
-        let ArmMessage::JointPositions {
+        let Message::JointPositions {
             group,
             position_rad,
-        } = ArmFrame::decode(&frame(0x182, bytes)).unwrap().message
+        } = Frame::decode(&frame(0x182, bytes)).unwrap().message
         else {
             panic!("wrong kind")
         };
@@ -1225,8 +1216,8 @@ mod tests {
         let qd = Vector3::new(10f64.to_radians(), (-36f64).to_radians(), 0.0);
         let bytes = [0xE8, 0x03, 0xF0, 0xF1, 0x00, 0x00, 0x07, 0xE7];
         roundtrip_bytes(
-            ArmFrame::new(
-                ArmMessage::JointVelocities {
+            Frame::new(
+                Message::JointVelocities {
                     group: JointGroup::Joints1To3,
                     velocity_radps: qd,
                 },
@@ -1242,8 +1233,8 @@ mod tests {
         // x = 0.3 m = 3000 = B8 0B, y = -0.25 m = -2500 = 3C F6, z = 1.0 m = 10000 = 10 27.
         let bytes = [0xB8, 0x0B, 0x3C, 0xF6, 0x10, 0x27, 0x0A, 0x56];
         roundtrip_bytes(
-            ArmFrame::new(
-                ArmMessage::ToolPosition {
+            Frame::new(
+                Message::ToolPosition {
                     position_m: Vector3::new(0.3, -0.25, 1.0),
                 },
                 c(10),
@@ -1254,8 +1245,8 @@ mod tests {
         // roll = pi -> 31416 = B8 7A, pitch = -pi/2 -> -15708 = A4 C2, yaw = 0.0001 = 01 00.
         let bytes = [0xB8, 0x7A, 0xA4, 0xC2, 0x01, 0x00, 0x0A, 0x53];
         roundtrip_bytes(
-            ArmFrame::new(
-                ArmMessage::ToolOrientation {
+            Frame::new(
+                Message::ToolOrientation {
                     rpy_rad: Vector3::new(
                         core::f64::consts::PI,
                         -core::f64::consts::FRAC_PI_2,
@@ -1279,8 +1270,8 @@ mod tests {
         .unwrap();
         let moved = CanFrame::standard(0x101, lin.data()).unwrap();
         assert!(matches!(
-            ArmFrame::decode(&moved),
-            Err(ArmProtoError::BadCrc { id: 0x101, .. })
+            Frame::decode(&moved),
+            Err(Error::BadCrc { id: 0x101, .. })
         ));
     }
 
@@ -1289,16 +1280,16 @@ mod tests {
         let twist_with = |b: [u8; 7]| {
             let mut d = [0u8; 8];
             d[..7].copy_from_slice(&b);
-            d[7] = arm_frame_crc(0x100, &d[..7]);
-            ArmFrame::decode(&frame(0x100, d))
+            d[7] = frame_crc(0x100, &d[..7]);
+            Frame::decode(&frame(0x100, d))
         };
         assert!(matches!(
             twist_with([0x00, 0x80, 0, 0, 0, 0, 0]),
-            Err(ArmProtoError::InvalidValue { signal: "VX", .. })
+            Err(Error::InvalidValue { signal: "VX", .. })
         ));
         assert!(matches!(
             twist_with([0, 0, 0, 0, 0, 0, 0x20]),
-            Err(ArmProtoError::InvalidValue {
+            Err(Error::InvalidValue {
                 signal: "FRAME",
                 raw: 2,
                 ..
@@ -1306,33 +1297,34 @@ mod tests {
         ));
         assert!(matches!(
             twist_with([0, 0, 0, 0, 0, 0, 0x40]),
-            Err(ArmProtoError::ReservedBits { byte: 6, .. })
+            Err(Error::ReservedBits { byte: 6, .. })
         ));
         let short = CanFrame::standard(0x100, &[0; 7]).unwrap();
         assert!(matches!(
-            ArmFrame::decode(&short),
-            Err(ArmProtoError::WrongDlc { dlc: 7, .. })
+            Frame::decode(&short),
+            Err(Error::WrongDlc { dlc: 7, .. })
         ));
-        let rtr = CanFrame::new_remote(crate::StandardId::new(0x100).unwrap(), 8).unwrap();
+        let rtr =
+            CanFrame::new_remote(crate::util::frame::StandardId::new(0x100).unwrap(), 8).unwrap();
         assert!(matches!(
-            ArmFrame::decode(&rtr),
-            Err(ArmProtoError::RemoteFrame { .. })
+            Frame::decode(&rtr),
+            Err(Error::RemoteFrame { .. })
         ));
         let ext = CanFrame::extended(0x100, &[0; 8]).unwrap();
         assert!(matches!(
-            ArmFrame::decode(&ext),
-            Err(ArmProtoError::UnknownId { extended: true, .. })
+            Frame::decode(&ext),
+            Err(Error::UnknownId { extended: true, .. })
         ));
         assert!(matches!(
-            ArmFrame::decode(&frame(0x102, [0; 8])),
-            Err(ArmProtoError::UnknownId { id: 0x102, .. })
+            Frame::decode(&frame(0x102, [0; 8])),
+            Err(Error::UnknownId { id: 0x102, .. })
         ));
         // Joint angle 36000 (A0 8C) is out of range.
         let mut d = [0xA0, 0x8C, 0, 0, 0, 0, 0, 0];
-        d[7] = arm_frame_crc(0x181, &d[..7]);
+        d[7] = frame_crc(0x181, &d[..7]);
         assert!(matches!(
-            ArmFrame::decode(&frame(0x181, d)),
-            Err(ArmProtoError::InvalidValue {
+            Frame::decode(&frame(0x181, d)),
+            Err(Error::InvalidValue {
                 signal: "Q1",
                 raw: 36000,
                 ..
@@ -1340,10 +1332,10 @@ mod tests {
         ));
         // Control request 0 is invalid.
         let mut d = [0u8; 8];
-        d[7] = arm_frame_crc(0x104, &d[..7]);
+        d[7] = frame_crc(0x104, &d[..7]);
         assert!(matches!(
-            ArmFrame::decode(&frame(0x104, d)),
-            Err(ArmProtoError::InvalidValue {
+            Frame::decode(&frame(0x104, d)),
+            Err(Error::InvalidValue {
                 signal: "REQUEST",
                 ..
             })
@@ -1362,12 +1354,12 @@ mod tests {
         assert!(t(3.2767).is_ok());
         assert!(matches!(
             t(3.2768),
-            Err(ArmProtoError::Unencodable { signal: "VX", .. })
+            Err(Error::Unencodable { signal: "VX", .. })
         ));
         assert!(t(f64::NAN).is_err());
         assert!(t(f64::NEG_INFINITY).is_err());
-        let jp = ArmFrame::new(
-            ArmMessage::JointPositions {
+        let jp = Frame::new(
+            Message::JointPositions {
                 group: JointGroup::Joints1To3,
                 position_rad: Vector3::new(0.0, f64::NAN, 0.0),
             },
@@ -1375,10 +1367,10 @@ mod tests {
         );
         assert!(matches!(
             jp.encode(),
-            Err(ArmProtoError::Unencodable { signal: "Q2", .. })
+            Err(Error::Unencodable { signal: "Q2", .. })
         ));
-        let jv = ArmFrame::new(
-            ArmMessage::JointVelocities {
+        let jv = Frame::new(
+            Message::JointVelocities {
                 group: JointGroup::Joints4To6,
                 velocity_radps: Vector3::new(0.0, 0.0, 6.0),
             },
@@ -1386,14 +1378,14 @@ mod tests {
         );
         assert!(matches!(
             jv.encode(),
-            Err(ArmProtoError::Unencodable {
+            Err(Error::Unencodable {
                 signal: "QD6",
                 unit: "rad/s",
                 ..
             })
         ));
-        let ori = ArmFrame::new(
-            ArmMessage::ToolOrientation {
+        let ori = Frame::new(
+            Message::ToolOrientation {
                 rpy_rad: Vector3::new(0.0, 1.6, 0.0),
             },
             c(0),
@@ -1414,10 +1406,10 @@ mod tests {
         (-r..=r, -r..=r, -r..=r).prop_map(|(a, b, c)| Vector3::new(a, b, c))
     }
 
-    fn any_message() -> impl Strategy<Value = ArmMessage> {
+    fn any_message() -> impl Strategy<Value = Message> {
         let group = prop_oneof![Just(JointGroup::Joints1To3), Just(JointGroup::Joints4To6)];
         prop_oneof![
-            (vec3(3.2767), any::<bool>()).prop_map(|(v, tool)| ArmMessage::TwistLinear {
+            (vec3(3.2767), any::<bool>()).prop_map(|(v, tool)| Message::TwistLinear {
                 linear_mps: v,
                 frame: if tool {
                     TwistFrame::Tool
@@ -1425,33 +1417,33 @@ mod tests {
                     TwistFrame::Base
                 },
             }),
-            vec3(32.767).prop_map(|v| ArmMessage::TwistAngular { angular_radps: v }),
-            (1u8..=4).prop_map(|r| ArmMessage::Control(ControlRequest::from_raw(r).unwrap())),
+            vec3(32.767).prop_map(|v| Message::TwistAngular { angular_radps: v }),
+            (1u8..=4).prop_map(|r| Message::Control(ControlRequest::from_raw(r).unwrap())),
             (0u8..=2, 0u8..4, 0u8..0x80, any::<[u8; 3]>()).prop_map(|(m, f, fl, r)| {
-                ArmMessage::Status(ArmStatus {
-                    mode: ArmMode::from_raw(m).unwrap(),
-                    faults: ArmFaults::from_bits(f).unwrap(),
-                    flags: ArmFlags::from_bits(fl).unwrap(),
+                Message::Status(Status {
+                    mode: Mode::from_raw(m).unwrap(),
+                    faults: Faults::from_bits(f).unwrap(),
+                    flags: Flags::from_bits(fl).unwrap(),
                     rejected_crc: r[0],
                     rejected_counter: r[1],
                     rejected_format: r[2],
                 })
             }),
-            (group.clone(), vec3(100.0)).prop_map(|(g, v)| ArmMessage::JointPositions {
+            (group.clone(), vec3(100.0)).prop_map(|(g, v)| Message::JointPositions {
                 group: g,
                 position_rad: v,
             }),
-            (group, vec3(5.7)).prop_map(|(g, v)| ArmMessage::JointVelocities {
+            (group, vec3(5.7)).prop_map(|(g, v)| Message::JointVelocities {
                 group: g,
                 velocity_radps: v,
             }),
-            vec3(3.2767).prop_map(|v| ArmMessage::ToolPosition { position_m: v }),
+            vec3(3.2767).prop_map(|v| Message::ToolPosition { position_m: v }),
             (
                 -core::f64::consts::PI..=core::f64::consts::PI,
                 -core::f64::consts::FRAC_PI_2..=core::f64::consts::FRAC_PI_2,
                 -core::f64::consts::PI..=core::f64::consts::PI
             )
-                .prop_map(|(r, p, y)| ArmMessage::ToolOrientation {
+                .prop_map(|(r, p, y)| Message::ToolOrientation {
                     rpy_rad: Vector3::new(r, p, y)
                 }),
         ]
@@ -1467,39 +1459,39 @@ mod tests {
 
         #[test]
         fn decode_of_encode_is_identity_within_resolution(msg in any_message(), n in 0u8..16) {
-            let f = ArmFrame::new(msg, c(n));
-            let dec = ArmFrame::decode(&f.encode().unwrap()).unwrap();
+            let f = Frame::new(msg, c(n));
+            let dec = Frame::decode(&f.encode().unwrap()).unwrap();
             prop_assert_eq!(dec.counter, f.counter);
             let close = |a: &Vector3<f64>, b: &Vector3<f64>, tol: f64| (a - b).amax() <= tol;
             match (msg, dec.message) {
-                (ArmMessage::TwistLinear { linear_mps: a, frame: fa },
-                 ArmMessage::TwistLinear { linear_mps: b, frame: fb }) => {
+                (Message::TwistLinear { linear_mps: a, frame: fa },
+                 Message::TwistLinear { linear_mps: b, frame: fb }) => {
                     prop_assert!(close(&a, &b, 0.5e-4 + 1e-12));
                     prop_assert_eq!(fa, fb);
                 }
-                (ArmMessage::TwistAngular { angular_radps: a },
-                 ArmMessage::TwistAngular { angular_radps: b }) => {
+                (Message::TwistAngular { angular_radps: a },
+                 Message::TwistAngular { angular_radps: b }) => {
                     prop_assert!(close(&a, &b, 0.5e-3 + 1e-12));
                 }
-                (ArmMessage::JointPositions { group: ga, position_rad: a },
-                 ArmMessage::JointPositions { group: gb, position_rad: b }) => {
+                (Message::JointPositions { group: ga, position_rad: a },
+                 Message::JointPositions { group: gb, position_rad: b }) => {
                     prop_assert_eq!(ga, gb);
                     for i in 0..3 {
                         prop_assert!(wrap_diff(a[i], b[i]) <= 0.005f64.to_radians() + 1e-9);
                         prop_assert!((0.0..core::f64::consts::TAU).contains(&b[i]));
                     }
                 }
-                (ArmMessage::JointVelocities { group: ga, velocity_radps: a },
-                 ArmMessage::JointVelocities { group: gb, velocity_radps: b }) => {
+                (Message::JointVelocities { group: ga, velocity_radps: a },
+                 Message::JointVelocities { group: gb, velocity_radps: b }) => {
                     prop_assert_eq!(ga, gb);
                     prop_assert!(close(&a, &b, 0.005f64.to_radians() + 1e-12));
                 }
-                (ArmMessage::ToolPosition { position_m: a },
-                 ArmMessage::ToolPosition { position_m: b }) => {
+                (Message::ToolPosition { position_m: a },
+                 Message::ToolPosition { position_m: b }) => {
                     prop_assert!(close(&a, &b, 0.5e-4 + 1e-12));
                 }
-                (ArmMessage::ToolOrientation { rpy_rad: a },
-                 ArmMessage::ToolOrientation { rpy_rad: b }) => {
+                (Message::ToolOrientation { rpy_rad: a },
+                 Message::ToolOrientation { rpy_rad: b }) => {
                     prop_assert!(close(&a, &b, 0.5e-4 + 1e-12));
                     let angle = rotation_from_rpy(&a).angle_to(&rotation_from_rpy(&b));
                     prop_assert!(angle < 2e-4, "rotation error {}", angle);
@@ -1516,9 +1508,9 @@ mod tests {
                 Some(ax) => UnitQuaternion::from_axis_angle(&ax, angle),
                 None => UnitQuaternion::identity(),
             };
-            let f = ArmFrame::new(ArmMessage::tool_orientation(&r), c(0));
-            let dec = ArmFrame::decode(&f.encode().unwrap()).unwrap();
-            let ArmMessage::ToolOrientation { rpy_rad } = dec.message else {
+            let f = Frame::new(Message::tool_orientation(&r), c(0));
+            let dec = Frame::decode(&f.encode().unwrap()).unwrap();
+            let Message::ToolOrientation { rpy_rad } = dec.message else {
                 return Err(TestCaseError::fail("wrong kind"));
             };
             prop_assert!(rotation_from_rpy(&rpy_rad).angle_to(&r) < 2e-4);
@@ -1528,11 +1520,11 @@ mod tests {
         fn any_bytes_decode_to_an_error_or_a_value_that_re_encodes_identically(
             idx in 0usize..10, mut d in any::<[u8; 8]>(), fix_crc in any::<bool>()
         ) {
-            let id = ArmMessageKind::ALL[idx].id();
+            let id = MessageKind::ALL[idx].id();
             if fix_crc {
-                d[7] = arm_frame_crc(id, &d[..7]);
+                d[7] = frame_crc(id, &d[..7]);
             }
-            if let Ok(f) = ArmFrame::decode(&frame(id, d)) {
+            if let Ok(f) = Frame::decode(&frame(id, d)) {
                 prop_assert_eq!(f.encode_payload().unwrap(), d);
             }
         }
@@ -1542,13 +1534,13 @@ mod tests {
             id in 0u16..0x800, len in 0usize..=8, d in any::<[u8; 8]>(), rtr in any::<bool>()
         ) {
             let f = if rtr {
-                CanFrame::new_remote(crate::StandardId::new(id).unwrap(), len).unwrap()
+                CanFrame::new_remote(crate::util::frame::StandardId::new(id).unwrap(), len).unwrap()
             } else {
                 CanFrame::standard(id, &d[..len]).unwrap()
             };
-            let r = ArmFrame::decode(&f);
-            if ArmMessageKind::from_id(id).is_none() {
-                let is_unknown = matches!(r, Err(ArmProtoError::UnknownId { .. }));
+            let r = Frame::decode(&f);
+            if MessageKind::from_id(id).is_none() {
+                let is_unknown = matches!(r, Err(Error::UnknownId { .. }));
                 prop_assert!(is_unknown);
             }
         }

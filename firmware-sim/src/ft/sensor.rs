@@ -1,9 +1,9 @@
 //! The imperfections every emulated force-torque sensor shares: noise, bias, drift,
 //! saturation, and a fixed sample rate.
 //!
-//! Both sensor firmwares ([`crate::NetCanOem`] on CAN, [`crate::Ft300`] on serial) take the
-//! true wrench from the plant, run it through a [`SensorModel`] at their sample rate and
-//! encode what comes out. The model is, per axis `i` and per sample `k`:
+//! Both sensor firmwares ([`NetCanOem`](crate::ft::netcanoem::NetCanOem) on CAN,
+//! [`Ft300`](crate::ft::ft300::Ft300) on serial) take the true wrench from the plant, run it
+//! through a [`Model`] at their sample rate and encode what comes out. The model is, per axis `i` and per sample `k`:
 //!
 //! ```text
 //! d[k]   = a * d[k-1] + sigma_d * sqrt(1 - a^2) * n_d      a = exp(-dt / tau), d[0] = 0
@@ -25,7 +25,7 @@ use crate::{Rng, SimTime, Wrench};
 /// Why a sensor or sensor-firmware configuration was rejected.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
-pub enum SensorConfigError {
+pub enum ConfigError {
     /// A field is outside its documented bounds.
     #[error(
         "sensor config field `{field}` = {value} is out of bounds: expected {bounds}; fix the value or remove the field to use the default"
@@ -48,13 +48,13 @@ pub enum SensorConfigError {
     },
 }
 
-impl SensorConfigError {
+impl ConfigError {
     pub(crate) fn out_of_bounds(
         field: &'static str,
         value: impl core::fmt::Debug,
         bounds: &'static str,
     ) -> Self {
-        SensorConfigError::OutOfBounds {
+        ConfigError::OutOfBounds {
             field,
             value: format!("{value:?}"),
             bounds,
@@ -68,7 +68,7 @@ impl SensorConfigError {
 /// class sensor sampled at 1 kHz with a tenth of a newton of noise and slow drift.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct SensorConfig {
+pub struct Config {
     /// Internal sample rate (Hz). Default 1000. Bounds: finite, `> 0` and `<= 100_000`.
     /// The sample period is rounded to whole nanoseconds.
     pub sample_rate_hz: f64,
@@ -100,9 +100,9 @@ pub struct SensorConfig {
     pub saturation_torque_nm: [f64; 3],
 }
 
-impl Default for SensorConfig {
+impl Default for Config {
     fn default() -> Self {
-        SensorConfig {
+        Config {
             sample_rate_hz: 1000.0,
             noise_std_force_n: [0.1; 3],
             noise_std_torque_nm: [0.003; 3],
@@ -124,12 +124,12 @@ fn check_range(
     lo_inclusive: bool,
     hi: f64,
     bounds: &'static str,
-) -> Result<(), SensorConfigError> {
+) -> Result<(), ConfigError> {
     let lo_ok = if lo_inclusive { v >= lo } else { v > lo };
     if v.is_finite() && lo_ok && v <= hi {
         Ok(())
     } else {
-        Err(SensorConfigError::out_of_bounds(field, v, bounds))
+        Err(ConfigError::out_of_bounds(field, v, bounds))
     }
 }
 
@@ -140,30 +140,30 @@ fn check_axes(
     lo_inclusive: bool,
     hi: f64,
     bounds: &'static str,
-) -> Result<(), SensorConfigError> {
+) -> Result<(), ConfigError> {
     for &x in v {
         if check_range(field, x, lo, lo_inclusive, hi, bounds).is_err() {
-            return Err(SensorConfigError::out_of_bounds(field, v, bounds));
+            return Err(ConfigError::out_of_bounds(field, v, bounds));
         }
     }
     Ok(())
 }
 
-impl SensorConfig {
+impl Config {
     /// A noiseless, drift-free, unbiased sensor with the default rate and limits; the
     /// reading equals the true wrench up to saturation. Handy in tests.
     pub fn ideal() -> Self {
-        SensorConfig {
+        Config {
             noise_std_force_n: [0.0; 3],
             noise_std_torque_nm: [0.0; 3],
             drift_std_force_n: [0.0; 3],
             drift_std_torque_nm: [0.0; 3],
-            ..SensorConfig::default()
+            ..Config::default()
         }
     }
 
     /// Checks every field against its documented bounds.
-    pub fn validate(&self) -> Result<(), SensorConfigError> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         check_range(
             "sensor.sample_rate_hz",
             self.sample_rate_hz,
@@ -258,9 +258,9 @@ impl SensorConfig {
     }
 }
 
-/// One output of a [`SensorModel`].
+/// One output of a [`Model`].
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct SensorSample {
+pub struct Sample {
     /// The measured wrench (environment on tool, sensor frame), always finite.
     pub wrench: Wrench,
     /// Per axis `[fx fy fz tx ty tz]`: the reading was clipped at the saturation limit (or
@@ -268,7 +268,7 @@ pub struct SensorSample {
     pub saturated: [bool; 6],
 }
 
-impl SensorSample {
+impl Sample {
     /// True when any axis saturated.
     pub fn any_saturated(&self) -> bool {
         self.saturated.iter().any(|&s| s)
@@ -278,8 +278,8 @@ impl SensorSample {
 /// The sensor imperfection model (see the module docs). Deterministic for a given seed,
 /// allocation-free per sample.
 #[derive(Debug, Clone)]
-pub struct SensorModel {
-    config: SensorConfig,
+pub struct Model {
+    config: Config,
     rng: Rng,
     noise_std: Vector6<f64>,
     bias: Vector6<f64>,
@@ -294,14 +294,14 @@ fn join(a: &[f64; 3], b: &[f64; 3]) -> Vector6<f64> {
     Vector6::new(a[0], a[1], a[2], b[0], b[1], b[2])
 }
 
-impl SensorModel {
+impl Model {
     /// A model for `config` drawing from `rng`; fails when the config is out of bounds.
-    pub fn new(config: &SensorConfig, rng: Rng) -> Result<Self, SensorConfigError> {
+    pub fn new(config: &Config, rng: Rng) -> Result<Self, ConfigError> {
         config.validate()?;
         let dt_s = config.sample_period_ns() as f64 * 1e-9;
         let a = (-dt_s / config.drift_time_constant_s).exp();
         let q_scale = (1.0 - a * a).max(0.0).sqrt();
-        Ok(SensorModel {
+        Ok(Model {
             config: config.clone(),
             rng,
             noise_std: join(&config.noise_std_force_n, &config.noise_std_torque_nm),
@@ -315,7 +315,7 @@ impl SensorModel {
     }
 
     /// The configuration the model was built from.
-    pub fn config(&self) -> &SensorConfig {
+    pub fn config(&self) -> &Config {
         &self.config
     }
 
@@ -337,7 +337,7 @@ impl SensorModel {
 
     /// Takes one sample of `true_wrench_sensor` (environment on tool, sensor frame) and
     /// advances the drift by one sample period.
-    pub fn sample(&mut self, true_wrench_sensor: &Wrench) -> SensorSample {
+    pub fn sample(&mut self, true_wrench_sensor: &Wrench) -> Sample {
         let truth = true_wrench_sensor.to_vector();
         let mut noise = Vector6::zeros();
         for n in noise.iter_mut() {
@@ -365,7 +365,7 @@ impl SensorModel {
             }
             out[i] = raw.clamp(-lim, lim);
         }
-        SensorSample {
+        Sample {
             wrench: Wrench {
                 force_n: Vector3::new(out[0], out[1], out[2]),
                 torque_nm: Vector3::new(out[3], out[4], out[5]),
@@ -432,7 +432,7 @@ mod tests {
 
     #[test]
     fn ideal_sensor_reads_the_true_wrench() {
-        let mut m = SensorModel::new(&SensorConfig::ideal(), Rng::seed_from_u64(1)).unwrap();
+        let mut m = Model::new(&Config::ideal(), Rng::seed_from_u64(1)).unwrap();
         let truth = w([1.0, -2.0, 3.5], [0.1, -0.2, 0.3]);
         let s = m.sample(&truth);
         assert_eq!(s.wrench, truth);
@@ -441,12 +441,12 @@ mod tests {
 
     #[test]
     fn bias_is_added_to_every_sample() {
-        let cfg = SensorConfig {
+        let cfg = Config {
             bias_force_n: [1.0, 2.0, 3.0],
             bias_torque_nm: [-0.1, 0.0, 0.2],
-            ..SensorConfig::ideal()
+            ..Config::ideal()
         };
-        let mut m = SensorModel::new(&cfg, Rng::seed_from_u64(1)).unwrap();
+        let mut m = Model::new(&cfg, Rng::seed_from_u64(1)).unwrap();
         for _ in 0..3 {
             let s = m.sample(&Wrench::zero());
             assert_eq!(s.wrench, w([1.0, 2.0, 3.0], [-0.1, 0.0, 0.2]));
@@ -455,7 +455,7 @@ mod tests {
 
     #[test]
     fn saturation_clips_and_flags_only_the_offending_axes() {
-        let mut m = SensorModel::new(&SensorConfig::ideal(), Rng::seed_from_u64(1)).unwrap();
+        let mut m = Model::new(&Config::ideal(), Rng::seed_from_u64(1)).unwrap();
         let s = m.sample(&w([500.0, 0.0, -1e9], [0.0, f64::NAN, -31.0]));
         assert_eq!(s.wrench, w([300.0, 0.0, -300.0], [0.0, 0.0, -30.0]));
         assert_eq!(s.saturated, [true, false, true, false, true, true]);
@@ -465,7 +465,7 @@ mod tests {
 
     #[test]
     fn infinite_input_reads_zero_and_is_flagged() {
-        let mut m = SensorModel::new(&SensorConfig::ideal(), Rng::seed_from_u64(1)).unwrap();
+        let mut m = Model::new(&Config::ideal(), Rng::seed_from_u64(1)).unwrap();
         let s = m.sample(&w([f64::INFINITY, 0.0, 0.0], [0.0; 3]));
         assert!(s.saturated[0]);
         assert!(s.wrench.is_finite());
@@ -473,13 +473,13 @@ mod tests {
 
     #[test]
     fn noise_has_the_configured_standard_deviation() {
-        let cfg = SensorConfig {
+        let cfg = Config {
             noise_std_force_n: [0.5, 0.0, 0.0],
             drift_std_force_n: [0.0; 3],
             drift_std_torque_nm: [0.0; 3],
-            ..SensorConfig::default()
+            ..Config::default()
         };
-        let mut m = SensorModel::new(&cfg, Rng::seed_from_u64(9)).unwrap();
+        let mut m = Model::new(&cfg, Rng::seed_from_u64(9)).unwrap();
         let n = 20_000;
         let xs: Vec<f64> = (0..n)
             .map(|_| m.sample(&Wrench::zero()).wrench.force_n.x)
@@ -492,15 +492,15 @@ mod tests {
 
     #[test]
     fn drift_starts_at_zero_and_wanders_with_the_stationary_std() {
-        let cfg = SensorConfig {
+        let cfg = Config {
             noise_std_force_n: [0.0; 3],
             noise_std_torque_nm: [0.0; 3],
             drift_std_force_n: [1.0, 0.0, 0.0],
             drift_std_torque_nm: [0.0; 3],
             drift_time_constant_s: 0.01, // 10 samples at 1 kHz: decorrelates fast
-            ..SensorConfig::default()
+            ..Config::default()
         };
-        let mut m = SensorModel::new(&cfg, Rng::seed_from_u64(3)).unwrap();
+        let mut m = Model::new(&cfg, Rng::seed_from_u64(3)).unwrap();
         assert_eq!(m.drift(), Wrench::zero());
         let n = 50_000;
         let xs: Vec<f64> = (0..n)
@@ -523,10 +523,10 @@ mod tests {
 
     #[test]
     fn same_seed_gives_the_same_samples() {
-        let cfg = SensorConfig::default();
-        let mut a = SensorModel::new(&cfg, Rng::seed_from_u64(5)).unwrap();
-        let mut b = SensorModel::new(&cfg, Rng::seed_from_u64(5)).unwrap();
-        let mut c = SensorModel::new(&cfg, Rng::seed_from_u64(6)).unwrap();
+        let cfg = Config::default();
+        let mut a = Model::new(&cfg, Rng::seed_from_u64(5)).unwrap();
+        let mut b = Model::new(&cfg, Rng::seed_from_u64(5)).unwrap();
+        let mut c = Model::new(&cfg, Rng::seed_from_u64(6)).unwrap();
         let truth = w([1.0, 2.0, 3.0], [0.0; 3]);
         let sa: Vec<_> = (0..10).map(|_| a.sample(&truth)).collect();
         let sb: Vec<_> = (0..10).map(|_| b.sample(&truth)).collect();
@@ -537,87 +537,87 @@ mod tests {
 
     #[test]
     fn invalid_configs_are_rejected_naming_the_field() {
-        let d = SensorConfig::default;
-        let cases: Vec<(SensorConfig, &str)> = vec![
+        let d = Config::default;
+        let cases: Vec<(Config, &str)> = vec![
             (
-                SensorConfig {
+                Config {
                     sample_rate_hz: 0.0,
                     ..d()
                 },
                 "sensor.sample_rate_hz",
             ),
             (
-                SensorConfig {
+                Config {
                     sample_rate_hz: f64::NAN,
                     ..d()
                 },
                 "sensor.sample_rate_hz",
             ),
             (
-                SensorConfig {
+                Config {
                     sample_rate_hz: 1e6,
                     ..d()
                 },
                 "sensor.sample_rate_hz",
             ),
             (
-                SensorConfig {
+                Config {
                     noise_std_force_n: [0.0, -0.1, 0.0],
                     ..d()
                 },
                 "sensor.noise_std_force_n",
             ),
             (
-                SensorConfig {
+                Config {
                     noise_std_torque_nm: [f64::INFINITY, 0.0, 0.0],
                     ..d()
                 },
                 "sensor.noise_std_torque_nm",
             ),
             (
-                SensorConfig {
+                Config {
                     bias_force_n: [101.0, 0.0, 0.0],
                     ..d()
                 },
                 "sensor.bias_force_n",
             ),
             (
-                SensorConfig {
+                Config {
                     bias_torque_nm: [0.0, 0.0, -11.0],
                     ..d()
                 },
                 "sensor.bias_torque_nm",
             ),
             (
-                SensorConfig {
+                Config {
                     drift_std_force_n: [0.0, 0.0, 51.0],
                     ..d()
                 },
                 "sensor.drift_std_force_n",
             ),
             (
-                SensorConfig {
+                Config {
                     drift_std_torque_nm: [-1.0, 0.0, 0.0],
                     ..d()
                 },
                 "sensor.drift_std_torque_nm",
             ),
             (
-                SensorConfig {
+                Config {
                     drift_time_constant_s: 0.0,
                     ..d()
                 },
                 "sensor.drift_time_constant_s",
             ),
             (
-                SensorConfig {
+                Config {
                     saturation_force_n: [300.0, 0.0, 300.0],
                     ..d()
                 },
                 "sensor.saturation_force_n",
             ),
             (
-                SensorConfig {
+                Config {
                     saturation_torque_nm: [30.0, 30.0, f64::NAN],
                     ..d()
                 },
@@ -626,21 +626,21 @@ mod tests {
         ];
         for (cfg, field) in cases {
             match cfg.validate() {
-                Err(SensorConfigError::OutOfBounds { field: f, .. }) => assert_eq!(f, field),
+                Err(ConfigError::OutOfBounds { field: f, .. }) => assert_eq!(f, field),
                 other => panic!("{field}: expected OutOfBounds, got {other:?}"),
             }
-            assert!(SensorModel::new(&cfg, Rng::seed_from_u64(0)).is_err());
+            assert!(Model::new(&cfg, Rng::seed_from_u64(0)).is_err());
         }
-        assert!(SensorConfig::default().validate().is_ok());
-        assert!(SensorConfig::ideal().validate().is_ok());
+        assert!(Config::default().validate().is_ok());
+        assert!(Config::ideal().validate().is_ok());
     }
 
     #[test]
     fn config_deserialises_with_defaults_and_rejects_unknown_fields() {
-        let cfg: SensorConfig = toml::from_str("sample_rate_hz = 100.0").unwrap();
+        let cfg: Config = toml::from_str("sample_rate_hz = 100.0").unwrap();
         assert_eq!(cfg.sample_rate_hz, 100.0);
         assert_eq!(cfg.saturation_force_n, [300.0; 3]);
-        assert!(toml::from_str::<SensorConfig>("sample_rate = 100.0").is_err());
+        assert!(toml::from_str::<Config>("sample_rate = 100.0").is_err());
     }
 
     #[test]

@@ -1,4 +1,4 @@
-//! Contact between the sensor plate and a [`Surface`]: the wrench the F/T sensor measures
+//! Contact between the sensor plate and a [`surface::Surface`]: the wrench the F/T sensor measures
 //! (paper eq. 19-21, and a physical extension of them).
 //!
 //! The sensor plate is a disc of radius `r` in the tool `x-y` plane, centred at the tool origin,
@@ -6,7 +6,7 @@
 //! environment on the tool, in the sensor (= tool) frame, moments about the sensor origin:
 //! pressing straight into a surface reads `F_z < 0`.
 //!
-//! ## Paper mode ([`ContactModelKind::Paper`])
+//! ## Paper mode ([`ModelKind::Paper`])
 //!
 //! * Force, eq. 19 and 21: `F_e = K d`, with `d` the penetration depth of the plate centre (the
 //!   paper's `|X - X0|`, `X0` being the point where the centre met the surface). It acts along
@@ -23,9 +23,9 @@
 //! * No damping and no friction; contact is decided by the centre alone, so a tilted plate whose
 //!   rim touches but whose centre does not reads zero.
 //!
-//! ## Physical mode ([`ContactModelKind::Physical`], the default)
+//! ## Physical mode ([`ModelKind::Physical`], the default)
 //!
-//! The plate is sampled at [`ContactModel::QUADRATURE_POINTS`] fixed points: the centre, a ring
+//! The plate is sampled at [`Model::QUADRATURE_POINTS`] fixed points: the centre, a ring
 //! of 8 at `r/2` and a ring of 8 on the rim at `r` (the rings offset by 22.5 degrees). Each point
 //! stands for an area of the disc (centre: the disc of radius `r/4`; middle ring: the annulus
 //! `r/4..3r/4`; rim: `3r/4..r`), so the weights are 1/16, 8 x 1/16 and 8 x 7/128 and sum to 1.
@@ -58,13 +58,14 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::plant::surface;
 use crate::plant::surface::LocalPenetrationQuery;
-use crate::{Surface, Twist, Wrench};
+use crate::{Twist, Wrench};
 
 /// Errors in contact parameters.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
-pub enum ContactError {
+pub enum Error {
     /// A parameter is outside its accepted range.
     #[error(
         "contact parameter `{field}` = {value} is outside [{min}, {max}]; set it to a finite value in that range"
@@ -81,10 +82,10 @@ pub enum ContactError {
     },
 }
 
-/// Which contact law [`ContactModel`] evaluates.
+/// Which contact law [`Model`] evaluates.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum ContactModelKind {
+pub enum ModelKind {
     /// The paper's law (eq. 19-21): force along the approach axis from the centre's depth,
     /// moment `r F_e |z_e x n|` toward alignment. No damping, no friction.
     Paper,
@@ -94,13 +95,13 @@ pub enum ContactModelKind {
     Physical,
 }
 
-/// Parameters of the contact law, validated by [`ContactParams::validate`] /
-/// [`ContactModel::new`].
+/// Parameters of the contact law, validated by [`Params::validate`] /
+/// [`Model::new`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct ContactParams {
+pub struct Params {
     /// Contact law; default `physical`.
-    pub model: ContactModelKind,
+    pub model: ModelKind,
     /// Contact stiffness `K` (N/m), the paper's elasticity in eq. 19: force per metre of
     /// penetration of a flat plate. Default 3000; bounds [1, 1e6].
     pub stiffness_n_per_m: f64,
@@ -119,10 +120,10 @@ pub struct ContactParams {
     pub plate_radius_m: f64,
 }
 
-impl Default for ContactParams {
+impl Default for Params {
     fn default() -> Self {
-        ContactParams {
-            model: ContactModelKind::Physical,
+        Params {
+            model: ModelKind::Physical,
             stiffness_n_per_m: 3000.0,
             damping_n_s_per_m: 10.0,
             friction_coefficient: 0.3,
@@ -132,14 +133,14 @@ impl Default for ContactParams {
     }
 }
 
-impl ContactParams {
+impl Params {
     /// Checks every field against its bounds; the error names the first offending field.
-    pub fn validate(&self) -> Result<(), ContactError> {
-        fn check(field: &'static str, value: f64, min: f64, max: f64) -> Result<(), ContactError> {
+    pub fn validate(&self) -> Result<(), Error> {
+        fn check(field: &'static str, value: f64, min: f64, max: f64) -> Result<(), Error> {
             if value >= min && value <= max {
                 Ok(())
             } else {
-                Err(ContactError::OutOfRange {
+                Err(Error::OutOfRange {
                     field,
                     value,
                     min,
@@ -162,7 +163,7 @@ impl ContactParams {
 
 /// Result of one contact evaluation.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ContactOutput {
+pub struct Output {
     /// Wrench of the environment on the tool, sensor frame, moment about the sensor origin
     /// (what an ideal sensor reads). Zero without contact. Always finite.
     pub wrench_sensor: Wrench,
@@ -177,12 +178,12 @@ pub struct ContactOutput {
     pub depth_m: f64,
     /// Outward unit surface normal at the contact, base frame: the stiffness-weighted mean of
     /// the touching points' normals; without contact, the normal at the surface point closest
-    /// to the plate centre (from [`Surface::query_fast`]: exact for plane, sphere and cylinder,
-    /// a first-order estimate for a superquadric).
+    /// to the plate centre (from [`surface::Surface::query_fast`]: exact for plane, sphere and
+    /// cylinder, a first-order estimate for a superquadric).
     pub normal_base: Vector3<f64>,
     /// Contact point on the surface, base frame: the stiffness-weighted centre of the touching
     /// points' closest surface points (centre of pressure); without contact, the surface point
-    /// closest to the plate centre (from [`Surface::query_fast`]).
+    /// closest to the plate centre (from [`surface::Surface::query_fast`]).
     pub contact_point_base: Point3<f64>,
     /// Angle (rad) between the tool approach axis `+z_e` and the inward normal `-normal_base`;
     /// 0 when the plate lies flat on the surface, in [0, pi]. On a curved surface in physical
@@ -195,9 +196,9 @@ pub struct ContactOutput {
     pub invalid_input: bool,
 }
 
-impl ContactOutput {
+impl Output {
     fn invalid() -> Self {
-        ContactOutput {
+        Output {
             wrench_sensor: Wrench::zero(),
             wrench_base: Wrench::zero(),
             in_contact: false,
@@ -215,8 +216,8 @@ const N_POINTS: usize = 17;
 
 /// The sensor-plate contact law (see the module docs).
 #[derive(Debug, Clone, PartialEq)]
-pub struct ContactModel {
-    params: ContactParams,
+pub struct Model {
+    params: Params,
     /// Quadrature point offsets in the tool x-y plane (m).
     offsets_m: [[f64; 2]; N_POINTS],
     weights: [f64; N_POINTS],
@@ -226,12 +227,12 @@ pub struct ContactModel {
     damping_w: [f64; N_POINTS],
 }
 
-impl ContactModel {
+impl Model {
     /// Number of plate quadrature points in physical mode (1 centre + 8 at `r/2` + 8 on the rim).
     pub const QUADRATURE_POINTS: usize = N_POINTS;
 
     /// A contact model with validated parameters.
-    pub fn new(params: ContactParams) -> Result<Self, ContactError> {
+    pub fn new(params: Params) -> Result<Self, Error> {
         params.validate()?;
         let r = params.plate_radius_m;
         let mut offsets_m = [[0.0; 2]; N_POINTS];
@@ -245,7 +246,7 @@ impl ContactModel {
             offsets_m[9 + k] = [r * rim.cos(), r * rim.sin()];
             weights[9 + k] = 7.0 / 128.0;
         }
-        Ok(ContactModel {
+        Ok(Model {
             params,
             offsets_m,
             weights,
@@ -255,7 +256,7 @@ impl ContactModel {
     }
 
     /// The parameters in use.
-    pub fn params(&self) -> &ContactParams {
+    pub fn params(&self) -> &Params {
         &self.params
     }
 
@@ -263,24 +264,24 @@ impl ContactModel {
     /// `twist_base` (linear velocity of the tool origin and angular velocity, base frame)
     /// against `surface`.
     ///
-    /// Non-finite pose or twist returns [`ContactOutput`] with `invalid_input` set and a zero
+    /// Non-finite pose or twist returns [`Output`] with `invalid_input` set and a zero
     /// wrench; it never panics and never returns a NaN wrench.
     pub fn evaluate(
         &self,
-        surface: &Surface,
+        surface: &surface::Surface,
         pose_base: &Isometry3<f64>,
         twist_base: &Twist,
-    ) -> ContactOutput {
+    ) -> Output {
         let finite_pose = pose_base.translation.vector.iter().all(|x| x.is_finite())
             && pose_base.rotation.coords.iter().all(|x| x.is_finite());
         if !finite_pose || !twist_base.is_finite() {
-            return ContactOutput::invalid();
+            return Output::invalid();
         }
         let rot = pose_base.rotation.to_rotation_matrix().into_inner();
         let origin = Point3::from(pose_base.translation.vector);
         let out = match self.params.model {
-            ContactModelKind::Paper => self.paper(surface, &rot, &origin),
-            ContactModelKind::Physical => self.physical(surface, &rot, &origin, twist_base),
+            ModelKind::Paper => self.paper(surface, &rot, &origin),
+            ModelKind::Physical => self.physical(surface, &rot, &origin, twist_base),
         };
         let finite = out.wrench_base.is_finite()
             && out.wrench_sensor.is_finite()
@@ -288,17 +289,13 @@ impl ContactModel {
             && out.normal_base.iter().all(|x| x.is_finite())
             && out.contact_point_base.iter().all(|x| x.is_finite())
             && out.misalignment_rad.is_finite();
-        if finite {
-            out
-        } else {
-            ContactOutput::invalid()
-        }
+        if finite { out } else { Output::invalid() }
     }
 
     /// Output without contact: zero wrench, the geometry of the point nearest the centre.
-    fn no_contact(surface: &Surface, rot: &Matrix3<f64>, origin: &Point3<f64>) -> ContactOutput {
+    fn no_contact(surface: &surface::Surface, rot: &Matrix3<f64>, origin: &Point3<f64>) -> Output {
         let q = surface.query_fast(origin);
-        ContactOutput {
+        Output {
             wrench_sensor: Wrench::zero(),
             wrench_base: Wrench::zero(),
             in_contact: false,
@@ -312,7 +309,12 @@ impl ContactModel {
     }
 
     /// Paper eq. 19-21 (with the inward normal in eq. 20, see the module docs).
-    fn paper(&self, surface: &Surface, rot: &Matrix3<f64>, origin: &Point3<f64>) -> ContactOutput {
+    fn paper(
+        &self,
+        surface: &surface::Surface,
+        rot: &Matrix3<f64>,
+        origin: &Point3<f64>,
+    ) -> Output {
         let Some(q) = surface.penetration(origin) else {
             return Self::no_contact(surface, rot, origin);
         };
@@ -327,7 +329,7 @@ impl ContactModel {
             force_n: force_sensor,
             torque_nm: torque_sensor,
         };
-        ContactOutput {
+        Output {
             wrench_sensor,
             wrench_base: Wrench {
                 force_n: rot * force_sensor,
@@ -346,11 +348,11 @@ impl ContactModel {
     /// The quadrature of penalty springs with damping and friction.
     fn physical(
         &self,
-        surface: &Surface,
+        surface: &surface::Surface,
         rot: &Matrix3<f64>,
         origin: &Point3<f64>,
         twist: &Twist,
-    ) -> ContactOutput {
+    ) -> Output {
         let p = &self.params;
         // Bounding sphere: every plate point is within r of the centre.
         let clearance_m = surface.clearance_lower_bound_m(origin);
@@ -389,7 +391,7 @@ impl ContactModel {
         let normal_base = rs * normal_sum.normalize();
         let contact_point_base =
             Point3::from(rs * (point_sum / spring_sum) + surface.origin_base());
-        ContactOutput {
+        Output {
             wrench_sensor: Wrench {
                 force_n: rot.tr_mul(&force_base),
                 torque_nm: rot.tr_mul(&torque_base),
@@ -409,9 +411,9 @@ impl ContactModel {
     }
 }
 
-/// The plate and its motion in the surface's local frame, for [`ContactModel::physical`].
+/// The plate and its motion in the surface's local frame, for [`Model::physical`].
 struct PlateQuadrature<'a> {
-    model: &'a ContactModel,
+    model: &'a Model,
     centre_l: Vector3<f64>,
     ex_l: Vector3<f64>,
     ey_l: Vector3<f64>,
@@ -488,7 +490,7 @@ mod tests {
 
     #[test]
     fn invalid_parameters_are_rejected_with_the_field_name() {
-        type Edit = fn(&mut ContactParams);
+        type Edit = fn(&mut Params);
         let cases: &[(Edit, &str)] = &[
             (|p| p.stiffness_n_per_m = 0.0, "stiffness_n_per_m"),
             (|p| p.stiffness_n_per_m = f64::NAN, "stiffness_n_per_m"),
@@ -507,19 +509,19 @@ mod tests {
             (|p| p.plate_radius_m = 1.0, "plate_radius_m"),
         ];
         for (edit, field) in cases {
-            let mut p = ContactParams::default();
+            let mut p = Params::default();
             edit(&mut p);
-            match ContactModel::new(p) {
-                Err(ContactError::OutOfRange { field: f, .. }) => assert_eq!(f, *field),
+            match Model::new(p) {
+                Err(Error::OutOfRange { field: f, .. }) => assert_eq!(f, *field),
                 other => panic!("{field}: {other:?}"),
             }
         }
-        assert!(ContactModel::new(ContactParams::default()).is_ok());
+        assert!(Model::new(Params::default()).is_ok());
     }
 
     #[test]
     fn quadrature_weights_sum_to_one_and_are_centred() {
-        let m = ContactModel::new(ContactParams::default()).expect("defaults are valid");
+        let m = Model::new(Params::default()).expect("defaults are valid");
         let sum: f64 = m.weights.iter().sum();
         assert!((sum - 1.0).abs() < 1e-15);
         let (mut mx, mut my) = (0.0, 0.0);
@@ -535,12 +537,12 @@ mod tests {
 
     #[test]
     fn params_parse_from_toml_and_reject_unknown_fields() {
-        let p: ContactParams =
+        let p: Params =
             toml::from_str("model = \"paper\"\nstiffness_n_per_m = 5000.0").expect("valid");
-        assert_eq!(p.model, ContactModelKind::Paper);
+        assert_eq!(p.model, ModelKind::Paper);
         assert_eq!(p.stiffness_n_per_m, 5000.0);
         assert_eq!(p.plate_radius_m, 0.035);
-        assert!(toml::from_str::<ContactParams>("stiffness = 1.0").is_err());
-        assert!(toml::from_str::<ContactParams>("model = \"soft\"").is_err());
+        assert!(toml::from_str::<Params>("stiffness = 1.0").is_err());
+        assert!(toml::from_str::<Params>("model = \"soft\"").is_err());
     }
 }

@@ -50,7 +50,7 @@ use serde::{Deserialize, Serialize};
 /// Errors in a surface description.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
-pub enum SurfaceError {
+pub enum Error {
     /// A shape parameter is outside its accepted range.
     #[error(
         "surface parameter `{field}` = {value} is outside [{min}, {max}]; set it to a finite value in that range"
@@ -119,7 +119,7 @@ impl Shape {
     pub const EXPONENT_RANGE: (f64, f64) = (0.1, 2.0);
 
     /// Checks every parameter against its range.
-    pub fn validate(&self) -> Result<(), SurfaceError> {
+    pub fn validate(&self) -> Result<(), Error> {
         let (lo, hi) = Self::SIZE_RANGE_M;
         match *self {
             Shape::Plane => Ok(()),
@@ -152,12 +152,12 @@ impl Shape {
     }
 }
 
-fn check(field: &'static str, value: f64, min: f64, max: f64) -> Result<(), SurfaceError> {
+fn check(field: &'static str, value: f64, min: f64, max: f64) -> Result<(), Error> {
     // Written so that NaN fails.
     if value >= min && value <= max {
         Ok(())
     } else {
-        Err(SurfaceError::OutOfRange {
+        Err(Error::OutOfRange {
             field,
             value,
             min,
@@ -182,7 +182,7 @@ pub struct PoseConfig {
 
 impl PoseConfig {
     /// The pose as an isometry, or an error naming a non-finite component.
-    pub fn to_isometry(&self) -> Result<Isometry3<f64>, SurfaceError> {
+    pub fn to_isometry(&self) -> Result<Isometry3<f64>, Error> {
         const P: [&str; 3] = [
             "pose.position_m[0]",
             "pose.position_m[1]",
@@ -195,7 +195,7 @@ impl PoseConfig {
             .chain(R.iter().zip(self.rpy_rad))
         {
             if !v.is_finite() {
-                return Err(SurfaceError::NonFinitePose {
+                return Err(Error::NonFinitePose {
                     field: name,
                     value: v,
                 });
@@ -223,7 +223,7 @@ impl PoseConfig {
 /// Serde form of a [`Surface`]: a shape and where it sits in the base frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct SurfaceConfig {
+pub struct Config {
     /// The geometry; default a plane.
     pub shape: Shape,
     /// Pose of the shape's local frame in the base frame; default identity.
@@ -232,7 +232,7 @@ pub struct SurfaceConfig {
 
 /// What a surface knows about one point.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SurfaceQuery {
+pub struct Query {
     /// Signed distance from the surface (m): positive outside, negative inside (approximate for
     /// superquadrics, see the module docs).
     pub signed_distance_m: f64,
@@ -524,11 +524,11 @@ enum Kernel {
 
 /// An object surface placed in the arm's base frame.
 ///
-/// Built by [`Surface::new`] (validated), or deserialised from a [`SurfaceConfig`]. All queries
+/// Built by [`Surface::new`] (validated), or deserialised from a [`Config`]. All queries
 /// take and return base-frame quantities and allocate nothing. Non-finite points give NaN
 /// results, never a panic.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(try_from = "SurfaceConfig", into = "SurfaceConfig")]
+#[serde(try_from = "Config", into = "Config")]
 pub struct Surface {
     shape: Shape,
     pose_base: Isometry3<f64>,
@@ -538,14 +538,14 @@ pub struct Surface {
     kernel: Kernel,
 }
 
-impl TryFrom<SurfaceConfig> for Surface {
-    type Error = SurfaceError;
-    fn try_from(cfg: SurfaceConfig) -> Result<Self, SurfaceError> {
+impl TryFrom<Config> for Surface {
+    type Error = Error;
+    fn try_from(cfg: Config) -> Result<Self, Error> {
         Surface::from_config(&cfg)
     }
 }
 
-impl From<Surface> for SurfaceConfig {
+impl From<Surface> for Config {
     fn from(s: Surface) -> Self {
         s.config()
     }
@@ -553,7 +553,7 @@ impl From<Surface> for SurfaceConfig {
 
 impl Surface {
     /// A validated surface with the given shape and pose of its local frame in the base frame.
-    pub fn new(shape: Shape, pose_base: Isometry3<f64>) -> Result<Self, SurfaceError> {
+    pub fn new(shape: Shape, pose_base: Isometry3<f64>) -> Result<Self, Error> {
         shape.validate()?;
         let t = pose_base.translation.vector;
         let q = pose_base.rotation.coords;
@@ -567,7 +567,7 @@ impl Surface {
         .chain(["pose.rotation"; 4].into_iter().zip(q.iter()))
         {
             if !v.is_finite() {
-                return Err(SurfaceError::NonFinitePose {
+                return Err(Error::NonFinitePose {
                     field: name,
                     value: *v,
                 });
@@ -599,13 +599,13 @@ impl Surface {
     }
 
     /// A validated surface from its configuration form.
-    pub fn from_config(cfg: &SurfaceConfig) -> Result<Self, SurfaceError> {
+    pub fn from_config(cfg: &Config) -> Result<Self, Error> {
         Surface::new(cfg.shape, cfg.pose.to_isometry()?)
     }
 
     /// The configuration form of this surface.
-    pub fn config(&self) -> SurfaceConfig {
-        SurfaceConfig {
+    pub fn config(&self) -> Config {
+        Config {
             shape: self.shape,
             pose: PoseConfig::from_isometry(&self.pose_base),
         }
@@ -673,7 +673,7 @@ impl Surface {
     ///
     /// Exact for plane, sphere and cylinder; the iterative projection of the module docs for a
     /// superquadric.
-    pub fn query(&self, point_base: &Point3<f64>) -> SurfaceQuery {
+    pub fn query(&self, point_base: &Point3<f64>) -> Query {
         let p = self.to_local(point_base);
         let (signed, n, c) = match self.kernel {
             Kernel::Superquadric(sq) => sq.closest(&p),
@@ -688,7 +688,7 @@ impl Surface {
     /// `point - signed distance * normal`: one evaluation), accurate near the surface. The
     /// estimated closest point is only approximately on the surface.
     #[inline]
-    pub fn query_fast(&self, point_base: &Point3<f64>) -> SurfaceQuery {
+    pub fn query_fast(&self, point_base: &Point3<f64>) -> Query {
         let p = self.to_local(point_base);
         let (signed, n, c) = match self.kernel {
             Kernel::Superquadric(sq) => sq.first_order(&p),
@@ -700,7 +700,7 @@ impl Surface {
     /// [`Surface::query_fast`] for a point strictly inside (`phi < 0`), `None` otherwise
     /// (including NaN). This is what the contact model calls per quadrature point.
     #[inline]
-    pub fn penetration(&self, point_base: &Point3<f64>) -> Option<SurfaceQuery> {
+    pub fn penetration(&self, point_base: &Point3<f64>) -> Option<Query> {
         let p = self.to_local(point_base);
         let (signed, n, c) = match self.kernel {
             Kernel::Superquadric(sq) => sq.first_order(&p),
@@ -771,8 +771,8 @@ impl Surface {
     }
 
     #[inline]
-    fn finish(&self, signed: f64, n_local: &Vector3<f64>, c_local: &Vector3<f64>) -> SurfaceQuery {
-        SurfaceQuery {
+    fn finish(&self, signed: f64, n_local: &Vector3<f64>, c_local: &Vector3<f64>) -> Query {
+        Query {
             signed_distance_m: signed,
             depth_m: if signed < 0.0 { -signed } else { 0.0 },
             normal_base: self.rot * n_local,
@@ -837,7 +837,7 @@ mod tests {
         ];
         for (shape, field) in cases {
             match Surface::new(*shape, Isometry3::identity()) {
-                Err(SurfaceError::OutOfRange { field: f, .. }) => {
+                Err(Error::OutOfRange { field: f, .. }) => {
                     assert_eq!(f, *field, "{shape:?}")
                 }
                 other => panic!("{shape:?} gave {other:?}"),
@@ -849,7 +849,7 @@ mod tests {
         };
         assert!(matches!(
             bad_pose.to_isometry(),
-            Err(SurfaceError::NonFinitePose {
+            Err(Error::NonFinitePose {
                 field: "pose.position_m[1]",
                 ..
             })

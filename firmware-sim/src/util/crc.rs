@@ -48,7 +48,7 @@ static CRC16_TABLE: [u16; 256] = crc16_table();
 static CRC8_TABLE: [u8; 256] = crc8_table();
 
 /// CRC-16/MODBUS of `bytes`.
-pub fn crc16_modbus(bytes: &[u8]) -> u16 {
+pub fn modbus(bytes: &[u8]) -> u16 {
     let mut crc = 0xFFFFu16;
     for &b in bytes {
         crc = (crc >> 8) ^ CRC16_TABLE[usize::from((crc as u8) ^ b)];
@@ -57,13 +57,13 @@ pub fn crc16_modbus(bytes: &[u8]) -> u16 {
 }
 
 /// CRC-8/SAE-J1850 of `bytes`.
-pub fn crc8_j1850(bytes: &[u8]) -> u8 {
-    crc8_j1850_update(0xFF, bytes) ^ 0xFF
+pub fn j1850(bytes: &[u8]) -> u8 {
+    j1850_update(0xFF, bytes) ^ 0xFF
 }
 
 /// Feeds `bytes` into a running (not yet final-xored) J1850 register; start with `0xFF`,
 /// finish with `^ 0xFF`. Lets callers prefix a data id without building a buffer.
-pub fn crc8_j1850_update(mut reg: u8, bytes: &[u8]) -> u8 {
+pub fn j1850_update(mut reg: u8, bytes: &[u8]) -> u8 {
     for &b in bytes {
         reg = CRC8_TABLE[usize::from(reg ^ b)];
     }
@@ -76,18 +76,18 @@ mod tests {
 
     #[test]
     fn crc16_modbus_matches_the_catalogue_check_value() {
-        assert_eq!(crc16_modbus(b"123456789"), 0x4B37);
+        assert_eq!(modbus(b"123456789"), 0x4B37);
     }
 
     #[test]
     fn crc16_modbus_matches_the_robotiq_gripper_manual_example() {
         // 09 03 07 D0 00 01 85 CF: CRC sent low byte first.
-        let crc = crc16_modbus(&[0x09, 0x03, 0x07, 0xD0, 0x00, 0x01]);
+        let crc = modbus(&[0x09, 0x03, 0x07, 0xD0, 0x00, 0x01]);
         assert_eq!(crc.to_le_bytes(), [0x85, 0xCF]);
     }
 
     #[test]
     fn crc8_j1850_matches_the_catalogue_check_value() {
-        assert_eq!(crc8_j1850(b"123456789"), 0x4B);
+        assert_eq!(j1850(b"123456789"), 0x4B);
     }
 }

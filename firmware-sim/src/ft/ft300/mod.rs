@@ -31,31 +31,31 @@ use core::time::Duration;
 
 use nalgebra::Vector3;
 
+use crate::ft::sensor;
 use crate::ft::sensor::SampleClock;
-use crate::{
-    Rng, SensorConfig, SensorConfigError, SensorModel, SensorSample, SimTime, Wrench, crc16_modbus,
-};
+use crate::util::crc;
+use crate::{Rng, SimTime, Wrench};
 
 /// The sensor's Modbus slave id.
-pub const FT300_SLAVE_ID: u8 = 9;
+pub const SLAVE_ID: u8 = 9;
 /// Length of a stream frame in bytes.
-pub const FT300_STREAM_FRAME_LEN: usize = 16;
+pub const STREAM_FRAME_LEN: usize = 16;
 /// The two bytes every stream frame starts with.
-pub const FT300_STREAM_HEADER: [u8; 2] = [0x20, 0x4E];
+pub const STREAM_HEADER: [u8; 2] = [0x20, 0x4E];
 /// First live force-torque register (Fx); Fy..Mz follow.
-pub const FT300_REG_FORCE_TORQUE: u16 = 180;
+pub const REG_FORCE_TORQUE: u16 = 180;
 /// First acceleration register (x); y, z follow.
-pub const FT300_REG_ACCELERATION: u16 = 190;
-/// The "select output" register; writing [`FT300_START_STREAM`] starts the stream.
-pub const FT300_REG_SELECT_OUTPUT: u16 = 410;
-/// The value written to [`FT300_REG_SELECT_OUTPUT`] to start the stream.
-pub const FT300_START_STREAM: u16 = 0x0200;
+pub const REG_ACCELERATION: u16 = 190;
+/// The "select output" register; writing [`START_STREAM`] starts the stream.
+pub const REG_SELECT_OUTPUT: u16 = 410;
+/// The value written to [`REG_SELECT_OUTPUT`] to start the stream.
+pub const START_STREAM: u16 = 0x0200;
 /// First firmware-version register (3 registers).
-pub const FT300_REG_FIRMWARE_VERSION: u16 = 500;
+pub const REG_FIRMWARE_VERSION: u16 = 500;
 /// First serial-number register (4 registers).
-pub const FT300_REG_SERIAL_NUMBER: u16 = 510;
+pub const REG_SERIAL_NUMBER: u16 = 510;
 /// Production-year register.
-pub const FT300_REG_PRODUCTION_YEAR: u16 = 514;
+pub const REG_PRODUCTION_YEAR: u16 = 514;
 /// Largest Modbus RTU frame (address + PDU + CRC).
 pub const MODBUS_RTU_MAX_FRAME: usize = 256;
 
@@ -69,7 +69,7 @@ pub const MODBUS_ILLEGAL_DATA_VALUE: u8 = 0x03;
 /// Why an FT 300 frame could not be encoded or decoded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 #[non_exhaustive]
-pub enum Ft300Error {
+pub enum Error {
     /// Not enough bytes yet for the frame.
     #[error("FT300 frame incomplete: {needed} bytes needed, {got} available; read more bytes")]
     Incomplete {
@@ -138,23 +138,23 @@ pub enum Ft300Error {
 
 fn put_crc(frame: &mut [u8]) {
     let n = frame.len() - 2;
-    let crc = crc16_modbus(&frame[..n]);
+    let crc = crc::modbus(&frame[..n]);
     frame[n..].copy_from_slice(&crc.to_le_bytes());
 }
 
-fn check_crc(frame: &[u8]) -> Result<(), Ft300Error> {
+fn check_crc(frame: &[u8]) -> Result<(), Error> {
     let n = frame.len() - 2;
-    let computed = crc16_modbus(&frame[..n]);
+    let computed = crc::modbus(&frame[..n]);
     let received = u16::from_le_bytes([frame[n], frame[n + 1]]);
     if computed == received {
         Ok(())
     } else {
-        Err(Ft300Error::BadCrc { computed, received })
+        Err(Error::BadCrc { computed, received })
     }
 }
 
 /// FC03 "read holding registers" request: `slave 03 start_hi start_lo qty_hi qty_lo crc_lo crc_hi`.
-pub fn ft300_fc03_request(slave: u8, start: u16, quantity: u16) -> [u8; 8] {
+pub fn fc03_request(slave: u8, start: u16, quantity: u16) -> [u8; 8] {
     let s = start.to_be_bytes();
     let q = quantity.to_be_bytes();
     let mut f = [slave, 0x03, s[0], s[1], q[0], q[1], 0, 0];
@@ -163,18 +163,14 @@ pub fn ft300_fc03_request(slave: u8, start: u16, quantity: u16) -> [u8; 8] {
 }
 
 /// FC03 response `slave 03 byte_count data.. crc` into `out`; returns its length `5 + 2n`.
-pub fn ft300_fc03_response(
-    slave: u8,
-    registers: &[u16],
-    out: &mut [u8],
-) -> Result<usize, Ft300Error> {
+pub fn fc03_response(slave: u8, registers: &[u16], out: &mut [u8]) -> Result<usize, Error> {
     let n = registers.len();
     if n == 0 || n > 125 {
-        return Err(Ft300Error::BadRegisterCount { count: n });
+        return Err(Error::BadRegisterCount { count: n });
     }
     let len = 5 + 2 * n;
     if out.len() < len {
-        return Err(Ft300Error::OutputTooSmall {
+        return Err(Error::OutputTooSmall {
             needed: len,
             got: out.len(),
         });
@@ -191,23 +187,23 @@ pub fn ft300_fc03_response(
 
 /// Decodes an FC03 response from `slave` at the start of `bytes` into `registers`; returns
 /// the number of registers (the frame is `5 + 2n` bytes). An exception response decodes as
-/// [`Ft300Error::Exception`].
-pub fn ft300_decode_fc03_response(
+/// [`Error::Exception`].
+pub fn decode_fc03_response(
     slave: u8,
     bytes: &[u8],
     registers: &mut [u16],
-) -> Result<usize, Ft300Error> {
+) -> Result<usize, Error> {
     let head = check_head(slave, 0x03, bytes)?;
     if let Some(e) = head {
         return Err(e);
     }
     let bc = usize::from(bytes[2]);
     if bc == 0 || bc % 2 != 0 || bc > 250 {
-        return Err(Ft300Error::BadRegisterCount { count: bc / 2 });
+        return Err(Error::BadRegisterCount { count: bc / 2 });
     }
     let len = 5 + bc;
     if bytes.len() < len {
-        return Err(Ft300Error::Incomplete {
+        return Err(Error::Incomplete {
             needed: len,
             got: bytes.len(),
         });
@@ -215,7 +211,7 @@ pub fn ft300_decode_fc03_response(
     check_crc(&bytes[..len])?;
     let n = bc / 2;
     if registers.len() < n {
-        return Err(Ft300Error::OutputTooSmall {
+        return Err(Error::OutputTooSmall {
             needed: n,
             got: registers.len(),
         });
@@ -227,34 +223,34 @@ pub fn ft300_decode_fc03_response(
 }
 
 /// Checks slave and function; `Ok(Some(Exception))` for a CRC-valid exception reply.
-fn check_head(slave: u8, function: u8, bytes: &[u8]) -> Result<Option<Ft300Error>, Ft300Error> {
+fn check_head(slave: u8, function: u8, bytes: &[u8]) -> Result<Option<Error>, Error> {
     if bytes.len() < 3 {
-        return Err(Ft300Error::Incomplete {
+        return Err(Error::Incomplete {
             needed: 3,
             got: bytes.len(),
         });
     }
     if bytes[0] != slave {
-        return Err(Ft300Error::WrongSlave {
+        return Err(Error::WrongSlave {
             got: bytes[0],
             expected: slave,
         });
     }
     if bytes[1] == function | 0x80 {
         if bytes.len() < 5 {
-            return Err(Ft300Error::Incomplete {
+            return Err(Error::Incomplete {
                 needed: 5,
                 got: bytes.len(),
             });
         }
         check_crc(&bytes[..5])?;
-        return Ok(Some(Ft300Error::Exception {
+        return Ok(Some(Error::Exception {
             function,
             code: bytes[2],
         }));
     }
     if bytes[1] != function {
-        return Err(Ft300Error::WrongFunction {
+        return Err(Error::WrongFunction {
             got: bytes[1],
             expected: function,
         });
@@ -264,19 +260,19 @@ fn check_head(slave: u8, function: u8, bytes: &[u8]) -> Result<Option<Ft300Error
 
 /// FC16 "write multiple registers" request into `out`:
 /// `slave 10 start qty byte_count data.. crc`; returns its length `9 + 2n`.
-pub fn ft300_fc16_request(
+pub fn fc16_request(
     slave: u8,
     start: u16,
     registers: &[u16],
     out: &mut [u8],
-) -> Result<usize, Ft300Error> {
+) -> Result<usize, Error> {
     let n = registers.len();
     if n == 0 || n > 123 {
-        return Err(Ft300Error::BadRegisterCount { count: n });
+        return Err(Error::BadRegisterCount { count: n });
     }
     let len = 9 + 2 * n;
     if out.len() < len {
-        return Err(Ft300Error::OutputTooSmall {
+        return Err(Error::OutputTooSmall {
             needed: len,
             got: out.len(),
         });
@@ -291,7 +287,7 @@ pub fn ft300_fc16_request(
 }
 
 /// The FC16 reply (echo of address and quantity): `slave 10 start qty crc`.
-pub fn ft300_fc16_echo(slave: u8, start: u16, quantity: u16) -> [u8; 8] {
+pub fn fc16_echo(slave: u8, start: u16, quantity: u16) -> [u8; 8] {
     let s = start.to_be_bytes();
     let q = quantity.to_be_bytes();
     let mut f = [slave, 0x10, s[0], s[1], q[0], q[1], 0, 0];
@@ -300,12 +296,12 @@ pub fn ft300_fc16_echo(slave: u8, start: u16, quantity: u16) -> [u8; 8] {
 }
 
 /// Decodes an FC16 echo from `slave` at the start of `bytes`: `(start, quantity)`.
-pub fn ft300_decode_fc16_echo(slave: u8, bytes: &[u8]) -> Result<(u16, u16), Ft300Error> {
+pub fn decode_fc16_echo(slave: u8, bytes: &[u8]) -> Result<(u16, u16), Error> {
     if let Some(e) = check_head(slave, 0x10, bytes)? {
         return Err(e);
     }
     if bytes.len() < 8 {
-        return Err(Ft300Error::Incomplete {
+        return Err(Error::Incomplete {
             needed: 8,
             got: bytes.len(),
         });
@@ -318,7 +314,7 @@ pub fn ft300_decode_fc16_echo(slave: u8, bytes: &[u8]) -> Result<(u16, u16), Ft3
 }
 
 /// A Modbus exception reply: `slave (function | 0x80) code crc`.
-pub fn ft300_exception_response(slave: u8, function: u8, code: u8) -> [u8; 5] {
+pub fn exception_response(slave: u8, function: u8, code: u8) -> [u8; 5] {
     let mut f = [slave, function | 0x80, code, 0, 0];
     put_crc(&mut f);
     f
@@ -326,7 +322,7 @@ pub fn ft300_exception_response(slave: u8, function: u8, code: u8) -> [u8; 5] {
 
 /// The wire counts of a wrench: forces x 100, moments x 1000, rounded and clipped to int16;
 /// the flag is true when any axis clipped or was not finite (which encodes as 0).
-pub fn ft300_counts_from_wrench(wrench: &Wrench) -> ([i16; 6], bool) {
+pub fn counts_from_wrench(wrench: &Wrench) -> ([i16; 6], bool) {
     let v = wrench.to_vector();
     let mut out = [0i16; 6];
     let mut clipped = false;
@@ -345,7 +341,7 @@ pub fn ft300_counts_from_wrench(wrench: &Wrench) -> ([i16; 6], bool) {
 }
 
 /// The wrench of wire counts: forces / 100 (N), moments / 1000 (N m).
-pub fn ft300_wrench_from_counts(counts: &[i16; 6]) -> Wrench {
+pub fn wrench_from_counts(counts: &[i16; 6]) -> Wrench {
     let f = |i: usize| f64::from(counts[i]);
     Wrench {
         force_n: Vector3::new(f(0) / 100.0, f(1) / 100.0, f(2) / 100.0),
@@ -354,9 +350,9 @@ pub fn ft300_wrench_from_counts(counts: &[i16; 6]) -> Wrench {
 }
 
 /// A 16-byte stream frame for `counts` (see the module docs).
-pub fn ft300_encode_stream_frame(counts: &[i16; 6]) -> [u8; FT300_STREAM_FRAME_LEN] {
-    let mut f = [0u8; FT300_STREAM_FRAME_LEN];
-    f[..2].copy_from_slice(&FT300_STREAM_HEADER);
+pub fn encode_stream_frame(counts: &[i16; 6]) -> [u8; STREAM_FRAME_LEN] {
+    let mut f = [0u8; STREAM_FRAME_LEN];
+    f[..2].copy_from_slice(&STREAM_HEADER);
     for (i, c) in counts.iter().enumerate() {
         f[2 + 2 * i..4 + 2 * i].copy_from_slice(&c.to_le_bytes());
     }
@@ -365,11 +361,9 @@ pub fn ft300_encode_stream_frame(counts: &[i16; 6]) -> [u8; FT300_STREAM_FRAME_L
 }
 
 /// Decodes one 16-byte stream frame into its counts.
-pub fn ft300_decode_stream_frame(
-    frame: &[u8; FT300_STREAM_FRAME_LEN],
-) -> Result<[i16; 6], Ft300Error> {
-    if frame[..2] != FT300_STREAM_HEADER {
-        return Err(Ft300Error::BadHeader);
+pub fn decode_stream_frame(frame: &[u8; STREAM_FRAME_LEN]) -> Result<[i16; 6], Error> {
+    if frame[..2] != STREAM_HEADER {
+        return Err(Error::BadHeader);
     }
     check_crc(frame)?;
     Ok(core::array::from_fn(|i| {
@@ -384,15 +378,15 @@ pub fn ft300_decode_stream_frame(
 /// so it locks back on within one frame after garbage or a lost byte. Bytes discarded while
 /// hunting are counted as garbage. Fixed 16-byte buffer, no allocation.
 #[derive(Debug, Clone, Default)]
-pub struct Ft300StreamDecoder {
-    buf: [u8; FT300_STREAM_FRAME_LEN],
+pub struct StreamDecoder {
+    buf: [u8; STREAM_FRAME_LEN],
     len: usize,
     frames: u64,
     bad_crc_frames: u64,
     garbage_bytes: u64,
 }
 
-impl Ft300StreamDecoder {
+impl StreamDecoder {
     /// An empty decoder.
     pub fn new() -> Self {
         Self::default()
@@ -401,10 +395,10 @@ impl Ft300StreamDecoder {
     /// Feeds one byte; returns the counts of a frame completed by it.
     pub fn push(&mut self, byte: u8) -> Option<[i16; 6]> {
         self.accept(byte);
-        if self.len < FT300_STREAM_FRAME_LEN {
+        if self.len < STREAM_FRAME_LEN {
             return None;
         }
-        match ft300_decode_stream_frame(&self.buf) {
+        match decode_stream_frame(&self.buf) {
             Ok(counts) => {
                 self.frames += 1;
                 self.len = 0;
@@ -425,11 +419,11 @@ impl Ft300StreamDecoder {
     /// Appends `byte` to the candidate, or discards it while no header is in sight.
     fn accept(&mut self, byte: u8) {
         match self.len {
-            0 if byte != FT300_STREAM_HEADER[0] => self.garbage_bytes += 1,
-            1 if byte != FT300_STREAM_HEADER[1] => {
+            0 if byte != STREAM_HEADER[0] => self.garbage_bytes += 1,
+            1 if byte != STREAM_HEADER[1] => {
                 // The lone 0x20 was garbage; this byte may start a new header.
                 self.garbage_bytes += 1;
-                if byte == FT300_STREAM_HEADER[0] {
+                if byte == STREAM_HEADER[0] {
                     self.buf[0] = byte;
                 } else {
                     self.garbage_bytes += 1;
@@ -467,7 +461,7 @@ impl Ft300StreamDecoder {
 /// Configuration of the emulated FT 300.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct Ft300Config {
+pub struct Config {
     /// Modbus slave id. Default 9. Bounds: `1..=247`.
     pub slave_id: u8,
     /// The three characters of the firmware version string (registers 500, 501 high).
@@ -497,15 +491,15 @@ pub struct Ft300Config {
     /// Start in stream mode at power-up (the driver copes with either). Default false.
     pub stream_at_boot: bool,
     /// Sensor imperfections; the sample rate is the stream rate. Default: the
-    /// [`SensorConfig`] defaults with `sample_rate_hz = 100`. Bounds: `sample_rate_hz` at
+    /// [`sensor::Config`] defaults with `sample_rate_hz = 100`. Bounds: `sample_rate_hz` at
     /// most 120 (a 16-byte frame takes 8.33 ms at 19200 bit/s); other fields as documented.
-    pub sensor: SensorConfig,
+    pub sensor: sensor::Config,
 }
 
-impl Default for Ft300Config {
+impl Default for Config {
     fn default() -> Self {
-        Ft300Config {
-            slave_id: FT300_SLAVE_ID,
+        Config {
+            slave_id: SLAVE_ID,
             firmware_prefix: "FTS".into(),
             firmware_major: 3,
             firmware_minor: 0,
@@ -516,20 +510,20 @@ impl Default for Ft300Config {
             jam_min_ff_bytes: 10,
             modbus_gap_timeout_us: 1823,
             stream_at_boot: false,
-            sensor: SensorConfig {
+            sensor: sensor::Config {
                 sample_rate_hz: 100.0,
-                ..SensorConfig::default()
+                ..sensor::Config::default()
             },
         }
     }
 }
 
-fn ascii3(field: &'static str, s: &str) -> Result<[u8; 3], SensorConfigError> {
+fn ascii3(field: &'static str, s: &str) -> Result<[u8; 3], sensor::ConfigError> {
     let b = s.as_bytes();
     if b.len() == 3 && b.iter().all(|c| (0x20..=0x7E).contains(c)) {
         Ok([b[0], b[1], b[2]])
     } else {
-        Err(SensorConfigError::out_of_bounds(
+        Err(sensor::ConfigError::out_of_bounds(
             field,
             s,
             "exactly 3 printable ASCII characters",
@@ -537,15 +531,15 @@ fn ascii3(field: &'static str, s: &str) -> Result<[u8; 3], SensorConfigError> {
     }
 }
 
-impl Ft300Config {
+impl Config {
     /// Checks every field against its documented bounds.
-    pub fn validate(&self) -> Result<(), SensorConfigError> {
+    pub fn validate(&self) -> Result<(), sensor::ConfigError> {
         self.checked().map(|_| ())
     }
 
-    fn checked(&self) -> Result<([u8; 3], [u8; 3]), SensorConfigError> {
+    fn checked(&self) -> Result<([u8; 3], [u8; 3]), sensor::ConfigError> {
         if !(1..=247).contains(&self.slave_id) {
-            return Err(SensorConfigError::out_of_bounds(
+            return Err(sensor::ConfigError::out_of_bounds(
                 "slave_id",
                 self.slave_id,
                 "1..=247",
@@ -554,14 +548,14 @@ impl Ft300Config {
         let fw = ascii3("firmware_prefix", &self.firmware_prefix)?;
         let sn = ascii3("serial_prefix", &self.serial_prefix)?;
         if !(1..=50).contains(&self.jam_min_ff_bytes) {
-            return Err(SensorConfigError::out_of_bounds(
+            return Err(sensor::ConfigError::out_of_bounds(
                 "jam_min_ff_bytes",
                 self.jam_min_ff_bytes,
                 "1..=50",
             ));
         }
         if self.modbus_gap_timeout_us > 1_000_000 {
-            return Err(SensorConfigError::out_of_bounds(
+            return Err(sensor::ConfigError::out_of_bounds(
                 "modbus_gap_timeout_us",
                 self.modbus_gap_timeout_us,
                 "0..=1000000 us",
@@ -569,7 +563,7 @@ impl Ft300Config {
         }
         self.sensor.validate()?;
         if self.sensor.sample_rate_hz > 120.0 {
-            return Err(SensorConfigError::out_of_bounds(
+            return Err(sensor::ConfigError::out_of_bounds(
                 "sensor.sample_rate_hz",
                 self.sensor.sample_rate_hz,
                 "at most 120 Hz for the FT300 stream (set 100)",
@@ -581,7 +575,7 @@ impl Ft300Config {
 
 /// The FT 300's communication mode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Ft300Mode {
+pub enum Mode {
     /// Answering Modbus RTU requests.
     Modbus,
     /// Sending stream frames; only a jam is understood.
@@ -590,7 +584,7 @@ pub enum Ft300Mode {
 
 /// Counters of the emulated FT 300, readable by the host at any time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct Ft300Status {
+pub struct Status {
     /// Modbus requests answered (exceptions included).
     pub requests_served: u64,
     /// Exception replies sent.
@@ -687,7 +681,7 @@ enum Parse {
 /// however the host chunks its writes. A candidate whose CRC fails, whose address cannot
 /// be a slave (> 247) or whose function code is unknown costs one byte and the parser looks
 /// again at the next, so it resynchronises after garbage. In addition, when
-/// [`Ft300Config::modbus_gap_timeout_us`] is non-zero, a partial request is discarded when
+/// [`Config::modbus_gap_timeout_us`] is non-zero, a partial request is discarded when
 /// the next bytes (or a tick) come later than that after its last byte: the Modbus RTU
 /// 3.5-character rule, seen at the resolution of the `now` values passed in (bytes of one
 /// `handle_rx` call share a timestamp).
@@ -702,36 +696,36 @@ enum Parse {
 ///
 /// After the FC16 echo, each sample (at the sensor's sample rate, 100 Hz by default) queues
 /// one 16-byte frame. Incoming bytes are only scanned for a jam: at least
-/// [`Ft300Config::jam_min_ff_bytes`] consecutive 0xFF bytes (across calls) stop the stream
+/// [`Config::jam_min_ff_bytes`] consecutive 0xFF bytes (across calls) stop the stream
 /// and return to Modbus mode; bytes after the run are parsed as Modbus. Frames already
 /// queued still go out. The transmit buffer holds 512 bytes; what does not fit is dropped
 /// whole and counted. Line rate is not modelled: the caller paces the bytes it takes.
 #[derive(Debug, Clone)]
 pub struct Ft300 {
-    config: Ft300Config,
+    config: Config,
     firmware_prefix: [u8; 3],
     serial_prefix: [u8; 3],
-    model: SensorModel,
+    model: sensor::Model,
     clock: SampleClock,
     load: Wrench,
     acceleration_g: Vector3<f64>,
-    latest_sample: SensorSample,
+    latest_sample: sensor::Sample,
     counts: [i16; 6],
-    mode: Ft300Mode,
+    mode: Mode,
     rx: [u8; MODBUS_RTU_MAX_FRAME],
     rx_len: usize,
     last_rx_at: SimTime,
     ff_run: u32,
     tx: ByteQueue,
-    status: Ft300Status,
+    status: Status,
 }
 
 impl Ft300 {
     /// A sensor configured by `config`, drawing noise from `rng`. Fails when the config is
     /// out of bounds.
-    pub fn new(config: &Ft300Config, rng: Rng) -> Result<Self, SensorConfigError> {
+    pub fn new(config: &Config, rng: Rng) -> Result<Self, sensor::ConfigError> {
         let (firmware_prefix, serial_prefix) = config.checked()?;
-        let model = SensorModel::new(&config.sensor, rng)?;
+        let model = sensor::Model::new(&config.sensor, rng)?;
         let clock = SampleClock::new(model.sample_period_ns());
         Ok(Ft300 {
             config: config.clone(),
@@ -741,19 +735,19 @@ impl Ft300 {
             clock,
             load: Wrench::zero(),
             acceleration_g: Vector3::zeros(),
-            latest_sample: SensorSample::default(),
+            latest_sample: sensor::Sample::default(),
             counts: [0; 6],
             mode: if config.stream_at_boot {
-                Ft300Mode::Stream
+                Mode::Stream
             } else {
-                Ft300Mode::Modbus
+                Mode::Modbus
             },
             rx: [0; MODBUS_RTU_MAX_FRAME],
             rx_len: 0,
             last_rx_at: SimTime::ZERO,
             ff_run: 0,
             tx: ByteQueue::new(),
-            status: Ft300Status::default(),
+            status: Status::default(),
         })
     }
 
@@ -769,17 +763,17 @@ impl Ft300 {
     }
 
     /// The current mode.
-    pub fn mode(&self) -> Ft300Mode {
+    pub fn mode(&self) -> Mode {
         self.mode
     }
 
     /// The counters.
-    pub fn status(&self) -> &Ft300Status {
+    pub fn status(&self) -> &Status {
         &self.status
     }
 
     /// The latest sensor sample before encoding (for recording ground truth).
-    pub fn latest_sample(&self) -> &SensorSample {
+    pub fn latest_sample(&self) -> &sensor::Sample {
         &self.latest_sample
     }
 
@@ -799,7 +793,7 @@ impl Ft300 {
     }
 
     /// The configuration the sensor was built from.
-    pub fn config(&self) -> &Ft300Config {
+    pub fn config(&self) -> &Config {
         &self.config
     }
 
@@ -812,8 +806,8 @@ impl Ft300 {
         }
         for &b in bytes {
             match self.mode {
-                Ft300Mode::Stream => self.stream_rx(b),
-                Ft300Mode::Modbus => {
+                Mode::Stream => self.stream_rx(b),
+                Mode::Modbus => {
                     // The parser keeps rx_len below a full frame, so there is always room.
                     if self.rx_len < MODBUS_RTU_MAX_FRAME {
                         self.rx[self.rx_len] = b;
@@ -858,7 +852,7 @@ impl Ft300 {
         if self.ff_run >= self.config.jam_min_ff_bytes {
             self.ff_run = 0;
             self.status.jams += 1;
-            self.mode = Ft300Mode::Modbus;
+            self.mode = Mode::Modbus;
             self.rx_len = 0;
         }
     }
@@ -868,15 +862,15 @@ impl Ft300 {
         self.status.skipped_samples = self.clock.skipped();
         for _ in 0..due {
             let s = self.model.sample(&self.load);
-            let (counts, clipped) = ft300_counts_from_wrench(&s.wrench);
+            let (counts, clipped) = counts_from_wrench(&s.wrench);
             self.status.samples += 1;
             if clipped || s.any_saturated() {
                 self.status.saturated_samples += 1;
             }
             self.latest_sample = s;
             self.counts = counts;
-            if self.mode == Ft300Mode::Stream {
-                let frame = ft300_encode_stream_frame(&counts);
+            if self.mode == Mode::Stream {
+                let frame = encode_stream_frame(&counts);
                 if self.tx.push_all(&frame) {
                     self.status.stream_frames += 1;
                 } else {
@@ -887,7 +881,7 @@ impl Ft300 {
     }
 
     fn parse_rx(&mut self) {
-        while self.rx_len > 0 && self.mode == Ft300Mode::Modbus {
+        while self.rx_len > 0 && self.mode == Mode::Modbus {
             match self.parse_front() {
                 Parse::NeedMore => return,
                 Parse::Skip(n) => {
@@ -993,7 +987,7 @@ impl Ft300 {
 
     fn exception(&mut self, function: u8, code: u8) {
         self.status.exceptions_sent += 1;
-        let f = ft300_exception_response(self.config.slave_id, function, code);
+        let f = exception_response(self.config.slave_id, function, code);
         self.send(&f);
     }
 
@@ -1016,22 +1010,22 @@ impl Ft300 {
                     }
                 }
                 let mut out = [0u8; MODBUS_RTU_MAX_FRAME];
-                match ft300_fc03_response(slave, &regs[..usize::from(qty)], &mut out) {
+                match fc03_response(slave, &regs[..usize::from(qty)], &mut out) {
                     Ok(n) => self.send(&out[..n]),
                     Err(_) => self.exception(function, MODBUS_ILLEGAL_DATA_VALUE),
                 }
             }
             0x10 => {
-                if start != FT300_REG_SELECT_OUTPUT || qty != 1 {
+                if start != REG_SELECT_OUTPUT || qty != 1 {
                     return self.exception(function, MODBUS_ILLEGAL_DATA_ADDRESS);
                 }
                 let value = u16::from_be_bytes([req[7], req[8]]);
-                if value != FT300_START_STREAM {
+                if value != START_STREAM {
                     return self.exception(function, MODBUS_ILLEGAL_DATA_VALUE);
                 }
-                let echo = ft300_fc16_echo(slave, start, qty);
+                let echo = fc16_echo(slave, start, qty);
                 self.send(&echo);
-                self.mode = Ft300Mode::Stream;
+                self.mode = Mode::Stream;
                 self.ff_run = 0;
                 self.status.streams_started += 1;
             }
@@ -1059,13 +1053,13 @@ mod tests {
         }
     }
 
-    fn ideal() -> Ft300Config {
-        Ft300Config {
-            sensor: SensorConfig {
+    fn ideal() -> Config {
+        Config {
+            sensor: sensor::Config {
                 sample_rate_hz: 100.0,
-                ..SensorConfig::ideal()
+                ..sensor::Config::ideal()
             },
-            ..Ft300Config::default()
+            ..Config::default()
         }
     }
 
@@ -1093,57 +1087,54 @@ mod tests {
             (180, 6, "09 03 00 B4 00 06 84 A6"),
         ];
         for (start, qty, golden) in cases {
-            assert_eq!(ft300_fc03_request(9, start, qty).to_vec(), hex(golden));
+            assert_eq!(fc03_request(9, start, qty).to_vec(), hex(golden));
         }
     }
 
     #[test]
     fn fc16_start_stream_and_echo_match_the_golden_vectors() {
         let mut out = [0u8; 16];
-        let n = ft300_fc16_request(9, 410, &[0x0200], &mut out).unwrap();
+        let n = fc16_request(9, 410, &[0x0200], &mut out).unwrap();
         assert_eq!(out[..n].to_vec(), hex("09 10 01 9A 00 01 02 02 00 CD CA"));
-        let echo = ft300_fc16_echo(9, 410, 1);
+        let echo = fc16_echo(9, 410, 1);
         assert_eq!(echo.to_vec(), hex("09 10 01 9A 00 01 21 52"));
-        assert_eq!(ft300_decode_fc16_echo(9, &echo), Ok((410, 1)));
+        assert_eq!(decode_fc16_echo(9, &echo), Ok((410, 1)));
     }
 
     #[test]
     fn stream_frames_match_the_golden_vectors() {
-        let zeros = ft300_encode_stream_frame(&[0; 6]);
+        let zeros = encode_stream_frame(&[0; 6]);
         assert_eq!(
             zeros.to_vec(),
             hex("20 4E 00 00 00 00 00 00 00 00 00 00 00 00 62 AF")
         );
         let w = wrench([1.0, -2.5, 10.0], [0.1, -0.05, 0.001]);
-        let (counts, clipped) = ft300_counts_from_wrench(&w);
+        let (counts, clipped) = counts_from_wrench(&w);
         assert!(!clipped);
         assert_eq!(counts, [100, -250, 1000, 100, -50, 1]);
-        let f = ft300_encode_stream_frame(&counts);
+        let f = encode_stream_frame(&counts);
         assert_eq!(
             f.to_vec(),
             hex("20 4E 64 00 06 FF E8 03 64 00 CE FF 01 00 8D 89")
         );
-        assert_eq!(ft300_decode_stream_frame(&f), Ok(counts));
-        let back = ft300_wrench_from_counts(&counts);
+        assert_eq!(decode_stream_frame(&f), Ok(counts));
+        let back = wrench_from_counts(&counts);
         assert!((back.to_vector() - w.to_vector()).amax() < 1e-12);
     }
 
     #[test]
     fn corrupt_stream_frames_are_rejected() {
-        let mut f = ft300_encode_stream_frame(&[1, 2, 3, 4, 5, 6]);
+        let mut f = encode_stream_frame(&[1, 2, 3, 4, 5, 6]);
         f[5] ^= 0x01;
-        assert!(matches!(
-            ft300_decode_stream_frame(&f),
-            Err(Ft300Error::BadCrc { .. })
-        ));
-        let mut g = ft300_encode_stream_frame(&[0; 6]);
+        assert!(matches!(decode_stream_frame(&f), Err(Error::BadCrc { .. })));
+        let mut g = encode_stream_frame(&[0; 6]);
         g[0] = 0x21;
-        assert_eq!(ft300_decode_stream_frame(&g), Err(Ft300Error::BadHeader));
+        assert_eq!(decode_stream_frame(&g), Err(Error::BadHeader));
     }
 
     #[test]
     fn counts_clip_at_the_int16_range() {
-        let (c, clipped) = ft300_counts_from_wrench(&wrench([400.0, -400.0, f64::NAN], [0.0; 3]));
+        let (c, clipped) = counts_from_wrench(&wrench([400.0, -400.0, f64::NAN], [0.0; 3]));
         assert!(clipped);
         assert_eq!(&c[..3], &[i16::MAX, i16::MIN, 0]);
     }
@@ -1151,36 +1142,36 @@ mod tests {
     #[test]
     fn fc03_response_round_trips_and_exceptions_decode() {
         let mut out = [0u8; 32];
-        let n = ft300_fc03_response(9, &[0x4654, 0x5303], &mut out).unwrap();
+        let n = fc03_response(9, &[0x4654, 0x5303], &mut out).unwrap();
         assert_eq!(n, 9);
         assert_eq!(&out[..7], &[0x09, 0x03, 0x04, 0x46, 0x54, 0x53, 0x03]);
-        assert_eq!(crc16_modbus(&out[..7]).to_le_bytes(), [out[7], out[8]]);
+        assert_eq!(crc::modbus(&out[..7]).to_le_bytes(), [out[7], out[8]]);
         let mut regs = [0u16; 4];
-        assert_eq!(ft300_decode_fc03_response(9, &out[..n], &mut regs), Ok(2));
+        assert_eq!(decode_fc03_response(9, &out[..n], &mut regs), Ok(2));
         assert_eq!(&regs[..2], &[0x4654, 0x5303]);
         assert_eq!(
-            ft300_decode_fc03_response(9, &out[..n - 1], &mut regs),
-            Err(Ft300Error::Incomplete { needed: 9, got: 8 })
+            decode_fc03_response(9, &out[..n - 1], &mut regs),
+            Err(Error::Incomplete { needed: 9, got: 8 })
         );
         assert!(matches!(
-            ft300_decode_fc03_response(8, &out[..n], &mut regs),
-            Err(Ft300Error::WrongSlave {
+            decode_fc03_response(8, &out[..n], &mut regs),
+            Err(Error::WrongSlave {
                 got: 9,
                 expected: 8
             })
         ));
-        let ex = ft300_exception_response(9, 0x03, 0x02);
+        let ex = exception_response(9, 0x03, 0x02);
         assert_eq!(
-            ft300_decode_fc03_response(9, &ex, &mut regs),
-            Err(Ft300Error::Exception {
+            decode_fc03_response(9, &ex, &mut regs),
+            Err(Error::Exception {
                 function: 3,
                 code: 2
             })
         );
-        assert!(ft300_fc03_response(9, &[], &mut out).is_err());
+        assert!(fc03_response(9, &[], &mut out).is_err());
         assert!(matches!(
-            ft300_fc03_response(9, &[0; 3], &mut out[..10]),
-            Err(Ft300Error::OutputTooSmall {
+            fc03_response(9, &[0; 3], &mut out[..10]),
+            Err(Error::OutputTooSmall {
                 needed: 11,
                 got: 10
             })
@@ -1191,9 +1182,9 @@ mod tests {
 
     #[test]
     fn stream_decoder_resynchronises_after_garbage_and_corruption() {
-        let a = ft300_encode_stream_frame(&[1, 2, 3, 4, 5, 6]);
-        let b = ft300_encode_stream_frame(&[-1, -2, -3, -4, -5, -6]);
-        let mut bad = ft300_encode_stream_frame(&[7; 6]);
+        let a = encode_stream_frame(&[1, 2, 3, 4, 5, 6]);
+        let b = encode_stream_frame(&[-1, -2, -3, -4, -5, -6]);
+        let mut bad = encode_stream_frame(&[7; 6]);
         bad[9] ^= 0x40;
         let mut bytes = vec![0x00, 0x20, 0x20, 0x13, 0x4E]; // garbage, incl. a false header start
         bytes.extend_from_slice(&a);
@@ -1201,7 +1192,7 @@ mod tests {
         bytes.extend_from_slice(&a[..7]); // a truncated frame (lost bytes)
         bytes.extend_from_slice(&b);
         bytes.extend_from_slice(&a);
-        let mut d = Ft300StreamDecoder::new();
+        let mut d = StreamDecoder::new();
         let got: Vec<_> = bytes.iter().filter_map(|&x| d.push(x)).collect();
         assert_eq!(
             got,
@@ -1223,7 +1214,7 @@ mod tests {
     // ---- firmware ----
 
     fn probe_fw(dev: &mut Ft300, now: SimTime) -> Vec<u8> {
-        dev.handle_rx(now, &ft300_fc03_request(9, 500, 1));
+        dev.handle_rx(now, &fc03_request(9, 500, 1));
         drain(dev)
     }
 
@@ -1233,27 +1224,27 @@ mod tests {
         let t = SimTime::ZERO;
         let reply = probe_fw(&mut dev, t);
         let mut regs = [0u16; 8];
-        assert_eq!(ft300_decode_fc03_response(9, &reply, &mut regs), Ok(1));
+        assert_eq!(decode_fc03_response(9, &reply, &mut regs), Ok(1));
         assert_eq!(regs[0] >> 8, u16::from(b'F'));
 
-        dev.handle_rx(t, &ft300_fc03_request(9, 500, 3));
+        dev.handle_rx(t, &fc03_request(9, 500, 3));
         let reply = drain(&mut dev);
-        assert_eq!(ft300_decode_fc03_response(9, &reply, &mut regs), Ok(3));
+        assert_eq!(decode_fc03_response(9, &reply, &mut regs), Ok(3));
         // "FTS-3.0.2"
         assert_eq!(&regs[..3], &[0x4654, 0x5303, 0x0002]);
 
-        dev.handle_rx(t, &ft300_fc03_request(9, 510, 4));
+        dev.handle_rx(t, &fc03_request(9, 510, 4));
         let reply = drain(&mut dev);
-        assert_eq!(ft300_decode_fc03_response(9, &reply, &mut regs), Ok(4));
+        assert_eq!(decode_fc03_response(9, &reply, &mut regs), Ok(4));
         let number = (u32::from(regs[3]) << 16) | u32::from(regs[2]);
         assert_eq!(
             (regs[0], regs[1] >> 8, number),
             (0x4654, u16::from(b'S'), 1234)
         );
 
-        dev.handle_rx(t, &ft300_fc03_request(9, 514, 1));
+        dev.handle_rx(t, &fc03_request(9, 514, 1));
         let reply = drain(&mut dev);
-        assert_eq!(ft300_decode_fc03_response(9, &reply, &mut regs), Ok(1));
+        assert_eq!(decode_fc03_response(9, &reply, &mut regs), Ok(1));
         assert_eq!(regs[0], 2016);
         assert_eq!(dev.status().requests_served, 4);
     }
@@ -1263,15 +1254,15 @@ mod tests {
         let mut dev = Ft300::new(&ideal(), Rng::seed_from_u64(1)).unwrap();
         dev.set_load(&wrench([1.0, -2.5, -10.0], [0.1, -0.05, 0.001]));
         dev.set_acceleration_g(&Vector3::new(0.0, 0.0, -1.0));
-        dev.handle_rx(SimTime::ZERO, &ft300_fc03_request(9, 180, 6));
+        dev.handle_rx(SimTime::ZERO, &fc03_request(9, 180, 6));
         let reply = drain(&mut dev);
         let mut regs = [0u16; 6];
-        assert_eq!(ft300_decode_fc03_response(9, &reply, &mut regs), Ok(6));
+        assert_eq!(decode_fc03_response(9, &reply, &mut regs), Ok(6));
         let counts: Vec<i16> = regs.iter().map(|&r| r as i16).collect();
         assert_eq!(counts, vec![100, -250, -1000, 100, -50, 1]);
-        dev.handle_rx(SimTime::ZERO, &ft300_fc03_request(9, 190, 3));
+        dev.handle_rx(SimTime::ZERO, &fc03_request(9, 190, 3));
         let reply = drain(&mut dev);
-        assert_eq!(ft300_decode_fc03_response(9, &reply, &mut regs), Ok(3));
+        assert_eq!(decode_fc03_response(9, &reply, &mut regs), Ok(3));
         assert_eq!(regs[2] as i16, -1000);
     }
 
@@ -1282,22 +1273,22 @@ mod tests {
         let mut regs = [0u16; 8];
         let cases: Vec<(Vec<u8>, u8, u8)> = vec![
             (
-                ft300_fc03_request(9, 186, 1).to_vec(),
+                fc03_request(9, 186, 1).to_vec(),
                 3,
                 MODBUS_ILLEGAL_DATA_ADDRESS,
             ),
             (
-                ft300_fc03_request(9, 184, 4).to_vec(),
+                fc03_request(9, 184, 4).to_vec(),
                 3,
                 MODBUS_ILLEGAL_DATA_ADDRESS,
             ),
             (
-                ft300_fc03_request(9, 500, 0).to_vec(),
+                fc03_request(9, 500, 0).to_vec(),
                 3,
                 MODBUS_ILLEGAL_DATA_VALUE,
             ),
             (
-                ft300_fc03_request(9, 500, 126).to_vec(),
+                fc03_request(9, 500, 126).to_vec(),
                 3,
                 MODBUS_ILLEGAL_DATA_VALUE,
             ),
@@ -1308,12 +1299,12 @@ mod tests {
             },
             {
                 let mut out = [0u8; 16];
-                let n = ft300_fc16_request(9, 411, &[0x0200], &mut out).unwrap();
+                let n = fc16_request(9, 411, &[0x0200], &mut out).unwrap();
                 (out[..n].to_vec(), 16, MODBUS_ILLEGAL_DATA_ADDRESS)
             },
             {
                 let mut out = [0u8; 16];
-                let n = ft300_fc16_request(9, 410, &[0x0100], &mut out).unwrap();
+                let n = fc16_request(9, 410, &[0x0100], &mut out).unwrap();
                 (out[..n].to_vec(), 16, MODBUS_ILLEGAL_DATA_VALUE)
             },
         ];
@@ -1322,15 +1313,15 @@ mod tests {
             let reply = drain(&mut dev);
             assert_eq!(
                 reply,
-                ft300_exception_response(9, function, code).to_vec(),
+                exception_response(9, function, code).to_vec(),
                 "{req:02X?}"
             );
             assert!(matches!(
-                ft300_decode_fc03_response(9, &reply, &mut regs),
-                Err(Ft300Error::Exception { .. }) | Err(Ft300Error::WrongFunction { .. })
+                decode_fc03_response(9, &reply, &mut regs),
+                Err(Error::Exception { .. }) | Err(Error::WrongFunction { .. })
             ));
         }
-        assert_eq!(dev.mode(), Ft300Mode::Modbus);
+        assert_eq!(dev.mode(), Mode::Modbus);
         assert_eq!(dev.status().exceptions_sent, 7);
     }
 
@@ -1338,15 +1329,15 @@ mod tests {
     fn bad_crc_and_other_slaves_are_ignored_and_counted() {
         let mut dev = Ft300::new(&ideal(), Rng::seed_from_u64(1)).unwrap();
         let t = SimTime::ZERO;
-        let mut bad = ft300_fc03_request(9, 500, 1);
+        let mut bad = fc03_request(9, 500, 1);
         bad[7] ^= 0xFF;
         dev.handle_rx(t, &bad);
-        dev.handle_rx(t, &ft300_fc03_request(8, 500, 1));
+        dev.handle_rx(t, &fc03_request(8, 500, 1));
         let mut start_other = [0u8; 16];
-        let n = ft300_fc16_request(0, 410, &[0x0200], &mut start_other).unwrap();
+        let n = fc16_request(0, 410, &[0x0200], &mut start_other).unwrap();
         dev.handle_rx(t, &start_other[..n]);
         assert!(drain(&mut dev).is_empty());
-        assert_eq!(dev.mode(), Ft300Mode::Modbus);
+        assert_eq!(dev.mode(), Mode::Modbus);
         assert!(dev.status().bad_crc >= 1);
         assert_eq!(dev.status().other_slave, 2);
         // The parser is back in sync: the next good request is answered.
@@ -1356,7 +1347,7 @@ mod tests {
     #[test]
     fn requests_split_across_calls_are_reassembled_within_the_gap() {
         let mut dev = Ft300::new(&ideal(), Rng::seed_from_u64(1)).unwrap();
-        let req = ft300_fc03_request(9, 500, 1);
+        let req = fc03_request(9, 500, 1);
         dev.handle_rx(SimTime::from_micros(0), &req[..3]);
         dev.handle_tick(SimTime::from_micros(1000));
         dev.handle_rx(SimTime::from_micros(1500), &req[3..]);
@@ -1374,7 +1365,7 @@ mod tests {
         assert!(!probe_fw(&mut dev, SimTime::from_micros(20_000)).is_empty());
 
         // With the timeout disabled the same split is reassembled.
-        let cfg = Ft300Config {
+        let cfg = Config {
             modbus_gap_timeout_us: 0,
             ..ideal()
         };
@@ -1399,15 +1390,15 @@ mod tests {
 
         // Start the stream.
         let mut start = [0u8; 16];
-        let n = ft300_fc16_request(9, 410, &[0x0200], &mut start).unwrap();
+        let n = fc16_request(9, 410, &[0x0200], &mut start).unwrap();
         let t_start = SimTime::from_millis(105);
         dev.handle_rx(t_start, &start[..n]);
-        assert_eq!(dev.mode(), Ft300Mode::Stream);
+        assert_eq!(dev.mode(), Mode::Stream);
         let echo = drain(&mut dev);
         assert_eq!(echo, hex("09 10 01 9A 00 01 21 52"));
 
         // One second of 1 ms ticks; frames arrive at 100 Hz with the load's counts.
-        let mut dec = Ft300StreamDecoder::new();
+        let mut dec = StreamDecoder::new();
         let mut frame_ticks = Vec::new();
         for ms in 106..=1105u64 {
             let now = SimTime::from_millis(ms);
@@ -1428,30 +1419,26 @@ mod tests {
         assert_eq!(dec.garbage_bytes(), 0);
 
         // Modbus is ignored while streaming.
-        dev.handle_rx(SimTime::from_millis(1106), &ft300_fc03_request(9, 500, 1));
+        dev.handle_rx(SimTime::from_millis(1106), &fc03_request(9, 500, 1));
         dev.handle_tick(SimTime::from_millis(1106));
         assert!(
             drain(&mut dev).is_empty(),
             "no Modbus reply while streaming"
         );
-        assert_eq!(dev.mode(), Ft300Mode::Stream);
+        assert_eq!(dev.mode(), Mode::Stream);
 
         // Nine 0xFF are not a jam; ten are.
         dev.handle_rx(SimTime::from_millis(1107), &[0xFF; 9]);
-        assert_eq!(dev.mode(), Ft300Mode::Stream);
+        assert_eq!(dev.mode(), Mode::Stream);
         dev.handle_rx(SimTime::from_millis(1107), &[0x00]);
         dev.handle_rx(SimTime::from_millis(1107), &[0xFF; 9]);
         assert_eq!(
             dev.mode(),
-            Ft300Mode::Stream,
+            Mode::Stream,
             "the run restarts after a non-0xFF byte"
         );
         dev.handle_rx(SimTime::from_millis(1108), &[0xFF; 10]);
-        assert_eq!(
-            dev.mode(),
-            Ft300Mode::Modbus,
-            "ten in a row stop the stream"
-        );
+        assert_eq!(dev.mode(), Mode::Modbus, "ten in a row stop the stream");
         dev.handle_rx(SimTime::from_millis(1108), &[0xFF; 40]); // the rest of the driver's 50
         assert_eq!(dev.status().jams, 1);
         drain(&mut dev);
@@ -1463,26 +1450,26 @@ mod tests {
         // Back in Modbus mode: the probe is answered again.
         let reply = probe_fw(&mut dev, SimTime::from_millis(1300));
         let mut regs = [0u16; 1];
-        assert_eq!(ft300_decode_fc03_response(9, &reply, &mut regs), Ok(1));
+        assert_eq!(decode_fc03_response(9, &reply, &mut regs), Ok(1));
         assert_eq!(regs[0], 0x4654);
     }
 
     #[test]
     fn stream_at_boot_streams_without_a_request() {
-        let cfg = Ft300Config {
+        let cfg = Config {
             stream_at_boot: true,
             ..ideal()
         };
         let mut dev = Ft300::new(&cfg, Rng::seed_from_u64(1)).unwrap();
         dev.handle_tick(SimTime::from_millis(25));
         let bytes = drain(&mut dev);
-        let mut dec = Ft300StreamDecoder::new();
+        let mut dec = StreamDecoder::new();
         assert_eq!(bytes.iter().filter_map(|&b| dec.push(b)).count(), 3);
     }
 
     #[test]
     fn full_transmit_buffer_drops_whole_frames() {
-        let cfg = Ft300Config {
+        let cfg = Config {
             stream_at_boot: true,
             ..ideal()
         };
@@ -1495,75 +1482,75 @@ mod tests {
 
     #[test]
     fn invalid_configs_are_rejected_naming_the_field() {
-        let d = Ft300Config::default;
-        let fast = SensorConfig {
+        let d = Config::default;
+        let fast = sensor::Config {
             sample_rate_hz: 1000.0,
-            ..SensorConfig::default()
+            ..sensor::Config::default()
         };
-        let broken = SensorConfig {
+        let broken = sensor::Config {
             noise_std_force_n: [-1.0; 3],
-            ..SensorConfig::default()
+            ..sensor::Config::default()
         };
-        let cases: Vec<(Ft300Config, &str)> = vec![
-            (Ft300Config { slave_id: 0, ..d() }, "slave_id"),
+        let cases: Vec<(Config, &str)> = vec![
+            (Config { slave_id: 0, ..d() }, "slave_id"),
             (
-                Ft300Config {
+                Config {
                     slave_id: 248,
                     ..d()
                 },
                 "slave_id",
             ),
             (
-                Ft300Config {
+                Config {
                     firmware_prefix: "FT".into(),
                     ..d()
                 },
                 "firmware_prefix",
             ),
             (
-                Ft300Config {
+                Config {
                     firmware_prefix: "F\u{e9}S".into(),
                     ..d()
                 },
                 "firmware_prefix",
             ),
             (
-                Ft300Config {
+                Config {
                     serial_prefix: "ABCD".into(),
                     ..d()
                 },
                 "serial_prefix",
             ),
             (
-                Ft300Config {
+                Config {
                     jam_min_ff_bytes: 0,
                     ..d()
                 },
                 "jam_min_ff_bytes",
             ),
             (
-                Ft300Config {
+                Config {
                     jam_min_ff_bytes: 51,
                     ..d()
                 },
                 "jam_min_ff_bytes",
             ),
             (
-                Ft300Config {
+                Config {
                     modbus_gap_timeout_us: 1_000_001,
                     ..d()
                 },
                 "modbus_gap_timeout_us",
             ),
             (
-                Ft300Config {
+                Config {
                     sensor: fast,
                     ..d()
                 },
                 "sensor.sample_rate_hz",
             ),
             (
-                Ft300Config {
+                Config {
                     sensor: broken,
                     ..d()
                 },
@@ -1572,16 +1559,16 @@ mod tests {
         ];
         for (cfg, field) in cases {
             match cfg.validate() {
-                Err(SensorConfigError::OutOfBounds { field: f, .. }) => assert_eq!(f, field),
+                Err(sensor::ConfigError::OutOfBounds { field: f, .. }) => assert_eq!(f, field),
                 other => panic!("{field}: expected OutOfBounds, got {other:?}"),
             }
             assert!(Ft300::new(&cfg, Rng::seed_from_u64(0)).is_err());
         }
         assert!(d().validate().is_ok());
-        let parsed: Ft300Config =
+        let parsed: Config =
             toml::from_str("slave_id = 9\n[sensor]\nsample_rate_hz = 100.0").unwrap();
         assert!(parsed.validate().is_ok());
-        assert!(toml::from_str::<Ft300Config>("slave = 9").is_err());
+        assert!(toml::from_str::<Config>("slave = 9").is_err());
     }
 
     proptest! {
@@ -1598,7 +1585,7 @@ mod tests {
             ),
             start_streaming in any::<bool>(),
         ) {
-            let cfg = Ft300Config { stream_at_boot: start_streaming, ..Ft300Config::default() };
+            let cfg = Config { stream_at_boot: start_streaming, ..Config::default() };
             let mut dev = Ft300::new(&cfg, Rng::seed_from_u64(3)).unwrap();
             let mut now = SimTime::ZERO;
             let mut sink = [0u8; 64];
@@ -1614,15 +1601,15 @@ mod tests {
             // The driver's recovery: jam, wait, probe. It must always work.
             now = now + Duration::from_millis(1);
             dev.handle_rx(now, &[0xFF; 50]);
-            prop_assert_eq!(dev.mode(), Ft300Mode::Modbus);
+            prop_assert_eq!(dev.mode(), Mode::Modbus);
             now = now + Duration::from_millis(100);
             dev.handle_tick(now);
             while dev.poll_tx(&mut sink) > 0 {}
-            dev.handle_rx(now, &ft300_fc03_request(9, 500, 1));
+            dev.handle_rx(now, &fc03_request(9, 500, 1));
             let mut reply = [0u8; 16];
             let n = dev.poll_tx(&mut reply);
             let mut expected = [0u8; 16];
-            let m = ft300_fc03_response(9, &[0x4654], &mut expected).unwrap();
+            let m = fc03_response(9, &[0x4654], &mut expected).unwrap();
             prop_assert_eq!(&reply[..n], &expected[..m]);
         }
     }

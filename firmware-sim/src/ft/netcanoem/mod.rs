@@ -31,7 +31,7 @@
 //! A row of the 6x6 calibration matrix `C` (rows Fx Fy Fz Tx Ty Tz, columns SG0..SG5) maps
 //! gauge readings to output counts; dividing by the counts per unit gives the wrench:
 //! `[F*cpf; T*cpt] = C * (sg - bias)`, where `bias` is the host's tare reading of the
-//! gauges. See [`netcanoem_wrench_from_gauges`].
+//! gauges. See [`wrench_from_gauges`].
 //!
 //! # Status word
 //!
@@ -50,22 +50,21 @@
 
 use nalgebra::{Matrix6, Vector6};
 
+use crate::ft::sensor;
 use crate::ft::sensor::SampleClock;
-use crate::{
-    CanFrame, Device, FrameQueue, Rng, SensorConfig, SensorConfigError, SensorModel, SensorSample,
-    SimTime, Wrench,
-};
+use crate::util::ring;
+use crate::{CanFrame, Device, Rng, SimTime, Wrench};
 
 /// The base id the board uses out of the box (ids 0x200..=0x20F).
-pub const NETCANOEM_DEFAULT_BASE_ID: u8 = 0x20;
+pub const DEFAULT_BASE_ID: u8 = 0x20;
 
 /// The largest base id (7 bits).
-pub const NETCANOEM_MAX_BASE_ID: u8 = 0x7F;
+pub const MAX_BASE_ID: u8 = 0x7F;
 
 /// The 4-bit opcode in the low bits of a NETCANOEM identifier.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u8)]
-pub enum NetCanOemOpcode {
+pub enum Opcode {
     /// READ_SG request; first reply frame (status, SG0, SG2, SG4).
     ReadSgA = 0x0,
     /// Second READ_SG reply frame (SG1, SG3, SG5).
@@ -96,10 +95,10 @@ pub enum NetCanOemOpcode {
     ReadFirmwareVersion = 0xF,
 }
 
-impl NetCanOemOpcode {
+impl Opcode {
     /// The opcode for the low 4 bits of `raw`, or `None` for the unassigned 0xA and 0xB.
     pub fn from_bits(raw: u8) -> Option<Self> {
-        use NetCanOemOpcode::*;
+        use Opcode::*;
         Some(match raw & 0xF {
             0x0 => ReadSgA,
             0x1 => ReadSgB,
@@ -121,14 +120,14 @@ impl NetCanOemOpcode {
 }
 
 /// The 11-bit identifier `(base << 4) | opcode`; `base` is masked to 7 bits.
-pub fn netcanoem_id(base: u8, opcode: NetCanOemOpcode) -> u16 {
-    (u16::from(base & NETCANOEM_MAX_BASE_ID) << 4) | opcode as u16
+pub fn can_id(base: u8, opcode: Opcode) -> u16 {
+    (u16::from(base & MAX_BASE_ID) << 4) | opcode as u16
 }
 
 /// Why a NETCANOEM frame or conversion was rejected.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 #[non_exhaustive]
-pub enum NetCanOemError {
+pub enum Error {
     /// The frame's length does not match its opcode.
     #[error(
         "NETCANOEM opcode {opcode:#x}: DLC {dlc} where {expected} is required; send the documented payload length"
@@ -181,26 +180,26 @@ pub enum NetCanOemError {
 }
 
 /// Where a frame stands relative to one board's id block.
-fn classify(base: u8, frame: &CanFrame) -> Result<Option<u8>, NetCanOemError> {
-    let block = u32::from(base & NETCANOEM_MAX_BASE_ID);
+fn classify(base: u8, frame: &CanFrame) -> Result<Option<u8>, Error> {
+    let block = u32::from(base & MAX_BASE_ID);
     let raw = frame.raw_id();
     if raw > 0x7FF || raw >> 4 != block {
         return Ok(None);
     }
     if frame.is_extended() {
-        return Err(NetCanOemError::ExtendedId);
+        return Err(Error::ExtendedId);
     }
     if frame.is_remote() {
-        return Err(NetCanOemError::RemoteFrame);
+        return Err(Error::RemoteFrame);
     }
     Ok(Some((raw & 0xF) as u8))
 }
 
-fn check_dlc(opcode: u8, frame: &CanFrame, expected: u8) -> Result<(), NetCanOemError> {
+fn check_dlc(opcode: u8, frame: &CanFrame, expected: u8) -> Result<(), Error> {
     if frame.dlc() == usize::from(expected) {
         Ok(())
     } else {
-        Err(NetCanOemError::WrongDlc {
+        Err(Error::WrongDlc {
             opcode,
             dlc: frame.dlc() as u8,
             expected,
@@ -208,15 +207,15 @@ fn check_dlc(opcode: u8, frame: &CanFrame, expected: u8) -> Result<(), NetCanOem
     }
 }
 
-fn frame(base: u8, opcode: NetCanOemOpcode, data: &[u8]) -> CanFrame {
+fn frame(base: u8, opcode: Opcode, data: &[u8]) -> CanFrame {
     // Ids are at most 0x7FF and payloads at most 8 bytes by construction.
-    CanFrame::standard(netcanoem_id(base, opcode), data)
+    CanFrame::standard(can_id(base, opcode), data)
         .unwrap_or_else(|| unreachable!("NETCANOEM ids fit 11 bits and payloads fit 8 bytes"))
 }
 
 /// A request from the host to the board.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum NetCanOemRequest {
+pub enum Request {
     /// Read the status word and the six gauges.
     ReadSg,
     /// Read one row (0 = Fx .. 5 = Tz) of the active calibration matrix.
@@ -256,22 +255,22 @@ pub enum NetCanOemRequest {
     ReadFirmwareVersion,
 }
 
-impl NetCanOemRequest {
+impl Request {
     /// The request's opcode.
-    pub fn opcode(&self) -> NetCanOemOpcode {
-        use NetCanOemOpcode as O;
+    pub fn opcode(&self) -> Opcode {
+        use Opcode as O;
         match self {
-            NetCanOemRequest::ReadSg => O::ReadSgA,
-            NetCanOemRequest::ReadMatrix { .. } => O::ReadMatrixA,
-            NetCanOemRequest::ReadSerialNumber => O::ReadSerialNumber,
-            NetCanOemRequest::SetActiveCalibration { .. } => O::SetActiveCalibration,
-            NetCanOemRequest::ReadCountsPerUnit => O::ReadCountsPerUnit,
-            NetCanOemRequest::ReadUnitCodes => O::ReadUnitCodes,
-            NetCanOemRequest::ReadAdcVoltage { .. } => O::ReadAdcVoltage,
-            NetCanOemRequest::Reset => O::Reset,
-            NetCanOemRequest::SetBaseId { .. } => O::SetBaseId,
-            NetCanOemRequest::SetBaudRate { .. } => O::SetBaudRate,
-            NetCanOemRequest::ReadFirmwareVersion => O::ReadFirmwareVersion,
+            Request::ReadSg => O::ReadSgA,
+            Request::ReadMatrix { .. } => O::ReadMatrixA,
+            Request::ReadSerialNumber => O::ReadSerialNumber,
+            Request::SetActiveCalibration { .. } => O::SetActiveCalibration,
+            Request::ReadCountsPerUnit => O::ReadCountsPerUnit,
+            Request::ReadUnitCodes => O::ReadUnitCodes,
+            Request::ReadAdcVoltage { .. } => O::ReadAdcVoltage,
+            Request::Reset => O::Reset,
+            Request::SetBaseId { .. } => O::SetBaseId,
+            Request::SetBaudRate { .. } => O::SetBaudRate,
+            Request::ReadFirmwareVersion => O::ReadFirmwareVersion,
         }
     }
 
@@ -280,30 +279,30 @@ impl NetCanOemRequest {
     pub fn to_frame(&self, base: u8) -> CanFrame {
         let op = self.opcode();
         match *self {
-            NetCanOemRequest::ReadMatrix { row: b }
-            | NetCanOemRequest::SetActiveCalibration { index: b }
-            | NetCanOemRequest::ReadAdcVoltage { index: b }
-            | NetCanOemRequest::SetBaseId { base: b }
-            | NetCanOemRequest::SetBaudRate { divisor: b } => frame(base, op, &[b]),
+            Request::ReadMatrix { row: b }
+            | Request::SetActiveCalibration { index: b }
+            | Request::ReadAdcVoltage { index: b }
+            | Request::SetBaseId { base: b }
+            | Request::SetBaudRate { divisor: b } => frame(base, op, &[b]),
             _ => frame(base, op, &[]),
         }
     }
 
     /// Decodes a frame as a request to the board at `base`: `Ok(None)` when the frame is
     /// not on the board's id block, an error when it is but is not a valid request.
-    pub fn from_frame(base: u8, frame: &CanFrame) -> Result<Option<Self>, NetCanOemError> {
+    pub fn from_frame(base: u8, frame: &CanFrame) -> Result<Option<Self>, Error> {
         let Some(op_bits) = classify(base, frame)? else {
             return Ok(None);
         };
-        use NetCanOemOpcode as O;
-        let Some(op) = NetCanOemOpcode::from_bits(op_bits) else {
-            return Err(NetCanOemError::UnknownOpcode { opcode: op_bits });
+        use Opcode as O;
+        let Some(op) = Opcode::from_bits(op_bits) else {
+            return Err(Error::UnknownOpcode { opcode: op_bits });
         };
-        let arg = |max: u8| -> Result<u8, NetCanOemError> {
+        let arg = |max: u8| -> Result<u8, Error> {
             check_dlc(op_bits, frame, 1)?;
             let v = frame.data()[0];
             if v > max {
-                Err(NetCanOemError::ArgumentOutOfRange {
+                Err(Error::ArgumentOutOfRange {
                     opcode: op_bits,
                     value: v,
                 })
@@ -314,44 +313,44 @@ impl NetCanOemRequest {
         let req = match op {
             O::ReadSgA => {
                 check_dlc(op_bits, frame, 0)?;
-                NetCanOemRequest::ReadSg
+                Request::ReadSg
             }
             O::ReadMatrixA => {
                 check_dlc(op_bits, frame, 1)?;
                 let row = frame.data()[0];
                 if row > 5 {
-                    return Err(NetCanOemError::RowOutOfRange { row });
+                    return Err(Error::RowOutOfRange { row });
                 }
-                NetCanOemRequest::ReadMatrix { row }
+                Request::ReadMatrix { row }
             }
             O::ReadSerialNumber => {
                 check_dlc(op_bits, frame, 0)?;
-                NetCanOemRequest::ReadSerialNumber
+                Request::ReadSerialNumber
             }
-            O::SetActiveCalibration => NetCanOemRequest::SetActiveCalibration { index: arg(15)? },
+            O::SetActiveCalibration => Request::SetActiveCalibration { index: arg(15)? },
             O::ReadCountsPerUnit => {
                 check_dlc(op_bits, frame, 0)?;
-                NetCanOemRequest::ReadCountsPerUnit
+                Request::ReadCountsPerUnit
             }
             O::ReadUnitCodes => {
                 check_dlc(op_bits, frame, 0)?;
-                NetCanOemRequest::ReadUnitCodes
+                Request::ReadUnitCodes
             }
-            O::ReadAdcVoltage => NetCanOemRequest::ReadAdcVoltage { index: arg(7)? },
+            O::ReadAdcVoltage => Request::ReadAdcVoltage { index: arg(7)? },
             O::Reset => {
                 check_dlc(op_bits, frame, 0)?;
-                NetCanOemRequest::Reset
+                Request::Reset
             }
-            O::SetBaseId => NetCanOemRequest::SetBaseId {
-                base: arg(NETCANOEM_MAX_BASE_ID)?,
+            O::SetBaseId => Request::SetBaseId {
+                base: arg(MAX_BASE_ID)?,
             },
-            O::SetBaudRate => NetCanOemRequest::SetBaudRate { divisor: arg(255)? },
+            O::SetBaudRate => Request::SetBaudRate { divisor: arg(255)? },
             O::ReadFirmwareVersion => {
                 check_dlc(op_bits, frame, 0)?;
-                NetCanOemRequest::ReadFirmwareVersion
+                Request::ReadFirmwareVersion
             }
             O::ReadSgB | O::ReadMatrixB | O::ReadMatrixC => {
-                return Err(NetCanOemError::UnknownOpcode { opcode: op_bits });
+                return Err(Error::UnknownOpcode { opcode: op_bits });
             }
         };
         Ok(Some(req))
@@ -360,7 +359,7 @@ impl NetCanOemRequest {
 
 /// One reply frame from the board.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum NetCanOemResponse {
+pub enum Response {
     /// First READ_SG frame: status word and gauges 0, 2, 4.
     SgA {
         /// Status word (see the module docs).
@@ -463,12 +462,12 @@ fn be_u32(d: &[u8], at: usize) -> u32 {
     u32::from_be_bytes([d[at], d[at + 1], d[at + 2], d[at + 3]])
 }
 
-impl NetCanOemResponse {
+impl Response {
     /// Encodes the reply for the board at `base`.
     pub fn to_frame(&self, base: u8) -> CanFrame {
-        use NetCanOemOpcode as O;
+        use Opcode as O;
         match *self {
-            NetCanOemResponse::SgA {
+            Response::SgA {
                 status,
                 even_gauges: g,
             } => {
@@ -479,14 +478,14 @@ impl NetCanOemResponse {
                 }
                 frame(base, O::ReadSgA, &d)
             }
-            NetCanOemResponse::SgB { odd_gauges: g } => {
+            Response::SgB { odd_gauges: g } => {
                 let mut d = [0u8; 6];
                 for (i, v) in g.iter().enumerate() {
                     d[2 * i..2 + 2 * i].copy_from_slice(&v.to_be_bytes());
                 }
                 frame(base, O::ReadSgB, &d)
             }
-            NetCanOemResponse::MatrixPart { part, coefficients } => {
+            Response::MatrixPart { part, coefficients } => {
                 let op = match part {
                     0 => O::ReadMatrixA,
                     1 => O::ReadMatrixB,
@@ -497,11 +496,9 @@ impl NetCanOemResponse {
                 d[4..8].copy_from_slice(&coefficients[1].to_be_bytes());
                 frame(base, op, &d)
             }
-            NetCanOemResponse::SerialNumber(s) => frame(base, O::ReadSerialNumber, &s),
-            NetCanOemResponse::ActiveCalibration { index } => {
-                frame(base, O::SetActiveCalibration, &[index])
-            }
-            NetCanOemResponse::CountsPerUnit {
+            Response::SerialNumber(s) => frame(base, O::ReadSerialNumber, &s),
+            Response::ActiveCalibration { index } => frame(base, O::SetActiveCalibration, &[index]),
+            Response::CountsPerUnit {
                 counts_per_force,
                 counts_per_torque,
             } => {
@@ -510,15 +507,13 @@ impl NetCanOemResponse {
                 d[4..8].copy_from_slice(&counts_per_torque.to_be_bytes());
                 frame(base, O::ReadCountsPerUnit, &d)
             }
-            NetCanOemResponse::UnitCodes { force, torque } => {
+            Response::UnitCodes { force, torque } => {
                 frame(base, O::ReadUnitCodes, &[force, torque])
             }
-            NetCanOemResponse::AdcVoltage { value } => {
-                frame(base, O::ReadAdcVoltage, &value.to_be_bytes())
-            }
-            NetCanOemResponse::BaseId { base: b } => frame(base, O::SetBaseId, &[b]),
-            NetCanOemResponse::BaudRate { divisor } => frame(base, O::SetBaudRate, &[divisor]),
-            NetCanOemResponse::FirmwareVersion {
+            Response::AdcVoltage { value } => frame(base, O::ReadAdcVoltage, &value.to_be_bytes()),
+            Response::BaseId { base: b } => frame(base, O::SetBaseId, &[b]),
+            Response::BaudRate { divisor } => frame(base, O::SetBaudRate, &[divisor]),
+            Response::FirmwareVersion {
                 major,
                 minor,
                 build,
@@ -531,33 +526,33 @@ impl NetCanOemResponse {
 
     /// Decodes a frame as a reply from the board at `base`: `Ok(None)` when the frame is not
     /// on the board's id block, an error when it is but is not a valid reply (requests,
-    /// which share the ids, fail with [`NetCanOemError::WrongDlc`]).
-    pub fn from_frame(base: u8, frame: &CanFrame) -> Result<Option<Self>, NetCanOemError> {
+    /// which share the ids, fail with [`Error::WrongDlc`]).
+    pub fn from_frame(base: u8, frame: &CanFrame) -> Result<Option<Self>, Error> {
         let Some(op_bits) = classify(base, frame)? else {
             return Ok(None);
         };
-        use NetCanOemOpcode as O;
-        let Some(op) = NetCanOemOpcode::from_bits(op_bits) else {
-            return Err(NetCanOemError::UnknownOpcode { opcode: op_bits });
+        use Opcode as O;
+        let Some(op) = Opcode::from_bits(op_bits) else {
+            return Err(Error::UnknownOpcode { opcode: op_bits });
         };
         let d = frame.data();
         let r = match op {
             O::ReadSgA => {
                 check_dlc(op_bits, frame, 8)?;
-                NetCanOemResponse::SgA {
+                Response::SgA {
                     status: u16::from_be_bytes([d[0], d[1]]),
                     even_gauges: [be_i16(d, 2), be_i16(d, 4), be_i16(d, 6)],
                 }
             }
             O::ReadSgB => {
                 check_dlc(op_bits, frame, 6)?;
-                NetCanOemResponse::SgB {
+                Response::SgB {
                     odd_gauges: [be_i16(d, 0), be_i16(d, 2), be_i16(d, 4)],
                 }
             }
             O::ReadMatrixA | O::ReadMatrixB | O::ReadMatrixC => {
                 check_dlc(op_bits, frame, 8)?;
-                NetCanOemResponse::MatrixPart {
+                Response::MatrixPart {
                     part: op_bits - 2,
                     coefficients: [f32::from_bits(be_u32(d, 0)), f32::from_bits(be_u32(d, 4))],
                 }
@@ -566,49 +561,49 @@ impl NetCanOemResponse {
                 check_dlc(op_bits, frame, 8)?;
                 let mut s = [0u8; 8];
                 s.copy_from_slice(d);
-                NetCanOemResponse::SerialNumber(s)
+                Response::SerialNumber(s)
             }
             O::SetActiveCalibration => {
                 check_dlc(op_bits, frame, 1)?;
-                NetCanOemResponse::ActiveCalibration { index: d[0] }
+                Response::ActiveCalibration { index: d[0] }
             }
             O::ReadCountsPerUnit => {
                 check_dlc(op_bits, frame, 8)?;
-                NetCanOemResponse::CountsPerUnit {
+                Response::CountsPerUnit {
                     counts_per_force: be_u32(d, 0),
                     counts_per_torque: be_u32(d, 4),
                 }
             }
             O::ReadUnitCodes => {
                 check_dlc(op_bits, frame, 2)?;
-                NetCanOemResponse::UnitCodes {
+                Response::UnitCodes {
                     force: d[0],
                     torque: d[1],
                 }
             }
             O::ReadAdcVoltage => {
                 check_dlc(op_bits, frame, 2)?;
-                NetCanOemResponse::AdcVoltage {
+                Response::AdcVoltage {
                     value: u16::from_be_bytes([d[0], d[1]]),
                 }
             }
             O::SetBaseId => {
                 check_dlc(op_bits, frame, 1)?;
-                NetCanOemResponse::BaseId { base: d[0] }
+                Response::BaseId { base: d[0] }
             }
             O::SetBaudRate => {
                 check_dlc(op_bits, frame, 1)?;
-                NetCanOemResponse::BaudRate { divisor: d[0] }
+                Response::BaudRate { divisor: d[0] }
             }
             O::ReadFirmwareVersion => {
                 check_dlc(op_bits, frame, 4)?;
-                NetCanOemResponse::FirmwareVersion {
+                Response::FirmwareVersion {
                     major: d[0],
                     minor: d[1],
                     build: u16::from_be_bytes([d[2], d[3]]),
                 }
             }
-            O::Reset => return Err(NetCanOemError::UnknownOpcode { opcode: op_bits }),
+            O::Reset => return Err(Error::UnknownOpcode { opcode: op_bits }),
         };
         Ok(Some(r))
     }
@@ -616,24 +611,24 @@ impl NetCanOemResponse {
 
 /// A complete READ_SG reading: the status word and gauges SG0..SG5 in natural order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct NetCanOemSgReading {
-    /// Status word (see [`NetCanOemStatusWord`]).
+pub struct SgReading {
+    /// Status word (see [`StatusWord`]).
     pub status: u16,
     /// Gauges `[SG0 .. SG5]`.
     pub gauges: [i16; 6],
 }
 
-impl NetCanOemSgReading {
+impl SgReading {
     /// The two reply frames, in the order the board sends them.
     pub fn to_frames(&self, base: u8) -> [CanFrame; 2] {
         let g = self.gauges;
         [
-            NetCanOemResponse::SgA {
+            Response::SgA {
                 status: self.status,
                 even_gauges: [g[0], g[2], g[4]],
             }
             .to_frame(base),
-            NetCanOemResponse::SgB {
+            Response::SgB {
                 odd_gauges: [g[1], g[3], g[5]],
             }
             .to_frame(base),
@@ -642,31 +637,31 @@ impl NetCanOemSgReading {
 
     /// Rebuilds a reading from the two reply frames (first the opcode-0 frame, then the
     /// opcode-1 frame).
-    pub fn from_frames(base: u8, a: &CanFrame, b: &CanFrame) -> Result<Self, NetCanOemError> {
+    pub fn from_frames(base: u8, a: &CanFrame, b: &CanFrame) -> Result<Self, Error> {
         match (
-            NetCanOemResponse::from_frame(base, a)?,
-            NetCanOemResponse::from_frame(base, b)?,
+            Response::from_frame(base, a)?,
+            Response::from_frame(base, b)?,
         ) {
             (
-                Some(NetCanOemResponse::SgA {
+                Some(Response::SgA {
                     status,
                     even_gauges: e,
                 }),
-                Some(NetCanOemResponse::SgB { odd_gauges: o }),
-            ) => Ok(NetCanOemSgReading {
+                Some(Response::SgB { odd_gauges: o }),
+            ) => Ok(SgReading {
                 status,
                 gauges: [e[0], o[0], e[1], o[1], e[2], o[2]],
             }),
-            _ => Err(NetCanOemError::NotAnSgReply),
+            _ => Err(Error::NotAnSgReply),
         }
     }
 }
 
 /// The status word of a READ_SG reply, with the bits this emulation sets (module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct NetCanOemStatusWord(pub u16);
+pub struct StatusWord(pub u16);
 
-impl NetCanOemStatusWord {
+impl StatusWord {
     /// Bit 0: the board restarted since the last READ_SG reply.
     pub const WATCHDOG_RESET: u16 = 1 << 0;
     /// Bit 6: the active calibration slot is empty.
@@ -689,7 +684,7 @@ impl NetCanOemStatusWord {
 /// One calibration: the 6x6 matrix and the counts per unit (see the module docs).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct NetCanOemCalibration {
+pub struct Calibration {
     /// Rows Fx Fy Fz Tx Ty Tz, columns SG0..SG5: output counts per gauge count. Default: a
     /// diagonally dominant matrix with 10000 on the force and 1000 on the torque diagonal
     /// and up to 2 % cross-coupling, so ±30000 gauge counts span about ±300 N and ±30 N m.
@@ -702,9 +697,9 @@ pub struct NetCanOemCalibration {
     pub counts_per_torque: u32,
 }
 
-impl Default for NetCanOemCalibration {
+impl Default for Calibration {
     fn default() -> Self {
-        NetCanOemCalibration {
+        Calibration {
             matrix: [
                 [10000.0, 120.0, -85.0, 40.0, -210.0, 15.0],
                 [-95.0, 10050.0, 60.0, 180.0, -30.0, -70.0],
@@ -719,35 +714,35 @@ impl Default for NetCanOemCalibration {
     }
 }
 
-impl NetCanOemCalibration {
+impl Calibration {
     /// The matrix in `f64`.
     pub fn matrix_f64(&self) -> Matrix6<f64> {
         Matrix6::from_fn(|r, c| f64::from(self.matrix[r][c]))
     }
 
     /// Checks the documented bounds; returns the inverse of the matrix.
-    pub fn validate(&self) -> Result<Matrix6<f64>, SensorConfigError> {
+    pub fn validate(&self) -> Result<Matrix6<f64>, sensor::ConfigError> {
         if self
             .matrix
             .iter()
             .flatten()
             .any(|x| !x.is_finite() || x.abs() > 1e9)
         {
-            return Err(SensorConfigError::out_of_bounds(
+            return Err(sensor::ConfigError::out_of_bounds(
                 "calibration.matrix",
                 self.matrix,
                 "every entry finite with magnitude <= 1e9",
             ));
         }
         if self.counts_per_force == 0 {
-            return Err(SensorConfigError::out_of_bounds(
+            return Err(sensor::ConfigError::out_of_bounds(
                 "calibration.counts_per_force",
                 self.counts_per_force,
                 "1..=4294967295",
             ));
         }
         if self.counts_per_torque == 0 {
-            return Err(SensorConfigError::out_of_bounds(
+            return Err(sensor::ConfigError::out_of_bounds(
                 "calibration.counts_per_torque",
                 self.counts_per_torque,
                 "1..=4294967295",
@@ -761,7 +756,7 @@ impl NetCanOemCalibration {
         let ratio = if hi > 0.0 { lo / hi } else { 0.0 };
         match m.try_inverse() {
             Some(inv) if ratio > 1e-6 => Ok(inv),
-            _ => Err(SensorConfigError::CalibrationNotInvertible { ratio }),
+            _ => Err(sensor::ConfigError::CalibrationNotInvertible { ratio }),
         }
     }
 }
@@ -770,13 +765,13 @@ impl NetCanOemCalibration {
 /// `[F*cpf; T*cpt] = C * (gauges - gauge_bias)`, forces divided by `counts_per_force`,
 /// moments by `counts_per_torque`. `gauge_bias` is the host's tare reading (zeros for none).
 /// Pure; errors only when a counts-per-unit value is zero.
-pub fn netcanoem_wrench_from_gauges(
+pub fn wrench_from_gauges(
     gauges: &[i16; 6],
     gauge_bias: &[f64; 6],
-    calibration: &NetCanOemCalibration,
-) -> Result<Wrench, NetCanOemError> {
+    calibration: &Calibration,
+) -> Result<Wrench, Error> {
     if calibration.counts_per_force == 0 || calibration.counts_per_torque == 0 {
-        return Err(NetCanOemError::ZeroCountsPerUnit);
+        return Err(Error::ZeroCountsPerUnit);
     }
     let sg = Vector6::from_fn(|i, _| f64::from(gauges[i]) - gauge_bias[i]);
     let mut counts = calibration.matrix_f64() * sg;
@@ -792,7 +787,7 @@ pub fn netcanoem_wrench_from_gauges(
 /// Configuration of the emulated NETCANOEM board.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct NetCanOemConfig {
+pub struct Config {
     /// Base id at power-up. Default 0x20 (ids 0x200..=0x20F). Bounds: `0..=0x7F`.
     pub base_id: u8,
     /// Serial number. Default `"FT012345"`. Bounds: exactly 8 printable ASCII characters.
@@ -811,40 +806,40 @@ pub struct NetCanOemConfig {
     /// 3 N m, 4 N mm, 5 kgf cm, 6 kN m). Bounds: `0..=6`.
     pub torque_unit_code: u8,
     /// The calibration in slot 0 (the other 15 slots are empty).
-    pub calibration: NetCanOemCalibration,
+    pub calibration: Calibration,
     /// Time after a RESET during which the board ignores frames while it reboots (ms).
     /// Default 10. Bounds: `0..=5000`.
     pub reset_time_ms: u32,
     /// The sensor imperfections and the internal sample rate (default 1 kHz).
-    pub sensor: SensorConfig,
+    pub sensor: sensor::Config,
 }
 
-impl Default for NetCanOemConfig {
+impl Default for Config {
     fn default() -> Self {
-        NetCanOemConfig {
-            base_id: NETCANOEM_DEFAULT_BASE_ID,
+        Config {
+            base_id: DEFAULT_BASE_ID,
             serial_number: "FT012345".into(),
             firmware_major: 2,
             firmware_minor: 1,
             firmware_build: 300,
             force_unit_code: 2,
             torque_unit_code: 3,
-            calibration: NetCanOemCalibration::default(),
+            calibration: Calibration::default(),
             reset_time_ms: 10,
-            sensor: SensorConfig::default(),
+            sensor: sensor::Config::default(),
         }
     }
 }
 
-impl NetCanOemConfig {
+impl Config {
     /// Checks every field against its documented bounds.
-    pub fn validate(&self) -> Result<(), SensorConfigError> {
+    pub fn validate(&self) -> Result<(), sensor::ConfigError> {
         self.checked().map(|_| ())
     }
 
-    fn checked(&self) -> Result<([u8; 8], Matrix6<f64>), SensorConfigError> {
-        if self.base_id > NETCANOEM_MAX_BASE_ID {
-            return Err(SensorConfigError::out_of_bounds(
+    fn checked(&self) -> Result<([u8; 8], Matrix6<f64>), sensor::ConfigError> {
+        if self.base_id > MAX_BASE_ID {
+            return Err(sensor::ConfigError::out_of_bounds(
                 "base_id",
                 self.base_id,
                 "0..=0x7F",
@@ -852,28 +847,28 @@ impl NetCanOemConfig {
         }
         let s = self.serial_number.as_bytes();
         if s.len() != 8 || !s.iter().all(|c| (0x20..=0x7E).contains(c)) {
-            return Err(SensorConfigError::out_of_bounds(
+            return Err(sensor::ConfigError::out_of_bounds(
                 "serial_number",
                 &self.serial_number,
                 "exactly 8 printable ASCII characters",
             ));
         }
         if self.force_unit_code > 6 {
-            return Err(SensorConfigError::out_of_bounds(
+            return Err(sensor::ConfigError::out_of_bounds(
                 "force_unit_code",
                 self.force_unit_code,
                 "0..=6",
             ));
         }
         if self.torque_unit_code > 6 {
-            return Err(SensorConfigError::out_of_bounds(
+            return Err(sensor::ConfigError::out_of_bounds(
                 "torque_unit_code",
                 self.torque_unit_code,
                 "0..=6",
             ));
         }
         if self.reset_time_ms > 5000 {
-            return Err(SensorConfigError::out_of_bounds(
+            return Err(sensor::ConfigError::out_of_bounds(
                 "reset_time_ms",
                 self.reset_time_ms,
                 "0..=5000 ms",
@@ -889,7 +884,7 @@ impl NetCanOemConfig {
 
 /// Counters of the emulated board, readable by the host at any time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct NetCanOemStatus {
+pub struct Status {
     /// Frames on the board's ids with a DLC that does not fit the opcode.
     pub wrong_dlc: u64,
     /// Frames on the board's ids whose opcode is not a request.
@@ -920,7 +915,7 @@ pub struct NetCanOemStatus {
     pub range_exceedances: u64,
 }
 
-impl NetCanOemStatus {
+impl Status {
     /// Total invalid frames on the board's ids (every kind above `dropped_while_resetting`).
     pub fn invalid_frames(&self) -> u64 {
         self.wrong_dlc
@@ -938,39 +933,39 @@ const TX_CAPACITY: usize = 16;
 /// The emulated NETCANOEM board: a [`Device`] on the CAN bus.
 ///
 /// Feed it the true wrench with [`NetCanOem::set_load`]. At its sample rate it samples the
-/// [`SensorModel`], turns the measured wrench into gauge readings through the inverse of
+/// [`sensor::Model`], turns the measured wrench into gauge readings through the inverse of
 /// its calibration matrix, rounds them to int16 and clips them at the rails. A READ_SG
 /// request is answered with the latest sample: samples due up to the request's `now` are
 /// taken first. Replies go into a 16-frame queue drained by [`Device::poll_transmit`]; a
 /// reply that does not fit is dropped whole and counted.
 #[derive(Debug, Clone)]
 pub struct NetCanOem {
-    config: NetCanOemConfig,
+    config: Config,
     serial: [u8; 8],
     cal_inverse: Matrix6<f64>,
     base_id: u8,
     pending_base_id: u8,
     baud_divisor: u8,
     active_calibration: u8,
-    model: SensorModel,
+    model: sensor::Model,
     clock: SampleClock,
     load: Wrench,
-    latest_sample: SensorSample,
+    latest_sample: sensor::Sample,
     gauges: [i16; 6],
     gauge_saturated: bool,
     watchdog_reset: bool,
     can_error: bool,
     rebooting_until: Option<SimTime>,
-    tx: FrameQueue<TX_CAPACITY>,
-    status: NetCanOemStatus,
+    tx: ring::FrameQueue<TX_CAPACITY>,
+    status: Status,
 }
 
 impl NetCanOem {
     /// A board configured by `config`, drawing noise from `rng`. Fails when the config is
     /// out of bounds.
-    pub fn new(config: &NetCanOemConfig, rng: Rng) -> Result<Self, SensorConfigError> {
+    pub fn new(config: &Config, rng: Rng) -> Result<Self, sensor::ConfigError> {
         let (serial, cal_inverse) = config.checked()?;
-        let model = SensorModel::new(&config.sensor, rng)?;
+        let model = sensor::Model::new(&config.sensor, rng)?;
         let clock = SampleClock::new(model.sample_period_ns());
         Ok(NetCanOem {
             config: config.clone(),
@@ -983,14 +978,14 @@ impl NetCanOem {
             model,
             clock,
             load: Wrench::zero(),
-            latest_sample: SensorSample::default(),
+            latest_sample: sensor::Sample::default(),
             gauges: [0; 6],
             gauge_saturated: false,
             watchdog_reset: false,
             can_error: false,
             rebooting_until: None,
-            tx: FrameQueue::new(),
-            status: NetCanOemStatus::default(),
+            tx: ring::FrameQueue::new(),
+            status: Status::default(),
         })
     }
 
@@ -1001,44 +996,44 @@ impl NetCanOem {
     }
 
     /// The counters.
-    pub fn status(&self) -> &NetCanOemStatus {
+    pub fn status(&self) -> &Status {
         &self.status
     }
 
     /// The status word the next READ_SG reply would carry.
-    pub fn status_word(&self) -> NetCanOemStatusWord {
+    pub fn status_word(&self) -> StatusWord {
         let mut w = 0u16;
         if self.watchdog_reset {
-            w |= NetCanOemStatusWord::WATCHDOG_RESET;
+            w |= StatusWord::WATCHDOG_RESET;
         }
         if self.active_calibration != 0 {
-            w |= NetCanOemStatusWord::BAD_ACTIVE_CALIBRATION;
+            w |= StatusWord::BAD_ACTIVE_CALIBRATION;
         }
         if self.gauge_saturated {
-            w |= NetCanOemStatusWord::GAUGE_SATURATED;
+            w |= StatusWord::GAUGE_SATURATED;
         }
         if self.latest_sample.any_saturated() {
-            w |= NetCanOemStatusWord::RANGE_EXCEEDED;
+            w |= StatusWord::RANGE_EXCEEDED;
         }
         if self.can_error {
-            w |= NetCanOemStatusWord::CAN_BUS_ERROR;
+            w |= StatusWord::CAN_BUS_ERROR;
         }
         if w & 0x7FFE != 0 {
-            w |= NetCanOemStatusWord::ANY_ERROR;
+            w |= StatusWord::ANY_ERROR;
         }
-        NetCanOemStatusWord(w)
+        StatusWord(w)
     }
 
     /// The gauges and status word a READ_SG request would return now.
-    pub fn latest_reading(&self) -> NetCanOemSgReading {
-        NetCanOemSgReading {
+    pub fn latest_reading(&self) -> SgReading {
+        SgReading {
             status: self.status_word().0,
             gauges: self.gauges,
         }
     }
 
     /// The latest sensor sample before conversion to gauges (for recording ground truth).
-    pub fn latest_sample(&self) -> &SensorSample {
+    pub fn latest_sample(&self) -> &sensor::Sample {
         &self.latest_sample
     }
 
@@ -1058,7 +1053,7 @@ impl NetCanOem {
     }
 
     /// The configuration the board was built from.
-    pub fn config(&self) -> &NetCanOemConfig {
+    pub fn config(&self) -> &Config {
         &self.config
     }
 
@@ -1104,27 +1099,25 @@ impl NetCanOem {
         }
     }
 
-    fn count_error(&mut self, e: NetCanOemError) {
+    fn count_error(&mut self, e: Error) {
         let s = &mut self.status;
         match e {
-            NetCanOemError::WrongDlc { .. } => s.wrong_dlc += 1,
-            NetCanOemError::UnknownOpcode { .. } => s.unknown_opcode += 1,
-            NetCanOemError::RowOutOfRange { .. } => s.row_out_of_range += 1,
-            NetCanOemError::ArgumentOutOfRange { .. } => s.argument_out_of_range += 1,
-            NetCanOemError::RemoteFrame => s.remote_frames += 1,
-            NetCanOemError::ExtendedId => s.extended_ids += 1,
+            Error::WrongDlc { .. } => s.wrong_dlc += 1,
+            Error::UnknownOpcode { .. } => s.unknown_opcode += 1,
+            Error::RowOutOfRange { .. } => s.row_out_of_range += 1,
+            Error::ArgumentOutOfRange { .. } => s.argument_out_of_range += 1,
+            Error::RemoteFrame => s.remote_frames += 1,
+            Error::ExtendedId => s.extended_ids += 1,
             // Not produced by request decoding; counted as an unknown opcode to stay total.
-            NetCanOemError::ZeroCountsPerUnit | NetCanOemError::NotAnSgReply => {
-                s.unknown_opcode += 1
-            }
+            Error::ZeroCountsPerUnit | Error::NotAnSgReply => s.unknown_opcode += 1,
         }
     }
 
-    fn serve(&mut self, now: SimTime, req: NetCanOemRequest) {
+    fn serve(&mut self, now: SimTime, req: Request) {
         self.status.requests_served += 1;
         let base = self.base_id;
         match req {
-            NetCanOemRequest::ReadSg => {
+            Request::ReadSg => {
                 let reading = self.latest_reading();
                 let frames = reading.to_frames(base);
                 let before = self.status.tx_overflows;
@@ -1133,14 +1126,14 @@ impl NetCanOem {
                     self.watchdog_reset = false;
                 }
             }
-            NetCanOemRequest::ReadMatrix { row } => {
+            Request::ReadMatrix { row } => {
                 let r = if self.active_calibration == 0 {
                     self.config.calibration.matrix[usize::from(row)]
                 } else {
                     [0.0; 6]
                 };
                 let frames: [CanFrame; 3] = core::array::from_fn(|part| {
-                    NetCanOemResponse::MatrixPart {
+                    Response::MatrixPart {
                         part: part as u8,
                         coefficients: [r[2 * part], r[2 * part + 1]],
                     }
@@ -1148,37 +1141,37 @@ impl NetCanOem {
                 });
                 self.reply(&frames);
             }
-            NetCanOemRequest::ReadSerialNumber => {
-                self.reply(&[NetCanOemResponse::SerialNumber(self.serial).to_frame(base)]);
+            Request::ReadSerialNumber => {
+                self.reply(&[Response::SerialNumber(self.serial).to_frame(base)]);
             }
-            NetCanOemRequest::SetActiveCalibration { index } => {
+            Request::SetActiveCalibration { index } => {
                 self.active_calibration = index;
-                self.reply(&[NetCanOemResponse::ActiveCalibration { index }.to_frame(base)]);
+                self.reply(&[Response::ActiveCalibration { index }.to_frame(base)]);
             }
-            NetCanOemRequest::ReadCountsPerUnit => {
+            Request::ReadCountsPerUnit => {
                 let c = &self.config.calibration;
-                let f = NetCanOemResponse::CountsPerUnit {
+                let f = Response::CountsPerUnit {
                     counts_per_force: c.counts_per_force,
                     counts_per_torque: c.counts_per_torque,
                 }
                 .to_frame(base);
                 self.reply(&[f]);
             }
-            NetCanOemRequest::ReadUnitCodes => {
-                let f = NetCanOemResponse::UnitCodes {
+            Request::ReadUnitCodes => {
+                let f = Response::UnitCodes {
                     force: self.config.force_unit_code,
                     torque: self.config.torque_unit_code,
                 }
                 .to_frame(base);
                 self.reply(&[f]);
             }
-            NetCanOemRequest::ReadAdcVoltage { index } => {
+            Request::ReadAdcVoltage { index } => {
                 // Healthy mid-scale readings of a 12-bit ADC, one fixed value per channel.
                 const ADC: [u16; 8] = [2048, 2050, 2046, 2049, 2047, 2051, 2045, 2048];
                 let value = ADC[usize::from(index & 7)];
-                self.reply(&[NetCanOemResponse::AdcVoltage { value }.to_frame(base)]);
+                self.reply(&[Response::AdcVoltage { value }.to_frame(base)]);
             }
-            NetCanOemRequest::Reset => {
+            Request::Reset => {
                 self.status.resets += 1;
                 self.tx.clear();
                 self.base_id = self.pending_base_id;
@@ -1188,16 +1181,16 @@ impl NetCanOem {
                 let boot = core::time::Duration::from_millis(u64::from(self.config.reset_time_ms));
                 self.rebooting_until = Some(now + boot);
             }
-            NetCanOemRequest::SetBaseId { base: new } => {
+            Request::SetBaseId { base: new } => {
                 self.pending_base_id = new;
-                self.reply(&[NetCanOemResponse::BaseId { base: new }.to_frame(base)]);
+                self.reply(&[Response::BaseId { base: new }.to_frame(base)]);
             }
-            NetCanOemRequest::SetBaudRate { divisor } => {
+            Request::SetBaudRate { divisor } => {
                 self.baud_divisor = divisor;
-                self.reply(&[NetCanOemResponse::BaudRate { divisor }.to_frame(base)]);
+                self.reply(&[Response::BaudRate { divisor }.to_frame(base)]);
             }
-            NetCanOemRequest::ReadFirmwareVersion => {
-                let f = NetCanOemResponse::FirmwareVersion {
+            Request::ReadFirmwareVersion => {
+                let f = Response::FirmwareVersion {
                     major: self.config.firmware_major,
                     minor: self.config.firmware_minor,
                     build: self.config.firmware_build,
@@ -1213,7 +1206,7 @@ impl Device for NetCanOem {
     fn handle_frame(&mut self, now: SimTime, frame: &CanFrame) {
         self.advance_to(now);
         let rebooting = matches!(self.rebooting_until, Some(t) if now < t);
-        match NetCanOemRequest::from_frame(self.base_id, frame) {
+        match Request::from_frame(self.base_id, frame) {
             Ok(None) => {}
             _ if rebooting => self.status.dropped_while_resetting += 1,
             Ok(Some(req)) => self.serve(now, req),
@@ -1299,10 +1292,10 @@ mod tests {
         }
     }
 
-    fn ideal_config() -> NetCanOemConfig {
-        NetCanOemConfig {
-            sensor: SensorConfig::ideal(),
-            ..NetCanOemConfig::default()
+    fn ideal_config() -> Config {
+        Config {
+            sensor: sensor::Config::ideal(),
+            ..Config::default()
         }
     }
 
@@ -1314,21 +1307,15 @@ mod tests {
 
     #[test]
     fn ids_are_base_shifted_by_four_or_opcode() {
-        assert_eq!(netcanoem_id(0x20, NetCanOemOpcode::ReadSgA), 0x200);
-        assert_eq!(
-            netcanoem_id(0x20, NetCanOemOpcode::ReadFirmwareVersion),
-            0x20F
-        );
-        assert_eq!(
-            netcanoem_id(0x7F, NetCanOemOpcode::ReadFirmwareVersion),
-            0x7FF
-        );
-        assert_eq!(netcanoem_id(0x0A, NetCanOemOpcode::Reset), 0x0AC);
+        assert_eq!(can_id(0x20, Opcode::ReadSgA), 0x200);
+        assert_eq!(can_id(0x20, Opcode::ReadFirmwareVersion), 0x20F);
+        assert_eq!(can_id(0x7F, Opcode::ReadFirmwareVersion), 0x7FF);
+        assert_eq!(can_id(0x0A, Opcode::Reset), 0x0AC);
     }
 
     #[test]
     fn requests_encode_to_documented_frames() {
-        use NetCanOemRequest as R;
+        use Request as R;
         let cases: [(R, u16, &[u8]); 11] = [
             (R::ReadSg, 0x200, &[]),
             (R::ReadMatrix { row: 2 }, 0x202, &[0x02]),
@@ -1345,13 +1332,13 @@ mod tests {
         for (req, id, data) in cases {
             let f = req.to_frame(0x20);
             assert_eq!(f, std(id, data), "{req:?}");
-            assert_eq!(NetCanOemRequest::from_frame(0x20, &f), Ok(Some(req)));
+            assert_eq!(Request::from_frame(0x20, &f), Ok(Some(req)));
         }
     }
 
     #[test]
     fn sg_reply_interleaves_even_and_odd_gauges_big_endian() {
-        let r = NetCanOemSgReading {
+        let r = SgReading {
             status: 0x8001,
             gauges: [100, -2, 30000, -30000, 0x1234, -1],
         };
@@ -1363,10 +1350,10 @@ mod tests {
         );
         // SG1 = -2 = 0xFFFE, SG3 = -30000 = 0x8AD0, SG5 = -1 = 0xFFFF
         assert_eq!(b, std(0x201, &[0xFF, 0xFE, 0x8A, 0xD0, 0xFF, 0xFF]));
-        assert_eq!(NetCanOemSgReading::from_frames(0x20, &a, &b), Ok(r));
+        assert_eq!(SgReading::from_frames(0x20, &a, &b), Ok(r));
         assert_eq!(
-            NetCanOemSgReading::from_frames(0x20, &b, &a),
-            Err(NetCanOemError::NotAnSgReply)
+            SgReading::from_frames(0x20, &b, &a),
+            Err(Error::NotAnSgReply)
         );
     }
 
@@ -1395,16 +1382,16 @@ mod tests {
             ),
         ];
         for (part, coefficients, id, bytes) in cases {
-            let r = NetCanOemResponse::MatrixPart { part, coefficients };
+            let r = Response::MatrixPart { part, coefficients };
             let f = r.to_frame(0x20);
             assert_eq!(f, std(id, &bytes));
-            assert_eq!(NetCanOemResponse::from_frame(0x20, &f), Ok(Some(r)));
+            assert_eq!(Response::from_frame(0x20, &f), Ok(Some(r)));
         }
     }
 
     #[test]
     fn small_replies_encode_to_documented_bytes() {
-        use NetCanOemResponse as P;
+        use Response as P;
         let cases: [(P, u16, &[u8]); 7] = [
             (P::SerialNumber(*b"FT012345"), 0x205, b"FT012345"),
             (P::ActiveCalibration { index: 3 }, 0x206, &[0x03]),
@@ -1441,15 +1428,16 @@ mod tests {
         for (resp, id, data) in cases {
             let f = resp.to_frame(0x20);
             assert_eq!(f, std(id, data), "{resp:?}");
-            assert_eq!(NetCanOemResponse::from_frame(0x20, &f), Ok(Some(resp)));
+            assert_eq!(Response::from_frame(0x20, &f), Ok(Some(resp)));
         }
     }
 
     #[test]
     fn malformed_requests_are_classified_by_kind() {
-        use NetCanOemError as E;
+        use Error as E;
         let ext = CanFrame::extended(0x200, &[]).unwrap();
-        let rtr = CanFrame::new_remote(crate::StandardId::new(0x200).unwrap(), 0).unwrap();
+        let rtr =
+            CanFrame::new_remote(crate::util::frame::StandardId::new(0x200).unwrap(), 0).unwrap();
         let cases: [(CanFrame, E); 9] = [
             (
                 std(0x200, &[0]),
@@ -1488,23 +1476,17 @@ mod tests {
             (rtr, E::RemoteFrame),
         ];
         for (f, e) in cases {
-            assert_eq!(NetCanOemRequest::from_frame(0x20, &f), Err(e), "{f:?}");
+            assert_eq!(Request::from_frame(0x20, &f), Err(e), "{f:?}");
         }
-        assert_eq!(
-            NetCanOemRequest::from_frame(0x20, &std(0x210, &[])),
-            Ok(None)
-        );
-        assert_eq!(
-            NetCanOemRequest::from_frame(0x20, &std(0x1FF, &[])),
-            Ok(None)
-        );
+        assert_eq!(Request::from_frame(0x20, &std(0x210, &[])), Ok(None));
+        assert_eq!(Request::from_frame(0x20, &std(0x1FF, &[])), Ok(None));
         let far_ext = CanFrame::extended(0x1234_5200, &[]).unwrap();
-        assert_eq!(NetCanOemRequest::from_frame(0x20, &far_ext), Ok(None));
+        assert_eq!(Request::from_frame(0x20, &far_ext), Ok(None));
     }
 
     #[test]
     fn wrench_from_gauges_applies_bias_matrix_and_counts() {
-        let mut cal = NetCanOemCalibration {
+        let mut cal = Calibration {
             matrix: [[0.0; 6]; 6],
             ..Default::default()
         };
@@ -1513,7 +1495,7 @@ mod tests {
         }
         cal.counts_per_force = 4;
         cal.counts_per_torque = 8;
-        let w = netcanoem_wrench_from_gauges(
+        let w = wrench_from_gauges(
             &[10, 20, 30, 40, 50, 60],
             &[0.0, 0.0, 0.0, 0.0, 0.0, 4.0],
             &cal,
@@ -1522,8 +1504,8 @@ mod tests {
         assert_eq!(w, wrench([5.0, 10.0, 15.0], [10.0, 12.5, 14.0]));
         cal.counts_per_torque = 0;
         assert_eq!(
-            netcanoem_wrench_from_gauges(&[0; 6], &[0.0; 6], &cal),
-            Err(NetCanOemError::ZeroCountsPerUnit)
+            wrench_from_gauges(&[0; 6], &[0.0; 6], &cal),
+            Err(Error::ZeroCountsPerUnit)
         );
     }
 
@@ -1531,89 +1513,89 @@ mod tests {
 
     #[test]
     fn invalid_configs_are_rejected_naming_the_field() {
-        let d = NetCanOemConfig::default;
-        let mut singular = NetCanOemCalibration::default();
+        let d = Config::default;
+        let mut singular = Calibration::default();
         singular.matrix[5] = singular.matrix[4];
-        let mut nan = NetCanOemCalibration::default();
+        let mut nan = Calibration::default();
         nan.matrix[0][0] = f32::NAN;
-        let zero_cpf = NetCanOemCalibration {
+        let zero_cpf = Calibration {
             counts_per_force: 0,
             ..Default::default()
         };
-        let zero_cpt = NetCanOemCalibration {
+        let zero_cpt = Calibration {
             counts_per_torque: 0,
             ..Default::default()
         };
-        let bad_sensor = SensorConfig {
+        let bad_sensor = sensor::Config {
             sample_rate_hz: -1.0,
             ..Default::default()
         };
-        let cases: Vec<(NetCanOemConfig, &str)> = vec![
+        let cases: Vec<(Config, &str)> = vec![
             (
-                NetCanOemConfig {
+                Config {
                     base_id: 0x80,
                     ..d()
                 },
                 "base_id",
             ),
             (
-                NetCanOemConfig {
+                Config {
                     serial_number: "SHORT".into(),
                     ..d()
                 },
                 "serial_number",
             ),
             (
-                NetCanOemConfig {
+                Config {
                     serial_number: "FT01234\u{7}".into(),
                     ..d()
                 },
                 "serial_number",
             ),
             (
-                NetCanOemConfig {
+                Config {
                     force_unit_code: 7,
                     ..d()
                 },
                 "force_unit_code",
             ),
             (
-                NetCanOemConfig {
+                Config {
                     torque_unit_code: 200,
                     ..d()
                 },
                 "torque_unit_code",
             ),
             (
-                NetCanOemConfig {
+                Config {
                     reset_time_ms: 5001,
                     ..d()
                 },
                 "reset_time_ms",
             ),
             (
-                NetCanOemConfig {
+                Config {
                     calibration: nan,
                     ..d()
                 },
                 "calibration.matrix",
             ),
             (
-                NetCanOemConfig {
+                Config {
                     calibration: zero_cpf,
                     ..d()
                 },
                 "calibration.counts_per_force",
             ),
             (
-                NetCanOemConfig {
+                Config {
                     calibration: zero_cpt,
                     ..d()
                 },
                 "calibration.counts_per_torque",
             ),
             (
-                NetCanOemConfig {
+                Config {
                     sensor: bad_sensor,
                     ..d()
                 },
@@ -1622,25 +1604,25 @@ mod tests {
         ];
         for (cfg, field) in cases {
             match cfg.validate() {
-                Err(SensorConfigError::OutOfBounds { field: f, .. }) => assert_eq!(f, field),
+                Err(sensor::ConfigError::OutOfBounds { field: f, .. }) => assert_eq!(f, field),
                 other => panic!("{field}: expected OutOfBounds, got {other:?}"),
             }
             assert!(NetCanOem::new(&cfg, Rng::seed_from_u64(0)).is_err());
         }
-        let cfg = NetCanOemConfig {
+        let cfg = Config {
             calibration: singular,
             ..d()
         };
         assert!(matches!(
             cfg.validate(),
-            Err(SensorConfigError::CalibrationNotInvertible { .. })
+            Err(sensor::ConfigError::CalibrationNotInvertible { .. })
         ));
         assert!(d().validate().is_ok());
     }
 
     #[test]
     fn default_calibration_spans_about_300_n_and_30_nm_in_int16() {
-        let cal = NetCanOemCalibration::default();
+        let cal = Calibration::default();
         let inv = cal.validate().unwrap();
         for axis in 0..6 {
             let mut counts = Vector6::zeros();
@@ -1657,16 +1639,16 @@ mod tests {
     // ---- firmware ----
 
     /// Reads the calibration over the bus as a host would.
-    fn read_calibration(dev: &mut NetCanOem, now: SimTime) -> NetCanOemCalibration {
-        let mut cal = NetCanOemCalibration {
+    fn read_calibration(dev: &mut NetCanOem, now: SimTime) -> Calibration {
+        let mut cal = Calibration {
             matrix: [[0.0; 6]; 6],
             ..Default::default()
         };
         for row in 0..6u8 {
-            dev.handle_frame(now, &NetCanOemRequest::ReadMatrix { row }.to_frame(0x20));
+            dev.handle_frame(now, &Request::ReadMatrix { row }.to_frame(0x20));
             for f in drain(dev) {
-                match NetCanOemResponse::from_frame(0x20, &f) {
-                    Ok(Some(NetCanOemResponse::MatrixPart { part, coefficients })) => {
+                match Response::from_frame(0x20, &f) {
+                    Ok(Some(Response::MatrixPart { part, coefficients })) => {
                         let p = usize::from(part);
                         cal.matrix[usize::from(row)][2 * p..2 * p + 2]
                             .copy_from_slice(&coefficients);
@@ -1675,9 +1657,9 @@ mod tests {
                 }
             }
         }
-        dev.handle_frame(now, &NetCanOemRequest::ReadCountsPerUnit.to_frame(0x20));
-        match NetCanOemResponse::from_frame(0x20, &dev.poll_transmit().unwrap()) {
-            Ok(Some(NetCanOemResponse::CountsPerUnit {
+        dev.handle_frame(now, &Request::ReadCountsPerUnit.to_frame(0x20));
+        match Response::from_frame(0x20, &dev.poll_transmit().unwrap()) {
+            Ok(Some(Response::CountsPerUnit {
                 counts_per_force,
                 counts_per_torque,
             })) => {
@@ -1689,18 +1671,18 @@ mod tests {
         cal
     }
 
-    fn read_sg(dev: &mut NetCanOem, now: SimTime) -> NetCanOemSgReading {
-        dev.handle_frame(now, &NetCanOemRequest::ReadSg.to_frame(dev.base_id()));
+    fn read_sg(dev: &mut NetCanOem, now: SimTime) -> SgReading {
+        dev.handle_frame(now, &Request::ReadSg.to_frame(dev.base_id()));
         let frames = drain(dev);
         assert_eq!(frames.len(), 2, "{frames:?}");
-        NetCanOemSgReading::from_frames(dev.base_id(), &frames[0], &frames[1]).unwrap()
+        SgReading::from_frames(dev.base_id(), &frames[0], &frames[1]).unwrap()
     }
 
     #[test]
     fn host_decode_recovers_the_true_wrench_within_quantisation() {
         let mut dev = NetCanOem::new(&ideal_config(), Rng::seed_from_u64(1)).unwrap();
         let cal = read_calibration(&mut dev, SimTime::ZERO);
-        assert_eq!(cal, NetCanOemConfig::default().calibration);
+        assert_eq!(cal, Config::default().calibration);
         // Quantisation bound per axis: half a gauge count through the row, in units.
         let bound: [f64; 6] = core::array::from_fn(|r| {
             let row: f64 = cal.matrix[r].iter().map(|c| f64::from(c.abs())).sum();
@@ -1722,7 +1704,7 @@ mod tests {
             dev.handle_tick(now);
             let r = read_sg(&mut dev, now);
             assert_eq!(r.status, 0, "status word");
-            let w = netcanoem_wrench_from_gauges(&r.gauges, &[0.0; 6], &cal).unwrap();
+            let w = wrench_from_gauges(&r.gauges, &[0.0; 6], &cal).unwrap();
             let err = w.to_vector() - load.to_vector();
             for i in 0..6 {
                 assert!(
@@ -1741,9 +1723,9 @@ mod tests {
         dev.handle_tick(SimTime::ZERO);
         dev.set_load(&wrench([0.0, 0.0, -20.0], [0.0; 3]));
         // No tick in between: the request itself advances the board to t = 1 ms.
-        let cal = NetCanOemCalibration::default();
+        let cal = Calibration::default();
         let r = read_sg(&mut dev, SimTime::from_millis(1));
-        let w = netcanoem_wrench_from_gauges(&r.gauges, &[0.0; 6], &cal).unwrap();
+        let w = wrench_from_gauges(&r.gauges, &[0.0; 6], &cal).unwrap();
         assert!((w.force_n.z + 20.0).abs() < 0.01, "{w:?}");
         assert_eq!(dev.status().samples, 2);
     }
@@ -1753,10 +1735,10 @@ mod tests {
         let mut dev = NetCanOem::new(&ideal_config(), Rng::seed_from_u64(1)).unwrap();
         dev.set_load(&wrench([0.0, 0.0, -1000.0], [0.0; 3]));
         let r = read_sg(&mut dev, SimTime::ZERO);
-        let w = NetCanOemStatusWord(r.status);
-        assert!(w.contains(NetCanOemStatusWord::RANGE_EXCEEDED | NetCanOemStatusWord::ANY_ERROR));
+        let w = StatusWord(r.status);
+        assert!(w.contains(StatusWord::RANGE_EXCEEDED | StatusWord::ANY_ERROR));
         assert!(
-            !w.contains(NetCanOemStatusWord::GAUGE_SATURATED),
+            !w.contains(StatusWord::GAUGE_SATURATED),
             "300 N fits the gauges"
         );
 
@@ -1766,9 +1748,9 @@ mod tests {
         let mut dev = NetCanOem::new(&cfg, Rng::seed_from_u64(1)).unwrap();
         dev.set_load(&wrench([0.0, 0.0, -1000.0], [0.0; 3]));
         let r = read_sg(&mut dev, SimTime::ZERO);
-        let w = NetCanOemStatusWord(r.status);
-        assert!(w.contains(NetCanOemStatusWord::GAUGE_SATURATED | NetCanOemStatusWord::ANY_ERROR));
-        assert!(!w.contains(NetCanOemStatusWord::RANGE_EXCEEDED));
+        let w = StatusWord(r.status);
+        assert!(w.contains(StatusWord::GAUGE_SATURATED | StatusWord::ANY_ERROR));
+        assert!(!w.contains(StatusWord::RANGE_EXCEEDED));
         assert_eq!(r.gauges[2], i16::MIN);
         assert_eq!(dev.status().gauge_saturations, 1);
 
@@ -1784,23 +1766,20 @@ mod tests {
         let t0 = SimTime::from_millis(5);
         dev.handle_frame(
             t0,
-            &NetCanOemRequest::SetActiveCalibration { index: 4 }.to_frame(0x20),
+            &Request::SetActiveCalibration { index: 4 }.to_frame(0x20),
         );
-        dev.handle_frame(
-            t0,
-            &NetCanOemRequest::SetBaseId { base: 0x11 }.to_frame(0x20),
-        );
+        dev.handle_frame(t0, &Request::SetBaseId { base: 0x11 }.to_frame(0x20));
         let replies = drain(&mut dev);
         assert_eq!(replies, vec![std(0x206, &[4]), std(0x20D, &[0x11])]);
         assert!(
             dev.status_word()
-                .contains(NetCanOemStatusWord::BAD_ACTIVE_CALIBRATION)
+                .contains(StatusWord::BAD_ACTIVE_CALIBRATION)
         );
         assert_eq!(dev.base_id(), 0x20, "new base applies only after reset");
 
         // A queued reply is discarded by the reset.
-        dev.handle_frame(t0, &NetCanOemRequest::ReadSerialNumber.to_frame(0x20));
-        dev.handle_frame(t0, &NetCanOemRequest::Reset.to_frame(0x20));
+        dev.handle_frame(t0, &Request::ReadSerialNumber.to_frame(0x20));
+        dev.handle_frame(t0, &Request::Reset.to_frame(0x20));
         assert_eq!(dev.poll_transmit(), None, "RESET has no reply");
         assert_eq!(dev.base_id(), 0x11);
         assert_eq!(dev.active_calibration(), 0);
@@ -1808,7 +1787,7 @@ mod tests {
         // Rebooting for 10 ms: requests are dropped.
         let during = SimTime::from_millis(14);
         dev.handle_tick(during);
-        dev.handle_frame(during, &NetCanOemRequest::ReadSg.to_frame(0x11));
+        dev.handle_frame(during, &Request::ReadSg.to_frame(0x11));
         assert_eq!(dev.poll_transmit(), None);
         assert_eq!(dev.status().dropped_while_resetting, 1);
 
@@ -1816,10 +1795,10 @@ mod tests {
         let after = SimTime::from_millis(15);
         dev.handle_tick(after);
         let r = read_sg(&mut dev, after);
-        assert_eq!(r.status, NetCanOemStatusWord::WATCHDOG_RESET);
+        assert_eq!(r.status, StatusWord::WATCHDOG_RESET);
         let r = read_sg(&mut dev, after);
         assert_eq!(r.status, 0);
-        dev.handle_frame(after, &NetCanOemRequest::ReadSg.to_frame(0x20));
+        dev.handle_frame(after, &Request::ReadSg.to_frame(0x20));
         assert_eq!(dev.poll_transmit(), None, "old base no longer answered");
         assert_eq!(dev.status().resets, 1);
         assert_eq!(dev.status().invalid_frames(), 0);
@@ -1830,12 +1809,12 @@ mod tests {
         let mut dev = NetCanOem::new(&ideal_config(), Rng::seed_from_u64(1)).unwrap();
         dev.handle_frame(
             SimTime::ZERO,
-            &NetCanOemRequest::SetActiveCalibration { index: 1 }.to_frame(0x20),
+            &Request::SetActiveCalibration { index: 1 }.to_frame(0x20),
         );
         drain(&mut dev);
         dev.handle_frame(
             SimTime::ZERO,
-            &NetCanOemRequest::ReadMatrix { row: 0 }.to_frame(0x20),
+            &Request::ReadMatrix { row: 0 }.to_frame(0x20),
         );
         let frames = drain(&mut dev);
         assert_eq!(frames.len(), 3);
@@ -1844,36 +1823,36 @@ mod tests {
 
     #[test]
     fn identification_requests_answer_with_the_configured_values() {
-        let mut dev = NetCanOem::new(&NetCanOemConfig::default(), Rng::seed_from_u64(1)).unwrap();
+        let mut dev = NetCanOem::new(&Config::default(), Rng::seed_from_u64(1)).unwrap();
         let t = SimTime::ZERO;
         for req in [
-            NetCanOemRequest::ReadSerialNumber,
-            NetCanOemRequest::ReadFirmwareVersion,
-            NetCanOemRequest::ReadUnitCodes,
-            NetCanOemRequest::ReadAdcVoltage { index: 0 },
-            NetCanOemRequest::SetBaudRate { divisor: 3 },
+            Request::ReadSerialNumber,
+            Request::ReadFirmwareVersion,
+            Request::ReadUnitCodes,
+            Request::ReadAdcVoltage { index: 0 },
+            Request::SetBaudRate { divisor: 3 },
         ] {
             dev.handle_frame(t, &req.to_frame(0x20));
         }
         let got: Vec<_> = drain(&mut dev)
             .iter()
-            .map(|f| NetCanOemResponse::from_frame(0x20, f).unwrap().unwrap())
+            .map(|f| Response::from_frame(0x20, f).unwrap().unwrap())
             .collect();
         assert_eq!(
             got,
             vec![
-                NetCanOemResponse::SerialNumber(*b"FT012345"),
-                NetCanOemResponse::FirmwareVersion {
+                Response::SerialNumber(*b"FT012345"),
+                Response::FirmwareVersion {
                     major: 2,
                     minor: 1,
                     build: 300
                 },
-                NetCanOemResponse::UnitCodes {
+                Response::UnitCodes {
                     force: 2,
                     torque: 3
                 },
-                NetCanOemResponse::AdcVoltage { value: 2048 },
-                NetCanOemResponse::BaudRate { divisor: 3 },
+                Response::AdcVoltage { value: 2048 },
+                Response::BaudRate { divisor: 3 },
             ]
         );
         assert_eq!(dev.baud_divisor(), 3);
@@ -1883,7 +1862,7 @@ mod tests {
     fn full_transmit_queue_drops_whole_replies_and_sets_can_error() {
         let mut dev = NetCanOem::new(&ideal_config(), Rng::seed_from_u64(1)).unwrap();
         for _ in 0..9 {
-            dev.handle_frame(SimTime::ZERO, &NetCanOemRequest::ReadSg.to_frame(0x20));
+            dev.handle_frame(SimTime::ZERO, &Request::ReadSg.to_frame(0x20));
         }
         assert_eq!(
             dev.status().tx_overflows,
@@ -1892,7 +1871,7 @@ mod tests {
         );
         assert!(
             dev.status_word()
-                .contains(NetCanOemStatusWord::CAN_BUS_ERROR | NetCanOemStatusWord::ANY_ERROR)
+                .contains(StatusWord::CAN_BUS_ERROR | StatusWord::ANY_ERROR)
         );
         assert_eq!(drain(&mut dev).len(), 16);
     }
@@ -1900,8 +1879,7 @@ mod tests {
     #[test]
     fn noisy_board_is_deterministic_for_a_seed() {
         let run = |seed| {
-            let mut dev =
-                NetCanOem::new(&NetCanOemConfig::default(), Rng::seed_from_u64(seed)).unwrap();
+            let mut dev = NetCanOem::new(&Config::default(), Rng::seed_from_u64(seed)).unwrap();
             dev.set_load(&wrench([1.0, 2.0, -3.0], [0.1, 0.2, 0.3]));
             (0..20)
                 .map(|k| read_sg(&mut dev, SimTime::from_millis(k)).gauges)
@@ -1944,7 +1922,11 @@ mod tests {
             .prop_map(|(id, kind, data, dlc)| match kind {
                 0 | 1 => CanFrame::standard(id as u16, &data).unwrap(),
                 2 => CanFrame::extended(id, &data).unwrap(),
-                _ => CanFrame::new_remote(crate::StandardId::new(id as u16).unwrap(), dlc).unwrap(),
+                _ => CanFrame::new_remote(
+                    crate::util::frame::StandardId::new(id as u16).unwrap(),
+                    dlc,
+                )
+                .unwrap(),
             })
     }
 
@@ -1955,7 +1937,7 @@ mod tests {
         fn any_frame_sequence_is_counted_never_panics(
             frames in proptest::collection::vec((arb_frame(), 0u64..3_000_000, any::<bool>()), 0..120)
         ) {
-            let cfg = NetCanOemConfig { reset_time_ms: 0, ..NetCanOemConfig::default() };
+            let cfg = Config { reset_time_ms: 0, ..Config::default() };
             let mut dev = NetCanOem::new(&cfg, Rng::seed_from_u64(2)).unwrap();
             let (mut base, mut pending) = (0x20u8, 0x20u8);
             let mut expected_invalid = 0u64;
