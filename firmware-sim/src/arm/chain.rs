@@ -50,8 +50,8 @@ use serde::{Deserialize, Serialize};
 use crate::arm::kinematics;
 use crate::arm::kinematics::Kinematics;
 
-/// The Kinova Mico 6-DOF (m1n6s300) kinematic model, as URDF text (also in `hil/urdf/mico.urdf`).
-pub const MICO_URDF: &str = include_str!("../../../hil/urdf/mico.urdf");
+/// The Kinova Mico 6-DOF (m1n6s300) kinematic model, as URDF text (this crate's `urdf/mico.urdf`; `hil/urdf/mico.urdf` links to it).
+pub const MICO_URDF: &str = include_str!("../../urdf/mico.urdf");
 
 /// Name of the Mico base link in [`MICO_URDF`]: the base frame, z up.
 pub const MICO_BASE_LINK: &str = "base";
