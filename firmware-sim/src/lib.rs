@@ -43,7 +43,7 @@
 //! One folder per layer; each uses only the layers above it in this list:
 //!
 //! - [`util`]: CAN frames, [`SimTime`], the seeded [`Rng`], checksums, the fixed-capacity
-//!   [`util::ring::FrameQueue`], [`Wrench`] and [`Twist`].
+//!   [`util::ring::Ring`], [`Wrench`] and [`Twist`].
 //! - [`device`]: the sans-IO [`Device`] interface every CAN firmware implements.
 //! - [`plant`]: [`plant::surface`] (constraint surfaces) and [`plant::contact`] (the wrench
 //!   they exert on the tool).

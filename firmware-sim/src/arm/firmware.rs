@@ -69,7 +69,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::arm::kinematics;
 use crate::arm::proto;
-use crate::util::ring;
+use crate::util::ring::Ring;
 use crate::{CanFrame, Device, SimTime, Twist};
 
 /// Largest accepted alive-counter step between two accepted frames on one id.
@@ -418,47 +418,15 @@ struct QueuedTwist {
     frame: proto::TwistFrame,
 }
 
-/// Fixed-capacity ring of twists, allocated once.
-#[derive(Debug)]
-struct Fifo {
-    buf: Vec<QueuedTwist>,
-    head: usize,
-    len: usize,
-}
+/// The command FIFO: sized for the deepest FIFO the config allows, limited to the configured
+/// depth, boxed so that the arm itself stays small (allocated once, at construction).
+type Fifo = Box<Ring<QueuedTwist, FIFO_DEPTH_MAX>>;
 
-impl Fifo {
-    fn new(depth: usize) -> Self {
-        Fifo {
-            buf: vec![QueuedTwist::default(); depth.max(1)],
-            head: 0,
-            len: 0,
-        }
-    }
-
-    fn push(&mut self, t: QueuedTwist) -> bool {
-        if self.len == self.buf.len() {
-            return false;
-        }
-        let i = (self.head + self.len) % self.buf.len();
-        self.buf[i] = t;
-        self.len += 1;
-        true
-    }
-
-    /// The oldest twist that had arrived by `now`.
-    fn pop_due(&mut self, now: SimTime) -> Option<QueuedTwist> {
-        if self.len == 0 || self.buf[self.head].at > now {
-            return None;
-        }
-        let t = self.buf[self.head];
-        self.head = (self.head + 1) % self.buf.len();
-        self.len -= 1;
-        Some(t)
-    }
-
-    fn clear(&mut self) {
-        self.head = 0;
-        self.len = 0;
+/// The oldest twist in `fifo` that had arrived by `now`.
+fn pop_due(fifo: &mut Fifo, now: SimTime) -> Option<QueuedTwist> {
+    match fifo.peek() {
+        Some(t) if t.at <= now => fifo.pop(),
+        _ => None,
     }
 }
 
@@ -514,7 +482,7 @@ pub struct Firmware<K: kinematics::Kinematics> {
     limit_stop_hit: bool,
     overflow_since_report: bool,
     status_counter: proto::AliveCounter,
-    tx: ring::FrameQueue<TX_CAPACITY>,
+    tx: Ring<CanFrame, TX_CAPACITY>,
     counters: Counters,
     last_cycle: DspCycle,
     /// Pose and Jacobian at the current `q`, once computed (cleared whenever `q` moves), so a
@@ -546,7 +514,7 @@ impl<K: kinematics::Kinematics> Firmware<K> {
             },
             faults: proto::Faults::empty(),
             flags: proto::Flags::empty(),
-            fifo: Fifo::new(config.fifo_depth),
+            fifo: Box::new(Ring::with_limit(config.fifo_depth)),
             pending_lin: None,
             pending_ang: None,
             counter_history: [None; 3],
@@ -554,7 +522,7 @@ impl<K: kinematics::Kinematics> Firmware<K> {
             limit_stop_hit: false,
             overflow_since_report: false,
             status_counter: proto::AliveCounter::default(),
-            tx: ring::FrameQueue::new(),
+            tx: Ring::new(),
             counters: Counters::default(),
             last_cycle: DspCycle {
                 speed_scale: 1.0,
@@ -652,7 +620,7 @@ impl<K: kinematics::Kinematics> Firmware<K> {
 
     /// Twists waiting in the FIFO.
     pub fn fifo_len(&self) -> usize {
-        self.fifo.len
+        self.fifo.len()
     }
 
     /// What the last DSP cycle computed.
@@ -838,7 +806,7 @@ impl<K: kinematics::Kinematics> Firmware<K> {
             ..DspCycle::default()
         };
         let cmd = if self.mode == proto::Mode::Ready {
-            let c = self.fifo.pop_due(t);
+            let c = pop_due(&mut self.fifo, t);
             if c.is_none() {
                 self.counters.fifo_empty_cycles += 1;
                 cycle.set(proto::Flags::FIFO_EMPTY, true);

@@ -34,6 +34,7 @@ use nalgebra::Vector3;
 use crate::ft::sensor;
 use crate::ft::sensor::SampleClock;
 use crate::util::crc;
+use crate::util::ring::Ring;
 use crate::{Rng, SimTime, Wrench};
 
 /// The sensor's Modbus slave id.
@@ -620,45 +621,6 @@ pub struct Status {
 /// Capacity of the transmit buffer in bytes.
 const TX_CAPACITY: usize = 512;
 
-/// A fixed-capacity byte FIFO.
-#[derive(Debug, Clone)]
-struct ByteQueue {
-    buf: [u8; TX_CAPACITY],
-    head: usize,
-    len: usize,
-}
-
-impl ByteQueue {
-    fn new() -> Self {
-        ByteQueue {
-            buf: [0; TX_CAPACITY],
-            head: 0,
-            len: 0,
-        }
-    }
-
-    fn push_all(&mut self, bytes: &[u8]) -> bool {
-        if bytes.len() > TX_CAPACITY - self.len {
-            return false;
-        }
-        for &b in bytes {
-            self.buf[(self.head + self.len) % TX_CAPACITY] = b;
-            self.len += 1;
-        }
-        true
-    }
-
-    fn pop_into(&mut self, out: &mut [u8]) -> usize {
-        let n = out.len().min(self.len);
-        for o in out.iter_mut().take(n) {
-            *o = self.buf[self.head];
-            self.head = (self.head + 1) % TX_CAPACITY;
-        }
-        self.len -= n;
-        n
-    }
-}
-
 /// What the parser found at the front of the receive buffer.
 enum Parse {
     /// More bytes are needed.
@@ -716,7 +678,7 @@ pub struct Ft300 {
     rx_len: usize,
     last_rx_at: SimTime,
     ff_run: u32,
-    tx: ByteQueue,
+    tx: Ring<u8, TX_CAPACITY>,
     status: Status,
 }
 
@@ -746,7 +708,7 @@ impl Ft300 {
             rx_len: 0,
             last_rx_at: SimTime::ZERO,
             ff_run: 0,
-            tx: ByteQueue::new(),
+            tx: Ring::new(),
             status: Status::default(),
         })
     }
@@ -784,7 +746,7 @@ impl Ft300 {
 
     /// Bytes waiting in the transmit buffer.
     pub fn tx_pending(&self) -> usize {
-        self.tx.len
+        self.tx.len()
     }
 
     /// Bytes of a partial Modbus request held in the receive buffer.

@@ -52,7 +52,7 @@ use nalgebra::{Matrix6, Vector6};
 
 use crate::ft::sensor;
 use crate::ft::sensor::SampleClock;
-use crate::util::ring;
+use crate::util::ring::Ring;
 use crate::{CanFrame, Device, Rng, SimTime, Wrench};
 
 /// The base id the board uses out of the box (ids 0x200..=0x20F).
@@ -956,7 +956,7 @@ pub struct NetCanOem {
     watchdog_reset: bool,
     can_error: bool,
     rebooting_until: Option<SimTime>,
-    tx: ring::FrameQueue<TX_CAPACITY>,
+    tx: Ring<CanFrame, TX_CAPACITY>,
     status: Status,
 }
 
@@ -984,7 +984,7 @@ impl NetCanOem {
             watchdog_reset: false,
             can_error: false,
             rebooting_until: None,
-            tx: ring::FrameQueue::new(),
+            tx: Ring::new(),
             status: Status::default(),
         })
     }
