@@ -19,7 +19,8 @@
 //! - Joints 2 and 3 have position limits; a joint velocity that would drive one past its limit
 //!   is zeroed, and the joint stops hard at the limit.
 //! - The joint velocity follows its target as a first-order lag (time constant about 50 ms,
-//!   the step response of the paper's Fig. 2), integrated exactly: over a step `dt`,
+//!   the step response of the paper's Fig. 2); the joint plant ([`crate::arm::plant`])
+//!   integrates it exactly: over a step `dt`,
 //!   `qdot <- target + (qdot - target) e^(-dt/tau)` and `q` gains the exact integral of that.
 //!   A remaining difference below 1e-100 rad/s is set to zero: left alone it would decay
 //!   into subnormal numbers after some 15 s at rest, which make every tick of the plant
@@ -68,6 +69,7 @@ use nalgebra::{Isometry3, Matrix6, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::arm::kinematics;
+use crate::arm::plant::{JointPlant, Step};
 use crate::arm::proto;
 use crate::util::ring::Ring;
 use crate::{CanFrame, Device, SimTime, Twist};
@@ -93,8 +95,6 @@ const DEG: f64 = core::f64::consts::PI / 180.0;
 const LINEAR_SPEED_MAX_MPS: f64 = 0.2;
 const ANGULAR_SPEED_MAX_RADPS: f64 = 1.07;
 const FIFO_DEPTH_MAX: usize = 2000;
-/// A joint velocity within this of its target (rad/s) is set to the target (module docs).
-const LAG_FLUSH_RADPS: f64 = 1e-100;
 // Largest values the status frames can carry.
 const STATUS_JOINT_SPEED_MAX_RADPS: f64 = 327.67 * DEG;
 const STATUS_POSITION_MAX_M: f64 = 3.2767;
@@ -454,21 +454,19 @@ fn sat_u8(v: u64) -> u8 {
     v.min(255) as u8
 }
 
-/// The emulated arm: velocity-mode firmware plus its joint-level plant.
+/// The emulated arm: the velocity-mode firmware (frames, counters, watchdog, FIFO, modes,
+/// status reports) driving its joint-level plant ([`JointPlant`]), which it owns.
 ///
-/// Implements [`Device`]. After construction nothing allocates: the FIFO is allocated once at
-/// its configured depth, the transmit queue is a fixed array.
+/// Implements [`Device`]. After construction nothing allocates: the FIFO is allocated once
+/// (sized for the deepest FIFO, limited to the configured depth), the transmit queue is a
+/// fixed array.
 #[derive(Debug)]
 pub struct Firmware<K: kinematics::Kinematics> {
     cfg: Config,
-    kin: K,
+    plant: JointPlant<K>,
     dsp_period_ns: u64,
     status_period_ns: u64,
     watchdog_ns: u64,
-    q: Vector6<f64>,
-    qdot: Vector6<f64>,
-    qdot_target: Vector6<f64>,
-    t_plant: SimTime,
     next_dsp: SimTime,
     next_status: SimTime,
     mode: proto::Mode,
@@ -479,32 +477,28 @@ pub struct Firmware<K: kinematics::Kinematics> {
     pending_ang: Option<(proto::AliveCounter, Vector3<f64>)>,
     counter_history: [Option<(proto::AliveCounter, SimTime)>; 3],
     last_twist_at: Option<SimTime>,
-    limit_stop_hit: bool,
     overflow_since_report: bool,
     status_counter: proto::AliveCounter,
     tx: Ring<CanFrame, TX_CAPACITY>,
     counters: Counters,
     last_cycle: DspCycle,
-    /// Pose and Jacobian at the current `q`, once computed (cleared whenever `q` moves), so a
-    /// tick evaluates the kinematics once for the DSP cycle, the report and the plant.
-    kin_at_q: Option<(Isometry3<f64>, Matrix6<f64>)>,
-    /// `(dt_ns, e^(-dt/tau))` of the last integration step: the bench steps by a fixed dt.
-    lag_decay: (u64, f64),
 }
 
 impl<K: kinematics::Kinematics> Firmware<K> {
     /// An arm at rest at `config.q0_rad`, at time zero.
     pub fn new(config: Config, kinematics: K) -> Result<Self, ConfigError> {
         config.validate()?;
-        let q = Vector6::from_column_slice(&config.q0_rad);
         Ok(Firmware {
+            plant: JointPlant::new(
+                kinematics,
+                &config.q0_rad,
+                config.velocity_time_constant_s,
+                config.joint2_limits_rad,
+                config.joint3_limits_rad,
+            ),
             dsp_period_ns: secs_to_ns(config.dsp_period_s).max(1),
             status_period_ns: secs_to_ns(1.0 / config.status_rate_hz).max(1),
             watchdog_ns: secs_to_ns(config.watchdog_timeout_s),
-            q,
-            qdot: Vector6::zeros(),
-            qdot_target: Vector6::zeros(),
-            t_plant: SimTime::ZERO,
             next_dsp: SimTime::ZERO,
             next_status: SimTime::ZERO,
             mode: if config.start_enabled {
@@ -519,7 +513,6 @@ impl<K: kinematics::Kinematics> Firmware<K> {
             pending_ang: None,
             counter_history: [None; 3],
             last_twist_at: None,
-            limit_stop_hit: false,
             overflow_since_report: false,
             status_counter: proto::AliveCounter::default(),
             tx: Ring::new(),
@@ -528,9 +521,6 @@ impl<K: kinematics::Kinematics> Firmware<K> {
                 speed_scale: 1.0,
                 ..DspCycle::default()
             },
-            kin_at_q: None,
-            lag_decay: (0, 1.0),
-            kin: kinematics,
             cfg: config,
         })
     }
@@ -540,32 +530,34 @@ impl<K: kinematics::Kinematics> Firmware<K> {
         &self.cfg
     }
 
+    /// The joint-level plant: angles, velocities, targets and the tool state.
+    pub fn plant(&self) -> &JointPlant<K> {
+        &self.plant
+    }
+
     /// The kinematic model.
     pub fn kinematics(&self) -> &K {
-        &self.kin
+        self.plant.kinematics()
     }
 
     /// Joint angles (rad), unwrapped (continuous joints may leave [0, 2π)).
     pub fn q_rad(&self) -> Vector6<f64> {
-        self.q
+        self.plant.q_rad()
     }
 
     /// Joint velocities (rad/s).
     pub fn qdot_radps(&self) -> Vector6<f64> {
-        self.qdot
+        self.plant.qdot_radps()
     }
 
     /// Joint velocity targets set by the last DSP cycle (rad/s).
     pub fn qdot_target_radps(&self) -> Vector6<f64> {
-        self.qdot_target
+        self.plant.qdot_target_radps()
     }
 
     /// Tool pose in the base frame (at most one forward-kinematics evaluation).
     pub fn tool_pose_base(&self) -> Isometry3<f64> {
-        match &self.kin_at_q {
-            Some((pose, _)) => *pose,
-            None => self.kin.fk(&self.q),
-        }
+        self.plant.tool_pose_base()
     }
 
     /// Tool twist in the base frame, `J(q) qdot` (one Jacobian evaluation).
@@ -577,23 +569,7 @@ impl<K: kinematics::Kinematics> Firmware<K> {
     /// after [`Device::handle_tick`], which leaves the pose and Jacobian at the new joint
     /// angles computed).
     pub fn tool_state(&self) -> (Isometry3<f64>, Twist) {
-        let (pose, j) = match &self.kin_at_q {
-            Some(kin) => *kin,
-            None => self.kin.fk_jacobian(&self.q),
-        };
-        (pose, Twist::from_vector(&(j * self.qdot)))
-    }
-
-    /// Pose and Jacobian at the current `q`, computed at most once per joint state.
-    fn kin_now(&mut self) -> (Isometry3<f64>, Matrix6<f64>) {
-        match self.kin_at_q {
-            Some(kin) => kin,
-            None => {
-                let kin = self.kin.fk_jacobian(&self.q);
-                self.kin_at_q = Some(kin);
-                kin
-            }
-        }
+        self.plant.tool_state()
     }
 
     /// Operating mode.
@@ -630,7 +606,7 @@ impl<K: kinematics::Kinematics> Firmware<K> {
 
     /// The time the plant has been integrated to.
     pub fn plant_time(&self) -> SimTime {
-        self.t_plant
+        self.plant.time()
     }
 
     fn count_rejection(&mut self, e: &proto::Error) {
@@ -681,7 +657,7 @@ impl<K: kinematics::Kinematics> Firmware<K> {
         }
         self.mode = proto::Mode::Fault;
         self.faults = self.faults | fault;
-        self.qdot_target = Vector6::zeros();
+        self.plant.set_qdot_target_radps(Vector6::zeros());
         self.halt_and_flush();
     }
 
@@ -736,54 +712,9 @@ impl<K: kinematics::Kinematics> Firmware<K> {
         }
     }
 
-    /// Advances the plant from `t_plant` to `t` with the current targets.
+    /// Advances the plant to `t` with the current targets; a non-finite joint state faults.
     fn integrate_to(&mut self, t: SimTime) {
-        let dt_ns = t.as_nanos().saturating_sub(self.t_plant.as_nanos());
-        if dt_ns == 0 {
-            return;
-        }
-        self.t_plant = t;
-        self.kin_at_q = None;
-        let dt = dt_ns as f64 * 1e-9;
-        let tau = self.cfg.velocity_time_constant_s;
-        let e = if self.lag_decay.0 == dt_ns {
-            self.lag_decay.1
-        } else {
-            let e = (-dt / tau).exp();
-            self.lag_decay = (dt_ns, e);
-            e
-        };
-        let q_prev = self.q;
-        for i in 0..6 {
-            let tgt = self.qdot_target[i];
-            let d0 = self.qdot[i] - tgt;
-            let d = d0 * e;
-            // The lag never reaches zero by itself: flush it once meaningless, before the
-            // plant's arithmetic decays into subnormal numbers (up to 100 times slower).
-            self.qdot[i] = if d.abs() < LAG_FLUSH_RADPS {
-                tgt
-            } else {
-                tgt + d
-            };
-            self.q[i] += tgt * dt + d0 * tau * (1.0 - e);
-        }
-        for (i, lim) in [
-            (1, self.cfg.joint2_limits_rad),
-            (2, self.cfg.joint3_limits_rad),
-        ] {
-            if self.q[i] > lim[1] {
-                self.q[i] = lim[1];
-                self.qdot[i] = self.qdot[i].min(0.0);
-                self.limit_stop_hit = true;
-            } else if self.q[i] < lim[0] {
-                self.q[i] = lim[0];
-                self.qdot[i] = self.qdot[i].max(0.0);
-                self.limit_stop_hit = true;
-            }
-        }
-        if !(self.q.iter().all(|x| x.is_finite()) && self.qdot.iter().all(|x| x.is_finite())) {
-            self.q = q_prev;
-            self.qdot = Vector6::zeros();
+        if self.plant.integrate_to(t) == Step::NonFinite {
             self.enter_fault(proto::Faults::STATE);
         }
     }
@@ -798,8 +729,7 @@ impl<K: kinematics::Kinematics> Firmware<K> {
                 self.halt_and_flush();
             }
         }
-        cycle.set(proto::Flags::JOINT_LIMIT, self.limit_stop_hit);
-        self.limit_stop_hit = false;
+        cycle.set(proto::Flags::JOINT_LIMIT, self.plant.take_limit_stop_hit());
         let mut report = DspCycle {
             at: t,
             speed_scale: 1.0,
@@ -817,14 +747,14 @@ impl<K: kinematics::Kinematics> Firmware<K> {
         };
         let target = match cmd {
             Some(cmd) => {
-                let (pose, j) = self.kin_now();
+                let (pose, j) = self.plant.kin_now();
                 self.solve(&pose, &j, &cmd, &mut cycle, &mut report)
             }
             None => Some(Vector6::zeros()),
         };
         match target {
             Some(qd) => {
-                self.qdot_target = qd;
+                self.plant.set_qdot_target_radps(qd);
                 report.qdot_target_radps = qd;
             }
             None => {
@@ -890,11 +820,9 @@ impl<K: kinematics::Kinematics> Firmware<K> {
         // Zero a joint 2/3 velocity that would carry the joint past its limit within one
         // cycle plus the lag of the velocity response.
         let horizon = self.cfg.dsp_period_s + self.cfg.velocity_time_constant_s;
-        for (i, lim) in [
-            (1, self.cfg.joint2_limits_rad),
-            (2, self.cfg.joint3_limits_rad),
-        ] {
-            let predicted = self.q[i] + qd[i] * horizon;
+        let q = self.plant.q_rad();
+        for (i, lim) in self.plant.position_limits() {
+            let predicted = q[i] + qd[i] * horizon;
             if (qd[i] > 0.0 && predicted > lim[1]) || (qd[i] < 0.0 && predicted < lim[0]) {
                 qd[i] = 0.0;
                 cycle.set(proto::Flags::JOINT_LIMIT, true);
@@ -955,7 +883,7 @@ impl<K: kinematics::Kinematics> Firmware<K> {
         self.queue(proto::Message::Status(status), c);
         for group in [proto::JointGroup::Joints1To3, proto::JointGroup::Joints4To6] {
             let i = group.first_index();
-            let position_rad: Vector3<f64> = self.q.fixed_rows::<3>(i).into();
+            let position_rad: Vector3<f64> = self.plant.q_rad().fixed_rows::<3>(i).into();
             self.queue(
                 proto::Message::JointPositions {
                     group,
@@ -966,7 +894,7 @@ impl<K: kinematics::Kinematics> Firmware<K> {
         }
         for group in [proto::JointGroup::Joints1To3, proto::JointGroup::Joints4To6] {
             let i = group.first_index();
-            let v: Vector3<f64> = self.qdot.fixed_rows::<3>(i).into();
+            let v: Vector3<f64> = self.plant.qdot_radps().fixed_rows::<3>(i).into();
             let m = STATUS_JOINT_SPEED_MAX_RADPS;
             self.queue(
                 proto::Message::JointVelocities {
@@ -976,7 +904,7 @@ impl<K: kinematics::Kinematics> Firmware<K> {
                 c,
             );
         }
-        let (pose, _) = self.kin_now();
+        let (pose, _) = self.plant.kin_now();
         let m = STATUS_POSITION_MAX_M;
         self.queue(
             proto::Message::ToolPosition {
@@ -1050,7 +978,7 @@ impl<K: kinematics::Kinematics> Device for Firmware<K> {
     }
 
     fn handle_tick(&mut self, now: SimTime) {
-        if now < self.t_plant {
+        if now < self.plant.time() {
             self.counters.time_regressions += 1;
             return;
         }
@@ -1070,8 +998,8 @@ impl<K: kinematics::Kinematics> Device for Firmware<K> {
             }
         }
         self.integrate_to(now);
-        // The plant reads the tool state next: compute it once for the new joint angles.
-        self.kin_now();
+        // The rig reads the tool state next: compute it once for the new joint angles.
+        self.plant.kin_now();
     }
 
     fn poll_transmit(&mut self) -> Option<CanFrame> {

@@ -7,4 +7,5 @@
 pub mod chain;
 pub mod firmware;
 pub mod kinematics;
+pub mod plant;
 pub mod proto;
