@@ -3,6 +3,11 @@
 //! - CRC-16/MODBUS (poly 0x8005 reflected = 0xA001, init 0xFFFF, no final xor): Robotiq FT300
 //!   Modbus RTU frames and stream frames; sent low byte first.
 //! - CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, final xor 0xFF): the arm's CAN frames.
+//!
+//! Ours, not the `crc` crate's: two 256-entry tables and a loop, no dependency on the tick
+//! path, and [`j1850_update`] lets the arm prefix a data id without a buffer. The tests check
+//! both against the `crc` crate's catalogue entries (`CRC_16_MODBUS`, `CRC_8_SAE_J1850`) on
+//! random inputs.
 
 const fn crc16_table() -> [u16; 256] {
     let mut t = [0u16; 256];
@@ -72,7 +77,36 @@ pub fn j1850_update(mut reg: u8, bytes: &[u8]) -> u8 {
 
 #[cfg(test)]
 mod tests {
+    use proptest::prelude::*;
+
     use super::*;
+
+    proptest! {
+        #[test]
+        fn modbus_is_the_catalogue_crc16_modbus(bytes in prop::collection::vec(any::<u8>(), 0..300)) {
+            let catalogue = ::crc::Crc::<u16>::new(&::crc::CRC_16_MODBUS);
+            prop_assert_eq!(modbus(&bytes), catalogue.checksum(&bytes));
+        }
+
+        #[test]
+        fn j1850_is_the_catalogue_crc8_sae_j1850(bytes in prop::collection::vec(any::<u8>(), 0..300)) {
+            let catalogue = ::crc::Crc::<u8>::new(&::crc::CRC_8_SAE_J1850);
+            prop_assert_eq!(j1850(&bytes), catalogue.checksum(&bytes));
+        }
+
+        #[test]
+        fn j1850_update_in_two_parts_is_the_catalogue_digest(
+            bytes in prop::collection::vec(any::<u8>(), 0..64),
+            cut in any::<prop::sample::Index>(),
+        ) {
+            let (a, b) = bytes.split_at(cut.index(bytes.len() + 1));
+            let catalogue = ::crc::Crc::<u8>::new(&::crc::CRC_8_SAE_J1850);
+            let mut digest = catalogue.digest();
+            digest.update(a);
+            digest.update(b);
+            prop_assert_eq!(j1850_update(j1850_update(0xFF, a), b) ^ 0xFF, digest.finalize());
+        }
+    }
 
     #[test]
     fn crc16_modbus_matches_the_catalogue_check_value() {

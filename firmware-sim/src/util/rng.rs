@@ -2,6 +2,14 @@
 //!
 //! Every stream of randomness in a run comes from one of these, seeded from the scenario, so a
 //! run is reproducible bit for bit on every platform.
+//!
+//! Why our own and not `rand`: a recording must stay byte-identical across versions of this
+//! crate and of its dependencies. The `rand` family does not promise the same values across
+//! its releases (seeding, float conversion and samplers may change); here the whole path from
+//! seed to sample is in this file and changes only when we decide it does. The
+//! generator itself is the published xoshiro256++ of Blackman and Vigna, seeded with SplitMix64
+//! as its authors recommend; the tests check it, and the seeding, against `rand_xoshiro`'s
+//! implementation of the reference.
 
 /// xoshiro256++ with Gaussian sampling. Not cryptographic.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -222,7 +230,51 @@ const fn const_sqrt(x: f64) -> f64 {
 
 #[cfg(test)]
 mod tests {
+    use proptest::prelude::{Strategy, any, prop_assert_eq, proptest};
+    use rand_xoshiro::Xoshiro256PlusPlus;
+    use rand_xoshiro::rand_core::{RngCore, SeedableRng};
+
     use super::*;
+
+    /// The reference generator in the state `s` (its seed is the state words, little-endian).
+    fn reference_from_state(s: [u64; 4]) -> Xoshiro256PlusPlus {
+        let mut seed = [0u8; 32];
+        for (bytes, word) in seed.chunks_exact_mut(8).zip(s) {
+            bytes.copy_from_slice(&word.to_le_bytes());
+        }
+        Xoshiro256PlusPlus::from_seed(seed)
+    }
+
+    proptest! {
+        #[test]
+        fn next_u64_is_the_reference_xoshiro256plusplus_from_any_state(
+            s in any::<[u64; 4]>().prop_filter("the all-zero state is excluded", |s| s != &[0; 4]),
+        ) {
+            let mut ours = Rng { s };
+            let mut reference = reference_from_state(s);
+            for _ in 0..64 {
+                prop_assert_eq!(ours.next_u64(), reference.next_u64());
+            }
+        }
+
+        #[test]
+        fn seeding_is_the_reference_splitmix64_seeding(seed in any::<u64>()) {
+            let mut ours = Rng::seed_from_u64(seed);
+            let mut reference = Xoshiro256PlusPlus::seed_from_u64(seed);
+            for _ in 0..16 {
+                prop_assert_eq!(ours.next_u64(), reference.next_u64());
+            }
+        }
+    }
+
+    #[test]
+    fn seed_zero_is_the_reference_stream() {
+        let mut ours = Rng::seed_from_u64(0);
+        let mut reference = Xoshiro256PlusPlus::seed_from_u64(0);
+        let a: Vec<u64> = (0..1000).map(|_| ours.next_u64()).collect();
+        let b: Vec<u64> = (0..1000).map(|_| reference.next_u64()).collect();
+        assert_eq!(a, b);
+    }
 
     #[test]
     fn same_seed_same_stream_and_different_seeds_differ() {
