@@ -152,14 +152,9 @@ fn dot6(a: &[f64; 6], b: &[f64; 6]) -> f64 {
     s
 }
 
-/// The fast path of [`dls`]; `None` where it hands over to the SVD.
-fn dls_fast(
-    j: &Matrix6<f64>,
-    twist: &Vector6<f64>,
-    sigma_threshold: f64,
-    lambda_max: f64,
-) -> Option<DlsSolution> {
-    // Columns of J as arrays (nalgebra stores column-major).
+/// The columns of `J` as arrays (nalgebra stores column-major), `A = J^T J` and its trace.
+#[inline]
+fn normal_matrix(j: &Matrix6<f64>) -> (Mat6, Mat6, f64) {
     let mut cols = [[0.0; 6]; 6];
     for (c, col) in cols.iter_mut().enumerate() {
         for (r, x) in col.iter_mut().enumerate() {
@@ -176,9 +171,14 @@ fn dls_fast(
         }
         trace += a[i][i];
     }
-    let (l, inv_d) = cholesky(&a, 0.0)?;
-    // Start: solve L z = e with e_i = +-1 chosen to make z grow (LINPACK's estimator), then
-    // L^T w = z; w is dominated by the eigenvector of the smallest eigenvalue.
+    (cols, a, trace)
+}
+
+/// The start of the inverse iteration: solve `L z = e` with `e_i = +-1` chosen to make `z`
+/// grow (LINPACK's estimator), then `L^T w = z`; `w` is dominated by the eigenvector of the
+/// smallest eigenvalue.
+#[inline]
+fn linpack_start(l: &Mat6, inv_d: &[f64; 6]) -> [f64; 6] {
     let mut x = [0.0; 6];
     for i in 0..6 {
         let mut s = 0.0;
@@ -195,18 +195,23 @@ fn dls_fast(
         }
         x[i] = s * inv_d[i];
     }
-    // Shifted inverse iteration inside a certified bracket (lo, mu] of the smallest
-    // eigenvalue: mu is the Rayleigh quotient of the unit iterate (never below it), lo the
-    // largest shift for which A - lo I had a Cholesky factor (so every eigenvalue is above
-    // it). Each step tries the shift mu - |A x - mu x| (the residual bounds the distance to
-    // the nearest eigenvalue), which lies below the smallest eigenvalue once
-    // the iterate is near its eigenvector; from then on convergence is superlinear, even when
-    // the two smallest eigenvalues are close.
-    let (mut fl, mut fd) = (l, inv_d);
+    x
+}
+
+/// The smallest eigenvalue of `A` (factor `l`, `inv_d`), or `None` without convergence.
+///
+/// Shifted inverse iteration inside a certified bracket (lo, mu] of the smallest eigenvalue:
+/// mu is the Rayleigh quotient of the unit iterate (never below it), lo the largest shift for
+/// which A - lo I had a Cholesky factor (so every eigenvalue is above it). Each step tries the
+/// shift mu - |A x - mu x| (the residual bounds the distance to the nearest eigenvalue), which
+/// lies below the smallest eigenvalue once the iterate is near its eigenvector; from then on
+/// convergence is superlinear, even when the two smallest eigenvalues are close.
+#[inline]
+fn smallest_eigenvalue(a: &Mat6, l: &Mat6, inv_d: &[f64; 6], trace: f64) -> Option<f64> {
+    let mut x = linpack_start(l, inv_d);
+    let (mut fl, mut fd) = (*l, *inv_d);
     let mut lo = 0.0;
-    let mut mu = f64::NAN;
     let floor = 16.0 * f64::EPSILON * trace;
-    let mut converged = false;
     for _ in 0..DLS_MAX_ITERATIONS {
         let n = dot6(&x, &x).sqrt();
         if !(n > 0.0 && n.is_finite()) {
@@ -219,10 +224,9 @@ fn dls_fast(
         for (i, row) in a.iter().enumerate() {
             ax[i] = dot6(row, &x);
         }
-        mu = dot6(&x, &ax);
+        let mu = dot6(&x, &ax);
         if mu - lo <= 1e-10 * mu + floor {
-            converged = true;
-            break;
+            return Some(mu);
         }
         let mut r2 = 0.0;
         for i in 0..6 {
@@ -232,14 +236,56 @@ fn dls_fast(
         // Not closer than half the tolerance, where rounding would decide the factorisation.
         let shift = mu - r2.sqrt().max(0.5 * (1e-10 * mu + floor));
         if shift > lo {
-            if let Some((l2, d2)) = cholesky(&a, shift) {
+            if let Some((l2, d2)) = cholesky(a, shift) {
                 lo = shift;
                 (fl, fd) = (l2, d2);
             }
         }
         x = cholesky_solve(&fl, &fd, &x);
     }
-    if !converged || mu.is_nan() || mu < 1e-6 * trace {
+    None
+}
+
+/// `A^-1 J^T t` (given `jt_twist = J^T t`) without damping, with one refinement step:
+/// `q += A^-1 J^T (t - J q)`.
+#[inline]
+fn solve_refined(
+    cols: &Mat6,
+    (l, inv_d): (&Mat6, &[f64; 6]),
+    t: &[f64; 6],
+    jt_twist: &[f64; 6],
+) -> [f64; 6] {
+    let mut q = cholesky_solve(l, inv_d, jt_twist);
+    let mut resid = [0.0; 6];
+    for (r, res) in resid.iter_mut().enumerate() {
+        let mut v = t[r];
+        for c in 0..6 {
+            v -= cols[c][r] * q[c];
+        }
+        *res = v;
+    }
+    let mut jt_r = [0.0; 6];
+    for (c, col) in cols.iter().enumerate() {
+        jt_r[c] = dot6(col, &resid);
+    }
+    let dq = cholesky_solve(l, inv_d, &jt_r);
+    for c in 0..6 {
+        q[c] += dq[c];
+    }
+    q
+}
+
+/// The fast path of [`dls`]; `None` where it hands over to the SVD.
+fn dls_fast(
+    j: &Matrix6<f64>,
+    twist: &Vector6<f64>,
+    sigma_threshold: f64,
+    lambda_max: f64,
+) -> Option<DlsSolution> {
+    let (cols, a, trace) = normal_matrix(j);
+    let (l, inv_d) = cholesky(&a, 0.0)?;
+    let mu = smallest_eigenvalue(&a, &l, &inv_d, trace)?;
+    if mu.is_nan() || mu < 1e-6 * trace {
         return None;
     }
     let sigma_min = mu.sqrt();
@@ -253,25 +299,7 @@ fn dls_fast(
         let (ld, inv_dd) = cholesky(&a, -lambda2)?;
         cholesky_solve(&ld, &inv_dd, &jt_twist)
     } else {
-        let mut q = cholesky_solve(&l, &inv_d, &jt_twist);
-        // One refinement step: q += A^-1 J^T (twist - J q).
-        let mut resid = [0.0; 6];
-        for (r, res) in resid.iter_mut().enumerate() {
-            let mut v = t[r];
-            for c in 0..6 {
-                v -= cols[c][r] * q[c];
-            }
-            *res = v;
-        }
-        let mut jt_r = [0.0; 6];
-        for (c, col) in cols.iter().enumerate() {
-            jt_r[c] = dot6(col, &resid);
-        }
-        let dq = cholesky_solve(&l, &inv_d, &jt_r);
-        for c in 0..6 {
-            q[c] += dq[c];
-        }
-        q
+        solve_refined(&cols, (&l, &inv_d), &t, &jt_twist)
     };
     let qdot = Vector6::from(qdot);
     if !qdot.iter().all(|v| v.is_finite()) {

@@ -956,95 +956,104 @@ impl Frame {
             });
         }
         let counter = AliveCounter::from_low_nibble(d[6]);
-        let hi = d[6] & 0xF0;
-        let message = match kind {
-            MessageKind::TwistLinear => {
-                check_reserved(id, 6, hi, 0xC0)?;
-                let frame_raw = (hi >> 4) & 0x03;
-                let frame = TwistFrame::from_raw(frame_raw).ok_or(Error::InvalidValue {
-                    id,
-                    signal: "FRAME",
-                    raw: i64::from(frame_raw),
-                })?;
-                Message::TwistLinear {
-                    linear_mps: dec3(kind, d, TWIST_LIN_MPS_PER_BIT)?,
-                    frame,
-                }
-            }
-            MessageKind::TwistAngular => {
-                check_reserved(id, 6, hi, 0xF0)?;
-                Message::TwistAngular {
-                    angular_radps: dec3(kind, d, TWIST_ANG_RADPS_PER_BIT)?,
-                }
-            }
-            MessageKind::Control => {
-                for (i, &byte) in d.iter().enumerate().take(6).skip(1) {
-                    check_reserved(id, i as u8, byte, 0xFF)?;
-                }
-                check_reserved(id, 6, hi, 0xF0)?;
-                let req = ControlRequest::from_raw(d[0]).ok_or(Error::InvalidValue {
-                    id,
-                    signal: "REQUEST",
-                    raw: i64::from(d[0]),
-                })?;
-                Message::Control(req)
-            }
-            MessageKind::Status => {
-                check_reserved(id, 6, hi, 0xF0)?;
-                let mode = Mode::from_raw(d[0]).ok_or(Error::InvalidValue {
-                    id,
-                    signal: "MODE",
-                    raw: i64::from(d[0]),
-                })?;
-                check_reserved(id, 1, d[1], Faults::RESERVED_MASK)?;
-                check_reserved(id, 2, d[2], Flags::RESERVED_MASK)?;
-                Message::Status(Status {
-                    mode,
-                    faults: Faults(d[1]),
-                    flags: Flags(d[2]),
-                    rejected_crc: d[3],
-                    rejected_counter: d[4],
-                    rejected_format: d[5],
-                })
-            }
-            MessageKind::JointPositions(group) => {
-                check_reserved(id, 6, hi, 0xF0)?;
-                let n = triple_names(kind);
-                Message::JointPositions {
-                    group,
-                    position_rad: Vector3::new(
-                        dec_joint_angle(id, d, 0, n[0])?,
-                        dec_joint_angle(id, d, 2, n[1])?,
-                        dec_joint_angle(id, d, 4, n[2])?,
-                    ),
-                }
-            }
-            MessageKind::JointVelocities(group) => {
-                check_reserved(id, 6, hi, 0xF0)?;
-                Message::JointVelocities {
-                    group,
-                    velocity_radps: dec3(kind, d, JOINT_VEL_DEGPS_PER_BIT)?.map(f64::to_radians),
-                }
-            }
-            MessageKind::ToolPosition => {
-                check_reserved(id, 6, hi, 0xF0)?;
-                Message::ToolPosition {
-                    position_m: dec3(kind, d, TOOL_POS_M_PER_BIT)?,
-                }
-            }
-            MessageKind::ToolOrientation => {
-                check_reserved(id, 6, hi, 0xF0)?;
-                Message::ToolOrientation {
-                    rpy_rad: Vector3::new(
-                        dec_rpy(id, d, 0, "ROLL", RPY_RAW_PI)?,
-                        dec_rpy(id, d, 2, "PITCH", RPY_RAW_HALF_PI)?,
-                        dec_rpy(id, d, 4, "YAW", RPY_RAW_PI)?,
-                    ),
-                }
-            }
-        };
+        let message = decode_message(kind, id, d)?;
         Ok(Frame { message, counter })
     }
+}
+
+/// The message of a payload whose id and CRC have been checked.
+fn decode_message(kind: MessageKind, id: u16, d: &[u8; 8]) -> Result<Message, Error> {
+    let hi = d[6] & 0xF0;
+    Ok(match kind {
+        MessageKind::TwistLinear => {
+            check_reserved(id, 6, hi, 0xC0)?;
+            let frame_raw = (hi >> 4) & 0x03;
+            let frame = TwistFrame::from_raw(frame_raw).ok_or(Error::InvalidValue {
+                id,
+                signal: "FRAME",
+                raw: i64::from(frame_raw),
+            })?;
+            Message::TwistLinear {
+                linear_mps: dec3(kind, d, TWIST_LIN_MPS_PER_BIT)?,
+                frame,
+            }
+        }
+        MessageKind::TwistAngular => {
+            check_reserved(id, 6, hi, 0xF0)?;
+            Message::TwistAngular {
+                angular_radps: dec3(kind, d, TWIST_ANG_RADPS_PER_BIT)?,
+            }
+        }
+        MessageKind::Control => decode_control(id, d)?,
+        MessageKind::Status => decode_status(id, d)?,
+        MessageKind::JointPositions(group) => {
+            check_reserved(id, 6, hi, 0xF0)?;
+            let n = triple_names(kind);
+            Message::JointPositions {
+                group,
+                position_rad: Vector3::new(
+                    dec_joint_angle(id, d, 0, n[0])?,
+                    dec_joint_angle(id, d, 2, n[1])?,
+                    dec_joint_angle(id, d, 4, n[2])?,
+                ),
+            }
+        }
+        MessageKind::JointVelocities(group) => {
+            check_reserved(id, 6, hi, 0xF0)?;
+            Message::JointVelocities {
+                group,
+                velocity_radps: dec3(kind, d, JOINT_VEL_DEGPS_PER_BIT)?.map(f64::to_radians),
+            }
+        }
+        MessageKind::ToolPosition => {
+            check_reserved(id, 6, hi, 0xF0)?;
+            Message::ToolPosition {
+                position_m: dec3(kind, d, TOOL_POS_M_PER_BIT)?,
+            }
+        }
+        MessageKind::ToolOrientation => {
+            check_reserved(id, 6, hi, 0xF0)?;
+            Message::ToolOrientation {
+                rpy_rad: Vector3::new(
+                    dec_rpy(id, d, 0, "ROLL", RPY_RAW_PI)?,
+                    dec_rpy(id, d, 2, "PITCH", RPY_RAW_HALF_PI)?,
+                    dec_rpy(id, d, 4, "YAW", RPY_RAW_PI)?,
+                ),
+            }
+        }
+    })
+}
+
+fn decode_control(id: u16, d: &[u8; 8]) -> Result<Message, Error> {
+    for (i, &byte) in d.iter().enumerate().take(6).skip(1) {
+        check_reserved(id, i as u8, byte, 0xFF)?;
+    }
+    check_reserved(id, 6, d[6] & 0xF0, 0xF0)?;
+    let req = ControlRequest::from_raw(d[0]).ok_or(Error::InvalidValue {
+        id,
+        signal: "REQUEST",
+        raw: i64::from(d[0]),
+    })?;
+    Ok(Message::Control(req))
+}
+
+fn decode_status(id: u16, d: &[u8; 8]) -> Result<Message, Error> {
+    check_reserved(id, 6, d[6] & 0xF0, 0xF0)?;
+    let mode = Mode::from_raw(d[0]).ok_or(Error::InvalidValue {
+        id,
+        signal: "MODE",
+        raw: i64::from(d[0]),
+    })?;
+    check_reserved(id, 1, d[1], Faults::RESERVED_MASK)?;
+    check_reserved(id, 2, d[2], Flags::RESERVED_MASK)?;
+    Ok(Message::Status(Status {
+        mode,
+        faults: Faults(d[1]),
+        flags: Flags(d[2]),
+        rejected_crc: d[3],
+        rejected_counter: d[4],
+        rejected_format: d[5],
+    }))
 }
 
 /// The two frames of one twist command (`ARM_TWIST_LIN`, then `ARM_TWIST_ANG`), both with
