@@ -172,54 +172,81 @@ impl Config {
             100_000.0,
             "finite, > 0 and <= 100000 Hz",
         )?;
-        check_axes(
-            "sensor.noise_std_force_n",
-            &self.noise_std_force_n,
-            0.0,
-            true,
-            50.0,
-            "each finite, 0..=50 N",
-        )?;
-        check_axes(
-            "sensor.noise_std_torque_nm",
-            &self.noise_std_torque_nm,
-            0.0,
-            true,
-            5.0,
-            "each finite, 0..=5 N m",
-        )?;
-        check_axes(
-            "sensor.bias_force_n",
-            &self.bias_force_n,
-            -100.0,
-            true,
-            100.0,
-            "each finite, -100..=100 N",
-        )?;
-        check_axes(
-            "sensor.bias_torque_nm",
-            &self.bias_torque_nm,
-            -10.0,
-            true,
-            10.0,
-            "each finite, -10..=10 N m",
-        )?;
-        check_axes(
-            "sensor.drift_std_force_n",
-            &self.drift_std_force_n,
-            0.0,
-            true,
-            50.0,
-            "each finite, 0..=50 N",
-        )?;
-        check_axes(
-            "sensor.drift_std_torque_nm",
-            &self.drift_std_torque_nm,
-            0.0,
-            true,
-            5.0,
-            "each finite, 0..=5 N m",
-        )?;
+        // (field, value, lower bound, lower bound included, upper bound, bounds in words)
+        type Axes<'a> = (&'static str, &'a [f64; 3], f64, bool, f64, &'static str);
+        let (nonneg, signed): (&[Axes; 6], &[Axes; 2]) = (
+            &[
+                (
+                    "sensor.noise_std_force_n",
+                    &self.noise_std_force_n,
+                    0.0,
+                    true,
+                    50.0,
+                    "each finite, 0..=50 N",
+                ),
+                (
+                    "sensor.noise_std_torque_nm",
+                    &self.noise_std_torque_nm,
+                    0.0,
+                    true,
+                    5.0,
+                    "each finite, 0..=5 N m",
+                ),
+                (
+                    "sensor.bias_force_n",
+                    &self.bias_force_n,
+                    -100.0,
+                    true,
+                    100.0,
+                    "each finite, -100..=100 N",
+                ),
+                (
+                    "sensor.bias_torque_nm",
+                    &self.bias_torque_nm,
+                    -10.0,
+                    true,
+                    10.0,
+                    "each finite, -10..=10 N m",
+                ),
+                (
+                    "sensor.drift_std_force_n",
+                    &self.drift_std_force_n,
+                    0.0,
+                    true,
+                    50.0,
+                    "each finite, 0..=50 N",
+                ),
+                (
+                    "sensor.drift_std_torque_nm",
+                    &self.drift_std_torque_nm,
+                    0.0,
+                    true,
+                    5.0,
+                    "each finite, 0..=5 N m",
+                ),
+            ],
+            &[
+                (
+                    "sensor.saturation_force_n",
+                    &self.saturation_force_n,
+                    0.0,
+                    false,
+                    100_000.0,
+                    "each finite, > 0 and <= 100000 N",
+                ),
+                (
+                    "sensor.saturation_torque_nm",
+                    &self.saturation_torque_nm,
+                    0.0,
+                    false,
+                    10_000.0,
+                    "each finite, > 0 and <= 10000 N m",
+                ),
+            ],
+        );
+        for &(field, v, lo, lo_inclusive, hi, bounds) in nonneg {
+            check_axes(field, v, lo, lo_inclusive, hi, bounds)?;
+        }
         check_range(
             "sensor.drift_time_constant_s",
             self.drift_time_constant_s,
@@ -228,22 +255,9 @@ impl Config {
             1e6,
             "finite, 0.001..=1e6 s",
         )?;
-        check_axes(
-            "sensor.saturation_force_n",
-            &self.saturation_force_n,
-            0.0,
-            false,
-            100_000.0,
-            "each finite, > 0 and <= 100000 N",
-        )?;
-        check_axes(
-            "sensor.saturation_torque_nm",
-            &self.saturation_torque_nm,
-            0.0,
-            false,
-            10_000.0,
-            "each finite, > 0 and <= 10000 N m",
-        )?;
+        for &(field, v, lo, lo_inclusive, hi, bounds) in signed {
+            check_axes(field, v, lo, lo_inclusive, hi, bounds)?;
+        }
         Ok(())
     }
 

@@ -60,6 +60,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::plant::surface;
 use crate::plant::surface::LocalPenetrationQuery;
+use crate::util::bounds;
 use crate::{Twist, Wrench};
 
 /// Errors in contact parameters.
@@ -81,6 +82,8 @@ pub enum Error {
         max: f64,
     },
 }
+
+bounds::out_of_range_variant!(Error);
 
 /// Which contact law [`Model`] evaluates.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -136,18 +139,7 @@ impl Default for Params {
 impl Params {
     /// Checks every field against its bounds; the error names the first offending field.
     pub fn validate(&self) -> Result<(), Error> {
-        fn check(field: &'static str, value: f64, min: f64, max: f64) -> Result<(), Error> {
-            if value >= min && value <= max {
-                Ok(())
-            } else {
-                Err(Error::OutOfRange {
-                    field,
-                    value,
-                    min,
-                    max,
-                })
-            }
-        }
+        let check = bounds::check::<Error>;
         check("stiffness_n_per_m", self.stiffness_n_per_m, 1.0, 1e6)?;
         check("damping_n_s_per_m", self.damping_n_s_per_m, 0.0, 1e4)?;
         check("friction_coefficient", self.friction_coefficient, 0.0, 2.0)?;
@@ -197,7 +189,8 @@ pub struct Output {
 }
 
 impl Output {
-    fn invalid() -> Self {
+    /// Everything zero: no contact, zero normal and contact point.
+    fn zero() -> Self {
         Output {
             wrench_sensor: Wrench::zero(),
             wrench_base: Wrench::zero(),
@@ -207,7 +200,14 @@ impl Output {
             normal_base: Vector3::zeros(),
             contact_point_base: Point3::origin(),
             misalignment_rad: 0.0,
+            invalid_input: false,
+        }
+    }
+
+    fn invalid() -> Self {
+        Output {
             invalid_input: true,
+            ..Output::zero()
         }
     }
 }
@@ -294,17 +294,16 @@ impl Model {
 
     /// Output without contact: zero wrench, the geometry of the point nearest the centre.
     fn no_contact(surface: &surface::Surface, rot: &Matrix3<f64>, origin: &Point3<f64>) -> Output {
-        let q = surface.query_fast(origin);
+        Self::no_contact_at(&surface.query_fast(origin), rot)
+    }
+
+    /// Output without contact at the surface point `q`.
+    fn no_contact_at(q: &surface::Query, rot: &Matrix3<f64>) -> Output {
         Output {
-            wrench_sensor: Wrench::zero(),
-            wrench_base: Wrench::zero(),
-            in_contact: false,
-            points_in_contact: 0,
-            depth_m: 0.0,
             normal_base: q.normal_base,
             contact_point_base: q.closest_point_base,
             misalignment_rad: misalignment(&rot.column(2).into_owned(), &q.normal_base),
-            invalid_input: false,
+            ..Output::zero()
         }
     }
 
@@ -338,10 +337,7 @@ impl Model {
             in_contact: true,
             points_in_contact: 1,
             depth_m: q.depth_m,
-            normal_base: q.normal_base,
-            contact_point_base: q.closest_point_base,
-            misalignment_rad: misalignment(&rot.column(2).into_owned(), &q.normal_base),
-            invalid_input: false,
+            ..Self::no_contact_at(&q, rot)
         }
     }
 

@@ -47,6 +47,8 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::util::bounds;
+
 /// Errors in a surface description.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
@@ -76,6 +78,8 @@ pub enum Error {
         value: f64,
     },
 }
+
+bounds::out_of_range_variant!(Error);
 
 /// The geometry of an object in its own (local) frame.
 ///
@@ -153,17 +157,7 @@ impl Shape {
 }
 
 fn check(field: &'static str, value: f64, min: f64, max: f64) -> Result<(), Error> {
-    // Written so that NaN fails.
-    if value >= min && value <= max {
-        Ok(())
-    } else {
-        Err(Error::OutOfRange {
-            field,
-            value,
-            min,
-            max,
-        })
-    }
+    bounds::check(field, value, min, max)
 }
 
 /// A pose in configuration files: position and roll-pitch-yaw.
