@@ -117,36 +117,89 @@ impl Default for Config {
     }
 }
 
-fn check_range(
-    field: &'static str,
-    v: f64,
+/// The range a field (or each of its axes) must lie in: finite, above `lo` (or equal when
+/// `lo_inclusive`), at most `hi`; `text` says so in words for the error.
+struct Bounds {
     lo: f64,
     lo_inclusive: bool,
     hi: f64,
-    bounds: &'static str,
-) -> Result<(), ConfigError> {
-    let lo_ok = if lo_inclusive { v >= lo } else { v > lo };
-    if v.is_finite() && lo_ok && v <= hi {
-        Ok(())
-    } else {
-        Err(ConfigError::out_of_bounds(field, v, bounds))
+    text: &'static str,
+}
+
+const RATE_HZ: Bounds = Bounds {
+    lo: 0.0,
+    lo_inclusive: false,
+    hi: 100_000.0,
+    text: "finite, > 0 and <= 100000 Hz",
+};
+const STD_FORCE_N: Bounds = Bounds {
+    lo: 0.0,
+    lo_inclusive: true,
+    hi: 50.0,
+    text: "each finite, 0..=50 N",
+};
+const STD_TORQUE_NM: Bounds = Bounds {
+    lo: 0.0,
+    lo_inclusive: true,
+    hi: 5.0,
+    text: "each finite, 0..=5 N m",
+};
+const BIAS_FORCE_N: Bounds = Bounds {
+    lo: -100.0,
+    lo_inclusive: true,
+    hi: 100.0,
+    text: "each finite, -100..=100 N",
+};
+const BIAS_TORQUE_NM: Bounds = Bounds {
+    lo: -10.0,
+    lo_inclusive: true,
+    hi: 10.0,
+    text: "each finite, -10..=10 N m",
+};
+const DRIFT_TAU_S: Bounds = Bounds {
+    lo: 0.001,
+    lo_inclusive: true,
+    hi: 1e6,
+    text: "finite, 0.001..=1e6 s",
+};
+const SATURATION_FORCE_N: Bounds = Bounds {
+    lo: 0.0,
+    lo_inclusive: false,
+    hi: 100_000.0,
+    text: "each finite, > 0 and <= 100000 N",
+};
+const SATURATION_TORQUE_NM: Bounds = Bounds {
+    lo: 0.0,
+    lo_inclusive: false,
+    hi: 10_000.0,
+    text: "each finite, > 0 and <= 10000 N m",
+};
+
+impl Bounds {
+    fn contains(&self, v: f64) -> bool {
+        let lo_ok = if self.lo_inclusive {
+            v >= self.lo
+        } else {
+            v > self.lo
+        };
+        v.is_finite() && lo_ok && v <= self.hi
     }
 }
 
-fn check_axes(
-    field: &'static str,
-    v: &[f64; 3],
-    lo: f64,
-    lo_inclusive: bool,
-    hi: f64,
-    bounds: &'static str,
-) -> Result<(), ConfigError> {
-    for &x in v {
-        if check_range(field, x, lo, lo_inclusive, hi, bounds).is_err() {
-            return Err(ConfigError::out_of_bounds(field, v, bounds));
-        }
+fn check_range(field: &'static str, v: f64, b: &Bounds) -> Result<(), ConfigError> {
+    if b.contains(v) {
+        Ok(())
+    } else {
+        Err(ConfigError::out_of_bounds(field, v, b.text))
     }
-    Ok(())
+}
+
+fn check_axes(field: &'static str, v: &[f64; 3], b: &Bounds) -> Result<(), ConfigError> {
+    if v.iter().all(|&x| b.contains(x)) {
+        Ok(())
+    } else {
+        Err(ConfigError::out_of_bounds(field, v, b.text))
+    }
 }
 
 impl Config {
@@ -164,100 +217,38 @@ impl Config {
 
     /// Checks every field against its documented bounds.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range(
-            "sensor.sample_rate_hz",
-            self.sample_rate_hz,
-            0.0,
-            false,
-            100_000.0,
-            "finite, > 0 and <= 100000 Hz",
+        check_range("sensor.sample_rate_hz", self.sample_rate_hz, &RATE_HZ)?;
+        check_axes(
+            "sensor.noise_std_force_n",
+            &self.noise_std_force_n,
+            &STD_FORCE_N,
         )?;
-        // (field, value, lower bound, lower bound included, upper bound, bounds in words)
-        type Axes<'a> = (&'static str, &'a [f64; 3], f64, bool, f64, &'static str);
-        let (nonneg, signed): (&[Axes; 6], &[Axes; 2]) = (
-            &[
-                (
-                    "sensor.noise_std_force_n",
-                    &self.noise_std_force_n,
-                    0.0,
-                    true,
-                    50.0,
-                    "each finite, 0..=50 N",
-                ),
-                (
-                    "sensor.noise_std_torque_nm",
-                    &self.noise_std_torque_nm,
-                    0.0,
-                    true,
-                    5.0,
-                    "each finite, 0..=5 N m",
-                ),
-                (
-                    "sensor.bias_force_n",
-                    &self.bias_force_n,
-                    -100.0,
-                    true,
-                    100.0,
-                    "each finite, -100..=100 N",
-                ),
-                (
-                    "sensor.bias_torque_nm",
-                    &self.bias_torque_nm,
-                    -10.0,
-                    true,
-                    10.0,
-                    "each finite, -10..=10 N m",
-                ),
-                (
-                    "sensor.drift_std_force_n",
-                    &self.drift_std_force_n,
-                    0.0,
-                    true,
-                    50.0,
-                    "each finite, 0..=50 N",
-                ),
-                (
-                    "sensor.drift_std_torque_nm",
-                    &self.drift_std_torque_nm,
-                    0.0,
-                    true,
-                    5.0,
-                    "each finite, 0..=5 N m",
-                ),
-            ],
-            &[
-                (
-                    "sensor.saturation_force_n",
-                    &self.saturation_force_n,
-                    0.0,
-                    false,
-                    100_000.0,
-                    "each finite, > 0 and <= 100000 N",
-                ),
-                (
-                    "sensor.saturation_torque_nm",
-                    &self.saturation_torque_nm,
-                    0.0,
-                    false,
-                    10_000.0,
-                    "each finite, > 0 and <= 10000 N m",
-                ),
-            ],
-        );
-        for &(field, v, lo, lo_inclusive, hi, bounds) in nonneg {
-            check_axes(field, v, lo, lo_inclusive, hi, bounds)?;
-        }
-        check_range(
-            "sensor.drift_time_constant_s",
-            self.drift_time_constant_s,
-            0.001,
-            true,
-            1e6,
-            "finite, 0.001..=1e6 s",
+        check_axes(
+            "sensor.noise_std_torque_nm",
+            &self.noise_std_torque_nm,
+            &STD_TORQUE_NM,
         )?;
-        for &(field, v, lo, lo_inclusive, hi, bounds) in signed {
-            check_axes(field, v, lo, lo_inclusive, hi, bounds)?;
-        }
+        check_axes("sensor.bias_force_n", &self.bias_force_n, &BIAS_FORCE_N)?;
+        check_axes(
+            "sensor.bias_torque_nm",
+            &self.bias_torque_nm,
+            &BIAS_TORQUE_NM,
+        )?;
+        check_axes(
+            "sensor.drift_std_force_n",
+            &self.drift_std_force_n,
+            &STD_FORCE_N,
+        )?;
+        check_axes(
+            "sensor.drift_std_torque_nm",
+            &self.drift_std_torque_nm,
+            &STD_TORQUE_NM,
+        )?;
+        let tau = self.drift_time_constant_s;
+        check_range("sensor.drift_time_constant_s", tau, &DRIFT_TAU_S)?;
+        let (f, t) = (&self.saturation_force_n, &self.saturation_torque_nm);
+        check_axes("sensor.saturation_force_n", f, &SATURATION_FORCE_N)?;
+        check_axes("sensor.saturation_torque_nm", t, &SATURATION_TORQUE_NM)?;
         Ok(())
     }
 
