@@ -25,8 +25,8 @@ use hilbench::CanBus;
 use hilbench::VirtualBus;
 use hilbench::can::virtual_bus::EndpointId;
 use hilbench::can::virtual_bus::VirtualBusConfig;
-use hilbench::firmware_sim::CanFrame;
-use hilbench::firmware_sim::SimTime;
+use hilbench::firmware_sim::util::frame::CanFrame;
+use hilbench::firmware_sim::util::time::SimTime;
 
 fn frame(id: u16, data: &[u8]) -> CanFrame {
     CanFrame::standard(id, data).unwrap_or_else(|| unreachable!("11-bit id, at most 8 bytes"))

@@ -38,7 +38,7 @@ use hilbench::LoadedScenario;
 use hilbench::RunOptions;
 use hilbench::Scenario;
 use hilbench::SimClock;
-use hilbench::firmware_sim::SimTime;
+use hilbench::firmware_sim::util::time::SimTime;
 
 /// Simulated time each instance runs before it is measured (ms).
 const SETTLE_MS: u64 = 3000;

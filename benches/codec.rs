@@ -34,35 +34,20 @@ use hilbench::can::slcan;
 use hilbench::control::clients::ft300;
 use hilbench::control::clients::netcanoem;
 use hilbench::control::clients::netcanoem::FtClientState;
-use hilbench::firmware_sim::AliveCounter;
-use hilbench::firmware_sim::ArmFaults;
-use hilbench::firmware_sim::ArmFlags;
-use hilbench::firmware_sim::ArmFrame;
-use hilbench::firmware_sim::ArmMessage;
-use hilbench::firmware_sim::ArmMode;
-use hilbench::firmware_sim::ArmStatus;
-use hilbench::firmware_sim::CanFrame;
-use hilbench::firmware_sim::Device;
-use hilbench::firmware_sim::FT300_STREAM_FRAME_LEN;
-use hilbench::firmware_sim::Ft300;
-use hilbench::firmware_sim::Ft300Config;
-use hilbench::firmware_sim::Ft300StreamDecoder;
-use hilbench::firmware_sim::NetCanOem;
-use hilbench::firmware_sim::NetCanOemCalibration;
-use hilbench::firmware_sim::NetCanOemConfig;
-use hilbench::firmware_sim::NetCanOemRequest;
-use hilbench::firmware_sim::NetCanOemSgReading;
-use hilbench::firmware_sim::Rng;
-use hilbench::firmware_sim::SensorConfig;
-use hilbench::firmware_sim::SimTime;
-use hilbench::firmware_sim::Twist;
-use hilbench::firmware_sim::TwistFrame;
-use hilbench::firmware_sim::Wrench;
-use hilbench::firmware_sim::encode_twist;
-use hilbench::firmware_sim::ft300_counts_from_wrench;
-use hilbench::firmware_sim::ft300_decode_stream_frame;
-use hilbench::firmware_sim::ft300_encode_stream_frame;
-use hilbench::firmware_sim::netcanoem_wrench_from_gauges;
+use hilbench::firmware_sim::arm::proto;
+use hilbench::firmware_sim::arm::proto::AliveCounter;
+use hilbench::firmware_sim::arm::proto::TwistFrame;
+use hilbench::firmware_sim::arm::proto::encode_twist;
+use hilbench::firmware_sim::device::Device;
+use hilbench::firmware_sim::ft;
+use hilbench::firmware_sim::ft::ft300::Ft300;
+use hilbench::firmware_sim::ft::netcanoem::NetCanOem;
+use hilbench::firmware_sim::ft::sensor;
+use hilbench::firmware_sim::util::frame::CanFrame;
+use hilbench::firmware_sim::util::rng::Rng;
+use hilbench::firmware_sim::util::spatial::Twist;
+use hilbench::firmware_sim::util::spatial::Wrench;
+use hilbench::firmware_sim::util::time::SimTime;
 use nalgebra::Vector3;
 
 const BASE: u8 = 0x20;
@@ -87,12 +72,12 @@ fn counter(v: u8) -> AliveCounter {
     AliveCounter::new(v).unwrap_or_else(|| unreachable!("0..=15"))
 }
 
-fn status_frame() -> ArmFrame {
-    ArmFrame::new(
-        ArmMessage::Status(ArmStatus {
-            mode: ArmMode::Ready,
-            faults: ArmFaults::empty(),
-            flags: ArmFlags::from_bits_truncate(0x10),
+fn status_frame() -> proto::Frame {
+    proto::Frame::new(
+        proto::Message::Status(proto::Status {
+            mode: proto::Mode::Ready,
+            faults: proto::Faults::empty(),
+            flags: proto::Flags::from_bits_truncate(0x10),
             rejected_crc: 0,
             rejected_counter: 1,
             rejected_format: 0,
@@ -116,14 +101,14 @@ fn bench_arm(c: &mut Criterion) {
         Err(e) => panic!("twist encode: {e}"),
     };
     for f in &pair {
-        assert!(ArmFrame::decode(f).is_ok(), "twist frame must decode");
+        assert!(proto::Frame::decode(f).is_ok(), "twist frame must decode");
     }
     let status = status_frame();
     let status_can = match status.encode() {
         Ok(f) => f,
         Err(e) => panic!("status encode: {e}"),
     };
-    assert_eq!(ArmFrame::decode(&status_can).ok(), Some(status));
+    assert_eq!(proto::Frame::decode(&status_can).ok(), Some(status));
 
     let mut g = c.benchmark_group("codec_arm");
     g.bench_function("twist_pair_encode", |b| {
@@ -132,12 +117,12 @@ fn bench_arm(c: &mut Criterion) {
     g.bench_function("twist_pair_decode", |b| {
         b.iter(|| {
             let p = black_box(&pair);
-            (ArmFrame::decode(&p[0]), ArmFrame::decode(&p[1]))
+            (proto::Frame::decode(&p[0]), proto::Frame::decode(&p[1]))
         })
     });
     g.bench_function("status_encode", |b| b.iter(|| black_box(&status).encode()));
     g.bench_function("status_decode", |b| {
-        b.iter(|| ArmFrame::decode(black_box(&status_can)))
+        b.iter(|| proto::Frame::decode(black_box(&status_can)))
     });
     g.finish();
 }
@@ -152,8 +137,8 @@ struct NetCanOemLink {
     client: netcanoem::Client,
     now: SimTime,
     reply: [CanFrame; 2],
-    reading: NetCanOemSgReading,
-    calibration: NetCanOemCalibration,
+    reading: ft::netcanoem::SgReading,
+    calibration: ft::netcanoem::Calibration,
 }
 
 fn netcanoem_link() -> NetCanOemLink {
@@ -162,9 +147,9 @@ fn netcanoem_link() -> NetCanOemLink {
         ..netcanoem::ClientConfig::default()
     };
     let mut client = netcanoem::Client::new(&cfg).unwrap_or_else(|e| panic!("client: {e}"));
-    let board_cfg = NetCanOemConfig {
-        sensor: SensorConfig::ideal(),
-        ..NetCanOemConfig::default()
+    let board_cfg = ft::netcanoem::Config {
+        sensor: sensor::Config::ideal(),
+        ..ft::netcanoem::Config::default()
     };
     let mut board =
         NetCanOem::new(&board_cfg, Rng::seed_from_u64(1)).unwrap_or_else(|e| panic!("board: {e}"));
@@ -217,7 +202,7 @@ fn bench_netcanoem(c: &mut Criterion) {
     let mut link = netcanoem_link();
     let reply = link.reply;
     assert_eq!(
-        NetCanOemSgReading::from_frames(BASE, &reply[0], &reply[1]).ok(),
+        ft::netcanoem::SgReading::from_frames(BASE, &reply[0], &reply[1]).ok(),
         Some(link.reading)
     );
     let before = link.client.counters().frames_rx;
@@ -230,16 +215,16 @@ fn bench_netcanoem(c: &mut Criterion) {
 
     let mut g = c.benchmark_group("codec_netcanoem");
     g.bench_function("read_sg_request_encode", |b| {
-        b.iter(|| black_box(NetCanOemRequest::ReadSg).to_frame(BASE))
+        b.iter(|| black_box(ft::netcanoem::Request::ReadSg).to_frame(BASE))
     });
     g.bench_function("sg_reply_decode", |b| {
         b.iter(|| {
             let r = black_box(&reply);
-            NetCanOemSgReading::from_frames(BASE, &r[0], &r[1])
+            ft::netcanoem::SgReading::from_frames(BASE, &r[0], &r[1])
         })
     });
     g.bench_function("gauges_to_wrench", |b| {
-        b.iter(|| netcanoem_wrench_from_gauges(black_box(&gauges), &bias, &cal))
+        b.iter(|| ft::netcanoem::wrench_from_gauges(black_box(&gauges), &bias, &cal))
     });
     g.bench_function("client_sample", |b| b.iter(|| link.tick()));
     g.finish();
@@ -256,12 +241,12 @@ fn ft300_streaming() -> (ft300::Client, SimTime) {
         ..ft300::ClientConfig::default()
     };
     let mut client = ft300::Client::new(&cfg).unwrap_or_else(|e| panic!("client: {e}"));
-    let sensor_cfg = Ft300Config {
-        sensor: SensorConfig {
+    let sensor_cfg = ft::ft300::Config {
+        sensor: sensor::Config {
             sample_rate_hz: 100.0,
-            ..SensorConfig::ideal()
+            ..sensor::Config::ideal()
         },
-        ..Ft300Config::default()
+        ..ft::ft300::Config::default()
     };
     let mut sensor =
         Ft300::new(&sensor_cfg, Rng::seed_from_u64(1)).unwrap_or_else(|e| panic!("sensor: {e}"));
@@ -284,26 +269,26 @@ fn ft300_streaming() -> (ft300::Client, SimTime) {
     (client, now)
 }
 
-fn ft300_encode(w: &Wrench) -> [u8; FT300_STREAM_FRAME_LEN] {
-    ft300_encode_stream_frame(&ft300_counts_from_wrench(w).0)
+fn ft300_encode(w: &Wrench) -> [u8; ft::ft300::STREAM_FRAME_LEN] {
+    ft::ft300::encode_stream_frame(&ft::ft300::counts_from_wrench(w).0)
 }
 
 fn bench_ft300(c: &mut Criterion) {
     let w = contact_wrench();
     let bytes = ft300_encode(&w);
-    let counts = ft300_counts_from_wrench(&w).0;
-    assert_eq!(ft300_decode_stream_frame(&bytes).ok(), Some(counts));
-    let mut decoder = Ft300StreamDecoder::new();
+    let counts = ft::ft300::counts_from_wrench(&w).0;
+    assert_eq!(ft::ft300::decode_stream_frame(&bytes).ok(), Some(counts));
+    let mut decoder = ft::ft300::StreamDecoder::new();
     let (mut client, mut now) = ft300_streaming();
     let before = client.counters().stream_frames;
     client.handle_rx(now, &bytes);
     assert_eq!(client.counters().stream_frames, before + 1);
 
     let mut g = c.benchmark_group("codec_ft300");
-    g.throughput(Throughput::Bytes(FT300_STREAM_FRAME_LEN as u64));
+    g.throughput(Throughput::Bytes(ft::ft300::STREAM_FRAME_LEN as u64));
     g.bench_function("frame_encode", |b| b.iter(|| ft300_encode(black_box(&w))));
     g.bench_function("frame_decode", |b| {
-        b.iter(|| ft300_decode_stream_frame(black_box(&bytes)))
+        b.iter(|| ft::ft300::decode_stream_frame(black_box(&bytes)))
     });
     g.bench_function("stream_decoder_frame", |b| {
         b.iter(|| {
@@ -446,7 +431,7 @@ fn table() {
     let cal = link.calibration.clone();
     let w = contact_wrench();
     let bytes = ft300_encode(&w);
-    let mut decoder = Ft300StreamDecoder::new();
+    let mut decoder = ft::ft300::StreamDecoder::new();
     let (mut ft300, mut ft300_now) = ft300_streaming();
     let f = frame(0x200, &[0x00, 0x00, 0x01, 0x2C, 0xFE, 0x71, 0x0B, 0x0D]);
     let mut slcan_out = [0u8; 32];
@@ -490,8 +475,8 @@ fn table() {
             common::timed(|| {
                 let p = black_box(&pair);
                 black_box((
-                    ArmFrame::decode(&p[0]).is_ok(),
-                    ArmFrame::decode(&p[1]).is_ok(),
+                    proto::Frame::decode(&p[0]).is_ok(),
+                    proto::Frame::decode(&p[1]).is_ok(),
                 ));
             }),
         ),
@@ -504,27 +489,27 @@ fn table() {
         (
             "arm status decode",
             common::timed(|| {
-                black_box(ArmFrame::decode(black_box(&status_can)).is_ok());
+                black_box(proto::Frame::decode(black_box(&status_can)).is_ok());
             }),
         ),
         (
             "netcanoem READ_SG request encode",
             common::timed(|| {
-                black_box(black_box(NetCanOemRequest::ReadSg).to_frame(BASE));
+                black_box(black_box(ft::netcanoem::Request::ReadSg).to_frame(BASE));
             }),
         ),
         (
             "netcanoem SG reply decode (2 frames)",
             common::timed(|| {
                 let r = black_box(&reply);
-                black_box(NetCanOemSgReading::from_frames(BASE, &r[0], &r[1]).is_ok());
+                black_box(ft::netcanoem::SgReading::from_frames(BASE, &r[0], &r[1]).is_ok());
             }),
         ),
         (
             "netcanoem gauges to wrench",
             common::timed(|| {
                 black_box(
-                    netcanoem_wrench_from_gauges(black_box(&gauges), &[0.0; 6], &cal).is_ok(),
+                    ft::netcanoem::wrench_from_gauges(black_box(&gauges), &[0.0; 6], &cal).is_ok(),
                 );
             }),
         ),
@@ -538,7 +523,7 @@ fn table() {
         (
             "ft300 frame decode",
             common::timed(|| {
-                black_box(ft300_decode_stream_frame(black_box(&bytes)).is_ok());
+                black_box(ft::ft300::decode_stream_frame(black_box(&bytes)).is_ok());
             }),
         ),
         (

@@ -23,7 +23,10 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use criterion::{BenchmarkId, Criterion};
-use firmware_sim::{Chain, Kinematics, MICO_READY_Q, dls};
+use firmware_sim::arm::chain::Chain;
+use firmware_sim::arm::chain::MICO_READY_Q;
+use firmware_sim::arm::kinematics::Kinematics;
+use firmware_sim::arm::kinematics::dls;
 use nalgebra::{Isometry3, Matrix6, Rotation3, Vector3, Vector6};
 
 const DEG: f64 = PI / 180.0;

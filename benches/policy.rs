@@ -10,7 +10,7 @@
 //! The measured wrench is what the sensor reports while the tool presses a surface with the
 //! policy's 5 N (environment on tool, so `F_z = -5 N`) plus the default sensor noise (0.1 N,
 //! 0.003 N m standard deviation): 256 such readings, drawn once from a seeded
-//! [`Rng`](hilbench::firmware_sim::Rng), are fed in turn so the branch predictor and the
+//! [`Rng`](hilbench::firmware_sim::util::rng::Rng), are fed in turn so the branch predictor and the
 //! filter see changing input. `dt` is the 1 ms period (the coefficients are cached after the
 //! first step, as in the controller).
 //!
@@ -27,8 +27,8 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use hilbench::GraspPolicy;
 use hilbench::PolicyParams;
 use hilbench::Scenario;
-use hilbench::firmware_sim::Rng;
-use hilbench::firmware_sim::Wrench;
+use hilbench::firmware_sim::util::rng::Rng;
+use hilbench::firmware_sim::util::spatial::Wrench;
 use nalgebra::Vector3;
 
 const DT_S: f64 = 1e-3;

@@ -11,10 +11,17 @@ mod common;
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use firmware_sim::{
-    AliveCounter, ArmFrame, CanFrame, Device, NetCanOemRequest, NetCanOemResponse, Rig, RigConfig,
-    SimTime, Twist, TwistFrame, encode_twist,
-};
+use firmware_sim::arm::proto;
+use firmware_sim::arm::proto::AliveCounter;
+use firmware_sim::arm::proto::TwistFrame;
+use firmware_sim::arm::proto::encode_twist;
+use firmware_sim::device::Device;
+use firmware_sim::ft::netcanoem;
+use firmware_sim::rig;
+use firmware_sim::rig::Rig;
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::spatial::Twist;
+use firmware_sim::util::time::SimTime;
 use nalgebra::Vector3;
 
 const BASE: u8 = 0x20;
@@ -38,7 +45,7 @@ impl Host {
                 }
             }
         }
-        rig.handle_frame(now, &NetCanOemRequest::ReadSg.to_frame(BASE));
+        rig.handle_frame(now, &netcanoem::Request::ReadSg.to_frame(BASE));
         rig.handle_tick(now);
         while let Some(f) = rig.poll_transmit() {
             self.decode(&f);
@@ -47,8 +54,8 @@ impl Host {
     }
 
     fn decode(&mut self, f: &CanFrame) {
-        if NetCanOemResponse::from_frame(BASE, f).is_ok_and(|r| r.is_some())
-            || ArmFrame::decode(f).is_ok()
+        if netcanoem::Response::from_frame(BASE, f).is_ok_and(|r| r.is_some())
+            || proto::Frame::decode(f).is_ok()
         {
             self.decoded += 1;
         }
@@ -57,7 +64,7 @@ impl Host {
 
 /// A rig in contact and the host driving it: the plane is 20 mm below the tool, so the
 /// host presses it for 1.5 s before anything is measured.
-fn pressed(name: &str, cfg: &RigConfig) -> (Rig, Host) {
+fn pressed(name: &str, cfg: &rig::Config) -> (Rig, Host) {
     let press = Twist {
         linear_mps: Vector3::new(0.0, 0.005, 0.02),
         angular_radps: Vector3::new(0.0, 0.02, 0.0),
@@ -78,9 +85,9 @@ fn pressed(name: &str, cfg: &RigConfig) -> (Rig, Host) {
     (rig, host)
 }
 
-fn cases() -> [(&'static str, RigConfig); 2] {
+fn cases() -> [(&'static str, rig::Config); 2] {
     [
-        ("plane_in_contact", RigConfig::default()),
+        ("plane_in_contact", rig::Config::default()),
         ("bottle_in_contact", bottle()),
     ]
 }
@@ -137,10 +144,10 @@ fn rig_tick(c: &mut Criterion) {
 }
 
 /// A cylinder (the bottle) lying along base x, its top 20 mm below the tool at the ready pose.
-fn bottle() -> RigConfig {
-    let mut cfg = RigConfig::default();
+fn bottle() -> rig::Config {
+    let mut cfg = rig::Config::default();
     let p = cfg.surface.pose.position_m;
-    cfg.surface.shape = firmware_sim::Shape::Cylinder {
+    cfg.surface.shape = firmware_sim::plant::surface::Shape::Cylinder {
         radius_m: 0.035,
         half_height_m: 0.1,
     };

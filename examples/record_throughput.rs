@@ -14,8 +14,8 @@ use std::time::Instant;
 
 use hilbench::Recorder;
 use hilbench::RecorderOptions;
-use hilbench::firmware_sim::CanFrame;
-use hilbench::firmware_sim::SimTime;
+use hilbench::firmware_sim::util::frame::CanFrame;
+use hilbench::firmware_sim::util::time::SimTime;
 use hilbench::record::CanRecord;
 use hilbench::record::ContactRecord;
 use hilbench::record::EventKind;

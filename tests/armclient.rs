@@ -2,10 +2,16 @@
 
 use core::time::Duration;
 
-use firmware_sim::{
-    ArmConfig, ArmFirmware, ArmFrame, ArmMessage, ArmMode, CanFrame, Chain, ControlRequest, Device,
-    MICO_READY_Q, SimTime, Twist, TwistFrame, arm_frame_crc,
-};
+use firmware_sim::arm::chain::Chain;
+use firmware_sim::arm::chain::MICO_READY_Q;
+use firmware_sim::arm::firmware;
+use firmware_sim::arm::proto;
+use firmware_sim::arm::proto::ControlRequest;
+use firmware_sim::arm::proto::TwistFrame;
+use firmware_sim::device::Device;
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::spatial::Twist;
+use firmware_sim::util::time::SimTime;
 use hilbench::control::clients::arm;
 use hilbench::control::supervisor::ArmInput;
 use nalgebra::{Vector3, Vector6};
@@ -17,10 +23,10 @@ fn ms(t: u64) -> SimTime {
     SimTime::from_millis(t)
 }
 
-fn arm_config() -> ArmConfig {
-    ArmConfig {
+fn arm_config() -> firmware::Config {
+    firmware::Config {
         q0_rad: MICO_READY_Q,
-        ..ArmConfig::default()
+        ..firmware::Config::default()
     }
 }
 
@@ -31,7 +37,7 @@ fn twist(v: [f64; 6]) -> Twist {
 /// One bench tick every millisecond: the client sends, the arm takes the frames and steps,
 /// the arm's frames go back to the client (unless `deliver` is off).
 struct Loop {
-    arm: ArmFirmware<Chain>,
+    arm: firmware::Firmware<Chain>,
     client: arm::Client,
     now_ms: u64,
     deliver: bool,
@@ -40,9 +46,9 @@ struct Loop {
 }
 
 impl Loop {
-    fn new(arm: ArmConfig, client: arm::ClientConfig) -> Self {
+    fn new(arm: firmware::Config, client: arm::ClientConfig) -> Self {
         Loop {
-            arm: ArmFirmware::new(arm, Chain::mico()).expect("valid arm config"),
+            arm: firmware::Firmware::new(arm, Chain::mico()).expect("valid arm config"),
             client: arm::Client::new(client, TICK).expect("valid client config"),
             now_ms: 0,
             deliver: true,
@@ -86,17 +92,17 @@ impl Loop {
         let mut out = Vec::new();
         let mut lin = None;
         for (t, f) in &self.wire {
-            match ArmFrame::decode(f)
+            match proto::Frame::decode(f)
                 .expect("every wire frame decodes")
                 .message
             {
-                ArmMessage::TwistLinear { linear_mps, frame } => {
+                proto::Message::TwistLinear { linear_mps, frame } => {
                     lin = Some((*t, linear_mps, frame))
                 }
-                ArmMessage::TwistAngular { angular_radps } => {
+                proto::Message::TwistAngular { angular_radps } => {
                     let (tl, v, frame) = lin.take().expect("linear half first");
                     assert_eq!(tl, *t, "both halves leave in the same tick");
-                    let c = ArmFrame::decode(f).unwrap().counter.get();
+                    let c = proto::Frame::decode(f).unwrap().counter.get();
                     out.push((
                         *t,
                         c,
@@ -149,7 +155,7 @@ fn tool_frame_twist_along_tool_z_moves_the_tool_down_in_the_base_frame() {
     let a = l.arm.counters();
     assert_eq!(a.rejected_total(), 0, "{a:?}");
     assert_eq!(a.twists_queued, 100);
-    assert_eq!(l.arm.mode(), ArmMode::Ready);
+    assert_eq!(l.arm.mode(), proto::Mode::Ready);
 }
 
 #[test]
@@ -203,14 +209,17 @@ fn zero_request_goes_out_at_once_with_a_stop_and_the_grid_resumes_a_period_later
     l.step(|c, _| c.command_zero());
     let now_frames: Vec<_> = l.wire[before..]
         .iter()
-        .map(|(t, f)| (*t, ArmFrame::decode(f).unwrap().message))
+        .map(|(t, f)| (*t, proto::Frame::decode(f).unwrap().message))
         .collect();
     assert_eq!(now_frames.len(), 3, "{now_frames:?}");
     assert!(now_frames.iter().all(|(t, _)| *t == ms(505)));
-    assert_eq!(now_frames[0].1, ArmMessage::Control(ControlRequest::Stop));
+    assert_eq!(
+        now_frames[0].1,
+        proto::Message::Control(ControlRequest::Stop)
+    );
     assert_eq!(
         now_frames[1].1,
-        ArmMessage::TwistLinear {
+        proto::Message::TwistLinear {
             linear_mps: Vector3::zeros(),
             frame: TwistFrame::Tool
         }
@@ -350,13 +359,13 @@ fn status_decoding_matches_the_firmware_ground_truth_within_resolution() {
 
 #[test]
 fn the_client_enables_an_arm_that_starts_disabled_once_and_only_at_start() {
-    let arm = ArmConfig {
+    let arm = firmware::Config {
         start_enabled: false,
         ..arm_config()
     };
     let mut l = Loop::new(arm.clone(), arm::ClientConfig::default());
     l.run_with(30, twist([0.0, 0.0, 0.02, 0.0, 0.0, 0.0]));
-    assert_eq!(l.arm.mode(), ArmMode::Ready);
+    assert_eq!(l.arm.mode(), proto::Mode::Ready);
     assert_eq!(l.client.counters().enables_sent, 1);
     let z0 = l.arm.tool_pose_base().translation.z;
     l.run_with(300, twist([0.0, 0.0, 0.02, 0.0, 0.0, 0.0]));
@@ -367,8 +376,8 @@ fn the_client_enables_an_arm_that_starts_disabled_once_and_only_at_start() {
     // Someone disables it: the client does not override that.
     assert!(l.client.request(ControlRequest::Disable));
     l.run(300, |c, _| c.command_zero());
-    assert_eq!(l.arm.mode(), ArmMode::Disabled);
-    assert_eq!(l.client.state().mode, ArmMode::Disabled);
+    assert_eq!(l.arm.mode(), proto::Mode::Disabled);
+    assert_eq!(l.client.state().mode, proto::Mode::Disabled);
     assert_eq!(l.client.counters().enables_sent, 1);
 
     let cfg = arm::ClientConfig {
@@ -377,7 +386,7 @@ fn the_client_enables_an_arm_that_starts_disabled_once_and_only_at_start() {
     };
     let mut l = Loop::new(arm, cfg);
     l.run_with(300, twist([0.0, 0.0, 0.02, 0.0, 0.0, 0.0]));
-    assert_eq!(l.arm.mode(), ArmMode::Disabled);
+    assert_eq!(l.arm.mode(), proto::Mode::Disabled);
     assert_eq!(l.client.counters().enables_sent, 0);
     assert!(l.arm.counters().twists_dropped_not_ready > 0);
 }
@@ -406,7 +415,7 @@ fn bad_and_foreign_frames_are_counted_and_never_used() {
     let c0 = *l.client.counters();
     // Forge a status report with mode Fault, then break it in every way.
     let mut d = [2u8, 1, 0, 0, 0, 0, 0x0C, 0];
-    d[7] = arm_frame_crc(0x180, &d[..7]);
+    d[7] = proto::frame_crc(0x180, &d[..7]);
     let good = CanFrame::standard(0x180, &d).unwrap();
     let mut bad_crc = d;
     bad_crc[7] ^= 0x01;
@@ -416,7 +425,7 @@ fn bad_and_foreign_frames_are_counted_and_never_used() {
     c.handle_frame(now, &CanFrame::standard(0x180, &d[..7]).unwrap());
     let mut reserved = d;
     reserved[1] = 0x80;
-    reserved[7] = arm_frame_crc(0x180, &reserved[..7]);
+    reserved[7] = proto::frame_crc(0x180, &reserved[..7]);
     c.handle_frame(now, &CanFrame::standard(0x180, &reserved).unwrap());
     c.handle_frame(now, &CanFrame::standard(0x187, &[0; 8]).unwrap());
     c.handle_frame(now, &CanFrame::standard(0x100, &[0; 8]).unwrap());
@@ -440,12 +449,12 @@ fn bad_and_foreign_frames_are_counted_and_never_used() {
         l.client.counters().reports_incomplete - c0.reports_incomplete,
         1
     );
-    assert_eq!(l.client.state().mode, ArmMode::Ready);
+    assert_eq!(l.client.state().mode, proto::Mode::Ready);
 }
 
 #[test]
 fn a_report_with_a_missing_frame_is_dropped_and_the_gap_counted() {
-    let mut arm = ArmFirmware::new(arm_config(), Chain::mico()).unwrap();
+    let mut arm = firmware::Firmware::new(arm_config(), Chain::mico()).unwrap();
     let mut client = arm::Client::new(arm::ClientConfig::default(), TICK).unwrap();
     for t in 0..60u64 {
         arm.handle_tick(ms(t));
@@ -592,11 +601,11 @@ proptest! {
             for j in 0..3u64 {
                 let now = ms(3 * k as u64 + j);
                 while let Some(f) = client.poll_transmit(now) {
-                    let dec = ArmFrame::decode(&f);
+                    let dec = proto::Frame::decode(&f);
                     prop_assert!(dec.is_ok(), "frame {:?} does not decode", f);
                     match dec.unwrap().message {
-                        ArmMessage::TwistLinear { linear_mps, .. } => lin = Some(linear_mps),
-                        ArmMessage::TwistAngular { angular_radps } => {
+                        proto::Message::TwistLinear { linear_mps, .. } => lin = Some(linear_mps),
+                        proto::Message::TwistAngular { angular_radps } => {
                             let v = lin.take().unwrap();
                             let sent = Twist { linear_mps: v, angular_radps };
                             let d = (sent.to_vector() - accepted.to_vector()).amax();

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use firmware_sim::SimTime;
+use firmware_sim::util::time::SimTime;
 use hilbench::Bench;
 use hilbench::RunOptions;
 use hilbench::Scenario;
@@ -150,7 +150,7 @@ fn a_sensor_that_goes_silent_faults_the_supervisor_and_stops_the_arm() {
     let mut bench = Bench::simulated(&loaded, &RunOptions::default()).unwrap();
     bench.run_until(SimTime::from_millis(1000), None).unwrap();
     assert!(bench.controller().fault().is_none());
-    bench.inject_device_frame(&firmware_sim::NetCanOemRequest::Reset.to_frame(0x20));
+    bench.inject_device_frame(&firmware_sim::ft::netcanoem::Request::Reset.to_frame(0x20));
     bench.run_until(SimTime::from_millis(1300), None).unwrap();
     let fault = bench
         .controller()

@@ -5,7 +5,7 @@
 use hilbench::Bench;
 use hilbench::RunOptions;
 use hilbench::Scenario;
-use hilbench::firmware_sim::SimTime;
+use hilbench::firmware_sim::util::time::SimTime;
 
 #[path = "common/counting_alloc.rs"]
 mod counting_alloc;

@@ -50,7 +50,9 @@
 
 use std::path::PathBuf;
 
-use firmware_sim::{Chain, SensorConfig, Shape};
+use firmware_sim::arm::chain::Chain;
+use firmware_sim::ft::sensor;
+use firmware_sim::plant::surface::Shape;
 use hilbench::Acceptance;
 use hilbench::RunOptions;
 use hilbench::Scenario;
@@ -180,7 +182,7 @@ fn grasp_scenario(
     sc.surface.shape = shape;
     sc.surface.pose.position_m = [p.x, p.y, p.z - below - depth];
     sc.surface.pose.rpy_rad = rpy;
-    let d = SensorConfig::default();
+    let d = sensor::Config::default();
     sc.sensor.noise_std_force_n = d.noise_std_force_n.map(|x| x * noise);
     sc.sensor.noise_std_torque_nm = d.noise_std_torque_nm.map(|x| x * noise);
     sc.sensor.drift_std_force_n = d.drift_std_force_n.map(|x| x * noise);

@@ -3,10 +3,12 @@
 
 use core::time::Duration;
 
-use firmware_sim::{
-    Ft300, Ft300Config, Ft300Mode, Rng, SensorConfig, SimTime, Wrench, ft300_decode_fc03_response,
-    ft300_fc03_request,
-};
+use firmware_sim::ft;
+use firmware_sim::ft::ft300::Ft300;
+use firmware_sim::ft::sensor;
+use firmware_sim::util::rng::Rng;
+use firmware_sim::util::spatial::Wrench;
+use firmware_sim::util::time::SimTime;
 use hilbench::control::clients::ft300;
 use hilbench::control::clients::netcanoem::FtClientError;
 use hilbench::control::clients::netcanoem::FtClientState;
@@ -25,13 +27,13 @@ fn wrench(f: [f64; 3], t: [f64; 3]) -> Wrench {
     }
 }
 
-fn ideal_sensor() -> Ft300Config {
-    Ft300Config {
-        sensor: SensorConfig {
+fn ideal_sensor() -> ft::ft300::Config {
+    ft::ft300::Config {
+        sensor: sensor::Config {
             sample_rate_hz: 100.0,
-            ..SensorConfig::ideal()
+            ..sensor::Config::ideal()
         },
-        ..Ft300Config::default()
+        ..ft::ft300::Config::default()
     }
 }
 
@@ -52,7 +54,7 @@ struct Line {
 }
 
 impl Line {
-    fn new(client: &ft300::ClientConfig, sensor: &Ft300Config, seed: u64) -> Self {
+    fn new(client: &ft300::ClientConfig, sensor: &ft::ft300::Config, seed: u64) -> Self {
         Line {
             client: ft300::Client::new(client).unwrap(),
             sensor: Ft300::new(sensor, Rng::seed_from_u64(seed)).unwrap(),
@@ -187,7 +189,7 @@ fn full_session_sends_the_drivers_bytes_identifies_and_streams() {
 
 #[test]
 fn sensor_streaming_at_boot_is_jammed_before_the_probe() {
-    let sensor = Ft300Config {
+    let sensor = ft::ft300::Config {
         stream_at_boot: true,
         ..ideal_sensor()
     };
@@ -258,23 +260,26 @@ fn corrupt_stream_frames_are_counted_and_do_not_stop_the_stream() {
 fn begin_stop_jams_and_the_sensor_returns_to_modbus() {
     let mut line = Line::new(&ft300::ClientConfig::default(), &ideal_sensor(), 5);
     line.run_until(2000, |l| l.running());
-    assert_eq!(line.sensor.mode(), Ft300Mode::Stream);
+    assert_eq!(line.sensor.mode(), ft::ft300::Mode::Stream);
     line.client.begin_stop();
     assert_eq!(line.client.state(), FtClientState::Stopped);
     assert_eq!(line.client.tx_pending(), 50);
     line.run_until(100, |l| l.client.tx_pending() == 0);
-    assert_eq!(line.sensor.mode(), Ft300Mode::Modbus);
+    assert_eq!(line.sensor.mode(), ft::ft300::Mode::Modbus);
     assert_eq!(line.sensor.status().jams, 1);
     assert!(line.host_tx.ends_with(&[0xFF; 50]));
     // Silent afterwards, and Modbus answers again.
     line.run_ms(100);
     assert_eq!(line.sensor.tx_pending(), 0);
     line.sensor
-        .handle_rx(line.now, &ft300_fc03_request(9, 500, 1));
+        .handle_rx(line.now, &ft::ft300::fc03_request(9, 500, 1));
     let mut reply = [0u8; 16];
     let n = line.sensor.poll_tx(&mut reply);
     let mut regs = [0u16; 1];
-    assert_eq!(ft300_decode_fc03_response(9, &reply[..n], &mut regs), Ok(1));
+    assert_eq!(
+        ft::ft300::decode_fc03_response(9, &reply[..n], &mut regs),
+        Ok(1)
+    );
     // A restart brings the session back.
     line.client.restart();
     line.run_until(2000, |l| l.running());
@@ -282,7 +287,7 @@ fn begin_stop_jams_and_the_sensor_returns_to_modbus() {
 
 #[test]
 fn a_device_that_is_not_an_ft300_is_rejected_at_the_probe() {
-    let sensor = Ft300Config {
+    let sensor = ft::ft300::Config {
         firmware_prefix: "GTS".into(),
         ..ideal_sensor()
     };
@@ -388,7 +393,7 @@ proptest! {
         events in proptest::collection::vec((0u64..3000, 0u8..4, any::<u8>()), 0..60),
         stream_at_boot in any::<bool>(),
     ) {
-        let sensor = Ft300Config { stream_at_boot, ..Ft300Config::default() };
+        let sensor = ft::ft300::Config { stream_at_boot, ..ft::ft300::Config::default() };
         let mut line = Line::new(&ft300::ClientConfig::default(), &sensor, 11);
         let mut events = events;
         events.sort_by_key(|e| e.0);

@@ -3,10 +3,14 @@
 
 use core::time::Duration;
 
-use firmware_sim::{
-    CanFrame, Device, NetCanOem, NetCanOemCalibration, NetCanOemConfig, NetCanOemRequest,
-    NetCanOemResponse, NetCanOemStatusWord, Rng, SensorConfig, SimTime, Wrench,
-};
+use firmware_sim::device::Device;
+use firmware_sim::ft;
+use firmware_sim::ft::netcanoem::NetCanOem;
+use firmware_sim::ft::sensor;
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::rng::Rng;
+use firmware_sim::util::spatial::Wrench;
+use firmware_sim::util::time::SimTime;
 use hilbench::control::clients::netcanoem;
 use hilbench::control::clients::netcanoem::FtClientError;
 use hilbench::control::clients::netcanoem::FtClientState;
@@ -25,10 +29,10 @@ fn wrench(f: [f64; 3], t: [f64; 3]) -> Wrench {
     }
 }
 
-fn ideal_board() -> NetCanOemConfig {
-    NetCanOemConfig {
-        sensor: SensorConfig::ideal(),
-        ..NetCanOemConfig::default()
+fn ideal_board() -> ft::netcanoem::Config {
+    ft::netcanoem::Config {
+        sensor: sensor::Config::ideal(),
+        ..ft::netcanoem::Config::default()
     }
 }
 
@@ -44,7 +48,7 @@ struct Pair {
 }
 
 impl Pair {
-    fn new(client: &netcanoem::ClientConfig, board: &NetCanOemConfig, seed: u64) -> Self {
+    fn new(client: &netcanoem::ClientConfig, board: &ft::netcanoem::Config, seed: u64) -> Self {
         Pair {
             client: netcanoem::Client::new(client).unwrap(),
             board: NetCanOem::new(board, Rng::seed_from_u64(seed)).unwrap(),
@@ -99,7 +103,7 @@ impl Pair {
 }
 
 /// Per-axis bound of the gauge quantisation (half a count through each row), in N / N m.
-fn quantisation(cal: &NetCanOemCalibration) -> Vector6<f64> {
+fn quantisation(cal: &ft::netcanoem::Calibration) -> Vector6<f64> {
     Vector6::from_fn(|r, _| {
         let row: f64 = cal.matrix[r].iter().map(|c| f64::from(c.abs())).sum();
         let cpu = if r < 3 {
@@ -134,7 +138,7 @@ fn startup_reads_calibration_and_identity_then_tares_and_runs() {
     assert!(p.client.latest().is_none(), "nothing before the tare");
     assert_eq!(
         p.client.calibration(),
-        Some(&NetCanOemConfig::default().calibration)
+        Some(&ft::netcanoem::Config::default().calibration)
     );
     let id = p.client.identity().unwrap();
     assert_eq!(id.firmware_version, (2, 1, 300));
@@ -191,7 +195,7 @@ fn tare_removes_the_sensor_bias_and_the_load_is_measured_within_quantisation() {
 
 #[test]
 fn noisy_sensor_is_measured_within_noise_and_quantisation() {
-    let board = NetCanOemConfig::default(); // 0.1 N / 0.003 N m noise, slow drift
+    let board = ft::netcanoem::Config::default(); // 0.1 N / 0.003 N m noise, slow drift
     let mut p = Pair::new(&netcanoem::ClientConfig::default(), &board, 3);
     p.run_until(300, |p| p.client.state() == FtClientState::Running);
     let load = wrench([2.0, -1.0, -30.0], [0.3, 0.2, -0.1]);
@@ -246,7 +250,7 @@ fn status_error_bit_is_counted_and_visible_in_the_measurement() {
     p.run_ms(3);
     let m = p.latest();
     assert!(m.has_status_error());
-    assert_ne!(m.status_word & NetCanOemStatusWord::RANGE_EXCEEDED, 0);
+    assert_ne!(m.status_word & ft::netcanoem::StatusWord::RANGE_EXCEEDED, 0);
     let e = m.status_error().unwrap();
     assert!(matches!(e, FtClientError::SensorStatus { .. }));
     assert!(e.to_string().contains("range exceeded"), "{e}");
@@ -272,7 +276,7 @@ fn error_readings_are_left_out_of_the_tare() {
 
 #[test]
 fn board_reset_mid_run_times_out_grows_age_then_recovers() {
-    let board = NetCanOemConfig {
+    let board = ft::netcanoem::Config {
         reset_time_ms: 50,
         ..ideal_board()
     };
@@ -283,7 +287,7 @@ fn board_reset_mid_run_times_out_grows_age_then_recovers() {
     let last = p.latest();
     // Another node resets the board.
     p.board
-        .handle_frame(p.now, &NetCanOemRequest::Reset.to_frame(0x20));
+        .handle_frame(p.now, &ft::netcanoem::Request::Reset.to_frame(0x20));
     p.run_ms(30);
     let age = p.client.age(p.now).unwrap();
     assert!(age >= Duration::from_millis(30), "{age:?}");
@@ -368,7 +372,7 @@ fn empty_calibration_slot_fails_as_not_invertible() {
     let mut p = Pair::new(&netcanoem::ClientConfig::default(), &ideal_board(), 10);
     p.board.handle_frame(
         SimTime::ZERO,
-        &NetCanOemRequest::SetActiveCalibration { index: 3 }.to_frame(0x20),
+        &ft::netcanoem::Request::SetActiveCalibration { index: 3 }.to_frame(0x20),
     );
     while p.board.poll_transmit().is_some() {}
     p.run_ms(30);
@@ -385,29 +389,30 @@ fn scripted_startup(counts: (u32, u32), row_scale: f32) -> netcanoem::Client {
     let mut now = SimTime::ZERO;
     for _ in 0..20 {
         if let Some(f) = client.poll_transmit(now) {
-            let replies: Vec<NetCanOemResponse> = match NetCanOemRequest::from_frame(0x20, &f) {
-                Ok(Some(NetCanOemRequest::ReadMatrix { row })) => (0..3u8)
-                    .map(|part| {
-                        let mut c = [0.0f32; 2];
-                        for (k, v) in c.iter_mut().enumerate() {
-                            if usize::from(2 * part) + k == usize::from(row) {
-                                *v = row_scale;
+            let replies: Vec<ft::netcanoem::Response> =
+                match ft::netcanoem::Request::from_frame(0x20, &f) {
+                    Ok(Some(ft::netcanoem::Request::ReadMatrix { row })) => (0..3u8)
+                        .map(|part| {
+                            let mut c = [0.0f32; 2];
+                            for (k, v) in c.iter_mut().enumerate() {
+                                if usize::from(2 * part) + k == usize::from(row) {
+                                    *v = row_scale;
+                                }
                             }
-                        }
-                        NetCanOemResponse::MatrixPart {
-                            part,
-                            coefficients: c,
-                        }
-                    })
-                    .collect(),
-                Ok(Some(NetCanOemRequest::ReadCountsPerUnit)) => {
-                    vec![NetCanOemResponse::CountsPerUnit {
-                        counts_per_force: counts.0,
-                        counts_per_torque: counts.1,
-                    }]
-                }
-                other => panic!("unexpected request {other:?}"),
-            };
+                            ft::netcanoem::Response::MatrixPart {
+                                part,
+                                coefficients: c,
+                            }
+                        })
+                        .collect(),
+                    Ok(Some(ft::netcanoem::Request::ReadCountsPerUnit)) => {
+                        vec![ft::netcanoem::Response::CountsPerUnit {
+                            counts_per_force: counts.0,
+                            counts_per_torque: counts.1,
+                        }]
+                    }
+                    other => panic!("unexpected request {other:?}"),
+                };
             for r in replies {
                 client.handle_frame(now, &r.to_frame(0x20));
             }
@@ -452,11 +457,11 @@ fn unpaired_halves_and_foreign_frames_are_counted() {
     p.run_until(300, |p| p.client.state() == FtClientState::Running);
     let now = p.now;
     let before = *p.client.counters();
-    let b = NetCanOemResponse::SgB {
+    let b = ft::netcanoem::Response::SgB {
         odd_gauges: [1, 2, 3],
     }
     .to_frame(0x20);
-    let a = NetCanOemResponse::SgA {
+    let a = ft::netcanoem::Response::SgA {
         status: 0,
         even_gauges: [0; 3],
     }
@@ -468,7 +473,7 @@ fn unpaired_halves_and_foreign_frames_are_counted() {
     p.client
         .handle_frame(now, &CanFrame::standard(0x100, &[1, 2]).unwrap());
     p.client
-        .handle_frame(now, &NetCanOemRequest::ReadSg.to_frame(0x20));
+        .handle_frame(now, &ft::netcanoem::Request::ReadSg.to_frame(0x20));
     p.client
         .handle_frame(now, &CanFrame::standard(0x20A, &[0; 8]).unwrap());
     let c = *p.client.counters();
@@ -526,8 +531,11 @@ fn arb_frame() -> impl Strategy<Value = CanFrame> {
         .prop_map(|(id, kind, data, dlc)| match kind {
             0..=3 => CanFrame::standard(id as u16, &data).unwrap(),
             4 => CanFrame::extended(id, &data).unwrap(),
-            _ => CanFrame::new_remote(firmware_sim::StandardId::new(id as u16).unwrap(), dlc)
-                .unwrap(),
+            _ => CanFrame::new_remote(
+                firmware_sim::util::frame::StandardId::new(id as u16).unwrap(),
+                dlc,
+            )
+            .unwrap(),
         })
 }
 

@@ -7,8 +7,8 @@ use hilbench::control::gains::GainCheck;
 use hilbench::control::gains::GainError;
 use hilbench::control::policy::PolicyAxis;
 use hilbench::control::policy::PolicyFault;
-use hilbench::firmware_sim::Twist;
-use hilbench::firmware_sim::Wrench;
+use hilbench::firmware_sim::util::spatial::Twist;
+use hilbench::firmware_sim::util::spatial::Wrench;
 use nalgebra::Vector3;
 use proptest::prelude::*;
 

@@ -401,7 +401,10 @@ fn the_stop_window_records_the_zero_command_it_sends() {
     let mut bench = hilbench::Bench::simulated(&loaded, &opts).unwrap();
     // Stop during the approach, while the policy commands motion.
     bench
-        .run_until(hilbench::firmware_sim::SimTime::from_millis(1000), None)
+        .run_until(
+            hilbench::firmware_sim::util::time::SimTime::from_millis(1000),
+            None,
+        )
         .unwrap();
     assert!(bench.controller().last().command.linear_mps.norm() > 1e-3);
     stop.store(true, Ordering::Relaxed);

@@ -1,7 +1,9 @@
 //! The safety supervisor: every fault cause triggers, latches and forces zero; nominal data
 //! never faults; any non-finite input gives a zero command.
 
-use firmware_sim::{SimTime, Twist, Wrench};
+use firmware_sim::util::spatial::Twist;
+use firmware_sim::util::spatial::Wrench;
+use firmware_sim::util::time::SimTime;
 use hilbench::FaultCause;
 use hilbench::Supervisor;
 use hilbench::SupervisorConfig;
@@ -41,7 +43,7 @@ fn nominal(now: SimTime) -> Inputs {
                 now.as_nanos().saturating_sub(5_000_000),
             )),
             fault: false,
-            q_rad: Vector6::from(firmware_sim::MICO_READY_Q),
+            q_rad: Vector6::from(firmware_sim::arm::chain::MICO_READY_Q),
             qdot_radps: Vector6::repeat(0.01),
             tool_pose_base: Isometry3::from_parts(
                 Translation3::new(0.0, -0.4, 0.25),

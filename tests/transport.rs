@@ -26,7 +26,7 @@ use hilbench::can::serial;
 use hilbench::can::serial::ByteIo;
 use hilbench::can::slcan;
 use hilbench::can::spec::BusOptions;
-use hilbench::firmware_sim::CanFrame;
+use hilbench::firmware_sim::util::frame::CanFrame;
 use hilbench::open_bus;
 use hilbench::runtime::clock::monotonic_ns;
 
@@ -78,8 +78,11 @@ fn exchange<H: CanBus, D: CanBus>(host: &mut H, device: &mut D, origin_ns: u64) 
         assert_eq!(r.frame, g);
         assert!(r.timestamp.as_nanos() <= monotonic_ns() - origin_ns);
     }
-    let remote =
-        CanFrame::new_remote(hilbench::firmware_sim::StandardId::new(0x1A0).unwrap(), 4).unwrap();
+    let remote = CanFrame::new_remote(
+        hilbench::firmware_sim::util::frame::StandardId::new(0x1A0).unwrap(),
+        4,
+    )
+    .unwrap();
     host.transmit(&remote).unwrap();
     assert_eq!(next(device).map(|r| r.frame), Some(remote));
 }

@@ -21,7 +21,7 @@ use hilbench::can::bridge::TransportError;
 use hilbench::can::socketcan;
 use hilbench::can::spec::BusOptions;
 use hilbench::can::spec::RealBus;
-use hilbench::firmware_sim::CanFrame;
+use hilbench::firmware_sim::util::frame::CanFrame;
 use hilbench::open_bus;
 use hilbench::runtime::clock::monotonic_ns;
 

@@ -7,12 +7,12 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use hilbench::runtime::clock::RealClockConfig;
-use hilbench::runtime::clock::RtSetup;
-use hilbench::session::bench::RunOptions;
-use hilbench::session::bench::RunReport;
-use hilbench::session::scenario::DEFAULT_SCENARIO;
-use hilbench::session::scenario::Scenario;
+use hilbench::DEFAULT_SCENARIO;
+use hilbench::RealClockConfig;
+use hilbench::RtSetup;
+use hilbench::RunOptions;
+use hilbench::RunReport;
+use hilbench::Scenario;
 
 /// Hardware-in-the-loop bench for a force-controlled grasping policy.
 #[derive(Debug, Parser)]

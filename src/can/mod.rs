@@ -9,7 +9,8 @@ pub mod socketcan;
 pub mod spec;
 pub mod virtual_bus;
 
-use firmware_sim::{CanFrame, SimTime};
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::time::SimTime;
 
 /// A frame taken off the bus, with the time it arrived.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -27,7 +27,8 @@ use std::io;
 use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
-use firmware_sim::{CanFrame, SimTime};
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 use socketcan::{
     CanFilter, CanSocket, EmbeddedFrame, Frame as SocketCanFrameExt, Socket, SocketOptions,

@@ -17,7 +17,8 @@
 use std::fmt;
 use std::str::FromStr;
 
-use firmware_sim::{CanFrame, SimTime};
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 
 use crate::can::BusError;

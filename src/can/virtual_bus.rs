@@ -1,6 +1,7 @@
 //! The in-process virtual CAN bus.
 
-use firmware_sim::{CanFrame, SimTime};
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 
 use crate::can::BusError;

@@ -22,7 +22,10 @@
 
 use core::time::Duration;
 
-use firmware_sim::{CanFrame, SimTime, Twist, is_arm_id};
+use firmware_sim::arm::proto::is_arm_id;
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::spatial::Twist;
+use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 
 use crate::can::BusError;

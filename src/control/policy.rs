@@ -1,6 +1,7 @@
 //! The grasping policy of Baghbahari & Behal as a pure, allocation-free state machine.
 
-use firmware_sim::{Twist, Wrench};
+use firmware_sim::util::spatial::Twist;
+use firmware_sim::util::spatial::Wrench;
 use nalgebra::{Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 

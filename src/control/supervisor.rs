@@ -36,7 +36,9 @@
 
 use core::time::Duration;
 
-use firmware_sim::{SimTime, Twist, Wrench};
+use firmware_sim::util::spatial::Twist;
+use firmware_sim::util::spatial::Wrench;
+use firmware_sim::util::time::SimTime;
 use nalgebra::{Isometry3, Vector6};
 use serde::{Deserialize, Serialize};
 

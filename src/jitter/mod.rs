@@ -37,7 +37,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread;
 use std::time::Duration;
 
-use firmware_sim::SimTime;
+use firmware_sim::util::time::SimTime;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 

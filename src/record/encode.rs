@@ -5,7 +5,7 @@
 //! `null`. Keys are fixed ASCII identifiers and are written without escaping; the only
 //! caller-supplied text (an event's `detail`) is escaped.
 
-use firmware_sim::SimTime;
+use firmware_sim::util::time::SimTime;
 use serde_json::ser::{CompactFormatter, Formatter};
 
 use super::payload::{
@@ -320,7 +320,7 @@ mod tests {
     use super::*;
     use crate::record::payload::EventKind;
     use crate::record::payload::FrameId;
-    use firmware_sim::CanFrame;
+    use firmware_sim::util::frame::CanFrame;
     use serde_json::{Value, json};
 
     fn enc(t: SimTime, r: Record) -> Value {
@@ -399,8 +399,11 @@ mod tests {
             json!({"timestamp":{"sec":2,"nsec":1},"bus":1,"direction":"tx","id":0x201,
                 "extended":false,"rtr":false,"dlc":4,"data":[0xDE,0xAD,0,0x7F],"data_hex":"DEAD007F"})
         );
-        let remote =
-            CanFrame::new_remote(firmware_sim::ExtendedId::new(0x1234_5678).unwrap(), 3).unwrap();
+        let remote = CanFrame::new_remote(
+            firmware_sim::util::frame::ExtendedId::new(0x1234_5678).unwrap(),
+            3,
+        )
+        .unwrap();
         let v = enc(
             SimTime(5),
             Record::CanRx(CanRecord {

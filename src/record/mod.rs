@@ -24,7 +24,7 @@ mod writer;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use firmware_sim::SimTime;
+use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 
 pub use payload::{

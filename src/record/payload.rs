@@ -1,6 +1,9 @@
 //! The record values the real-time side hands to the recorder: fixed size, `Copy`, no heap.
 
-use firmware_sim::{CanFrame, SimTime, Twist, Wrench};
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::spatial::Twist;
+use firmware_sim::util::spatial::Wrench;
+use firmware_sim::util::time::SimTime;
 use nalgebra::Isometry3;
 
 /// How many per-task execution times a [`TimingRecord`] carries at most.

@@ -3,7 +3,7 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use firmware_sim::SimTime;
+use firmware_sim::util::time::SimTime;
 use rtrb::{Producer, PushError};
 
 use super::Backpressure;

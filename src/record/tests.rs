@@ -3,7 +3,9 @@
 use std::collections::BTreeMap;
 use std::io::{self, Cursor, Seek, SeekFrom, Write};
 
-use firmware_sim::{CanFrame, SimTime, Wrench};
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::spatial::Wrench;
+use firmware_sim::util::time::SimTime;
 use nalgebra::Vector3;
 use serde_json::Value;
 

@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering, fence};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use firmware_sim::SimTime;
+use firmware_sim::util::time::SimTime;
 use mcap::records::{MessageHeader, Metadata};
 use rtrb::{Consumer, RingBuffer};
 
@@ -37,7 +37,7 @@ const BATCH: usize = 1024;
 /// - A Metadata record named `hilbench` right after the channels, with the keys
 ///   `scenario` (the scenario TOML text), `scenario_name`, `seed` (decimal) and
 ///   `hilbench_version`, plus the caller's extra keys ([`RunMetadata::extra`](crate::record::RunMetadata::extra)).
-/// - Messages in push order; log time = publish time = the record's [`SimTime`](firmware_sim::SimTime) in ns;
+/// - Messages in push order; log time = publish time = the record's [`SimTime`](firmware_sim::util::time::SimTime) in ns;
 ///   sequence numbers count per channel from 1.
 /// - One `/stats` message at the end, stamped with the latest record time.
 /// - A Metadata record named [`TRAILER_METADATA`] after it, with what the caller gave

@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
-use firmware_sim::SimTime;
+use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 
 /// Errors of the clock and real-time setup boundary.

@@ -3,7 +3,7 @@
 use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use firmware_sim::SimTime;
+use firmware_sim::util::time::SimTime;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 

@@ -20,7 +20,9 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
-use firmware_sim::{Device, Rig, SimTime};
+use firmware_sim::device::Device;
+use firmware_sim::rig::Rig;
+use firmware_sim::util::time::SimTime;
 use serde::Serialize;
 
 use crate::can::BusError;
@@ -69,7 +71,8 @@ use crate::runtime::exec::TaskId;
 use crate::runtime::exec::TickTiming;
 use crate::runtime::exec::TimingReport;
 use crate::session::scenario::LoadedScenario;
-use crate::session::stop::{Stoppable, stop};
+use crate::session::stop::Stoppable;
+use crate::session::stop::stop;
 use crate::session::summary::Observation;
 use crate::session::summary::RunCounts;
 use crate::session::summary::Summary;
@@ -247,7 +250,7 @@ pub(crate) struct RecordingBus<'a, B: CanBus> {
 }
 
 impl<B: CanBus> CanBus for RecordingBus<'_, B> {
-    fn transmit(&mut self, frame: &firmware_sim::CanFrame) -> Result<(), BusError> {
+    fn transmit(&mut self, frame: &firmware_sim::util::frame::CanFrame) -> Result<(), BusError> {
         self.inner.transmit(frame)?;
         if let Some(s) = self.sink.as_deref_mut() {
             s.push(
@@ -367,14 +370,14 @@ pub(crate) struct TickView {
     pub q_rad: nalgebra::Vector6<f64>,
     pub qdot_radps: nalgebra::Vector6<f64>,
     /// The true wrench on the sensor (sensor frame), when a ground truth exists.
-    pub true_wrench: Option<firmware_sim::Wrench>,
+    pub true_wrench: Option<firmware_sim::util::spatial::Wrench>,
     /// True when the contact fields are an estimate (recorded to `/estimate/contact`), false
     /// for the ground truth (`/truth/contact`).
     pub estimated: bool,
 }
 
 impl TickView {
-    fn from_truth(truth: &firmware_sim::RigTruth) -> Self {
+    fn from_truth(truth: &firmware_sim::rig::Truth) -> Self {
         let c = &truth.contact;
         TickView {
             in_contact: c.in_contact,
@@ -924,7 +927,7 @@ impl<C: Clock> Bench<C> {
 
     /// Fault injection: delivers `frame` straight to the rig at the next tick's time, as if a
     /// third node had sent it (e.g. a NETCANOEM RESET, a corrupt arm command).
-    pub fn inject_device_frame(&mut self, frame: &firmware_sim::CanFrame) {
+    pub fn inject_device_frame(&mut self, frame: &firmware_sim::util::frame::CanFrame) {
         let now = self.now();
         self.sys.rig.handle_frame(now, frame);
     }

@@ -40,10 +40,14 @@ use crate::session::bench::observe_tick;
 use crate::session::bench::realtime_executor;
 use crate::session::bench::recording_for;
 use crate::session::scenario::LoadedScenario;
-use crate::session::stop::{Stoppable, stop};
+use crate::session::stop::Stoppable;
+use crate::session::stop::stop;
 use crate::session::summary::RunCounts;
 use crate::session::summary::SummaryBuilder;
-use firmware_sim::{ContactModel, SimTime, Surface, Twist};
+use firmware_sim::plant::contact;
+use firmware_sim::plant::surface::Surface;
+use firmware_sim::util::spatial::Twist;
+use firmware_sim::util::time::SimTime;
 use std::ops::ControlFlow;
 use std::time::Duration;
 
@@ -71,7 +75,7 @@ struct ControlLoop {
     summary: SummaryBuilder,
     events: EventState,
     surface: Surface,
-    model: ContactModel,
+    model: contact::Model,
     stopping: bool,
     aligned: bool,
     bus_failed: bool,
@@ -373,7 +377,8 @@ fn open_loop(
     let ctrl = controller_for(loaded, Some(sensor))?;
     let surface =
         Surface::from_config(&sc.surface).map_err(|e| scenario_err(format!("surface: {e}")))?;
-    let model = ContactModel::new(sc.contact).map_err(|e| scenario_err(format!("contact: {e}")))?;
+    let model =
+        contact::Model::new(sc.contact).map_err(|e| scenario_err(format!("contact: {e}")))?;
     let bus_opts = io_off_rt_core(&opts.bus, setup);
     let bus = open_bus(spec, &bus_opts, monotonic_ns()).map_err(|source| SplitError::Open {
         what: format!("--can {spec}"),

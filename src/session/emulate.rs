@@ -31,7 +31,9 @@ use crate::session::bench::ft300_transmit;
 use crate::session::bench::realtime_executor;
 use crate::session::scenario::LoadedScenario;
 use crate::session::stop::{self as stop_path, Stoppable};
-use firmware_sim::{Device, Rig, SimTime};
+use firmware_sim::device::Device;
+use firmware_sim::rig::Rig;
+use firmware_sim::util::time::SimTime;
 use serde::Serialize;
 use std::ops::ControlFlow;
 use std::sync::atomic::AtomicBool;
@@ -104,7 +106,7 @@ impl DeviceBus {
 }
 
 impl CanBus for DeviceBus {
-    fn transmit(&mut self, frame: &firmware_sim::CanFrame) -> Result<(), BusError> {
+    fn transmit(&mut self, frame: &firmware_sim::util::frame::CanFrame) -> Result<(), BusError> {
         match self {
             DeviceBus::Real(b) => b.transmit(frame),
             DeviceBus::Slcan(s) => s.transmit(frame),

@@ -10,5 +10,5 @@ pub mod control;
 pub mod emulate;
 pub mod scenario;
 pub mod split;
-pub(crate) mod stop;
+pub mod stop;
 pub mod summary;

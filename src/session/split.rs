@@ -1,7 +1,7 @@
 //! Split-process operation: the virtual device and the controller in two processes, on a
 //! real bus, each on the real-time clock.
 //!
-//! - [`Emulator`](super::emulate::Emulator) (`hilbench emulate`): the scenario's [`Rig`](firmware_sim::Rig) (arm, NETCANOEM, optionally
+//! - [`Emulator`](super::emulate::Emulator) (`hilbench emulate`): the scenario's [`Rig`](firmware_sim::rig::Rig) (arm, NETCANOEM, optionally
 //!   the FT 300) ticking in real time on a real bus. For SocketCAN and cannelloni it opens
 //!   the same backend the controller does; for SLCAN it *is* the adapter: an
 //!   [`slcan::transport::Server`](crate::can::slcan::transport::Server) on a new pseudo-terminal (`slcan:pty`) or a TCP port

@@ -1,6 +1,6 @@
 //! The one stop path: how every run ends, whatever ended it.
 //!
-//! [`stop`] owns the end of a run for the in-process bench, `hilbench control` and `hilbench
+//! `stop` owns the end of a run for the in-process bench, `hilbench control` and `hilbench
 //! emulate`, in this order:
 //!
 //! 1. the controller switches to zero velocity (from then on every tick commands zero) and
@@ -12,19 +12,27 @@
 //! 4. the timing report is taken and the recording finished with its trailer.
 //!
 //! Nothing on this path is dropped: every error (a bus error in the stop window, a link that
-//! did not drain, a recording that could not be finished) becomes a [`Stopped::problems`]
-//! line, which the report carries, the summary prints and the `clean_stop` criterion judges.
+//! did not drain, a recording that could not be finished) becomes one line of the report's
+//! `errors`, which the summary prints and the `no_errors` criterion judges.
 
 use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
 
-use firmware_sim::SimTime;
+use firmware_sim::util::time::SimTime;
 
 use crate::can::BusError;
-use crate::record::{RecordSink, RecordStats, RecorderHandle};
+use crate::record::RecordSink;
+use crate::record::RecordStats;
+use crate::record::RecorderHandle;
 use crate::runtime::clock::Clock;
-use crate::runtime::exec::{Executor, StopWhen, System, TaskId, TickTiming, TimingReport};
-use crate::session::bench::{finish_recording, record_run_end};
+use crate::runtime::exec::Executor;
+use crate::runtime::exec::StopWhen;
+use crate::runtime::exec::System;
+use crate::runtime::exec::TaskId;
+use crate::runtime::exec::TickTiming;
+use crate::runtime::exec::TimingReport;
+use crate::session::bench::finish_recording;
+use crate::session::bench::record_run_end;
 
 /// What a session's loop gives the stop path.
 pub(crate) trait Stoppable: System<Error = BusError> {

@@ -544,7 +544,7 @@ fn corrupt_ft300_frame() -> [u8; FT300_FRAME_LEN] {
         for (i, b) in f[2..14].iter_mut().enumerate() {
             *b = seed.wrapping_add(i as u8).wrapping_mul(37);
         }
-        let crc = hilbench::firmware_sim::crc16_modbus(&f[..14]).to_le_bytes();
+        let crc = hilbench::firmware_sim::util::crc::modbus(&f[..14]).to_le_bytes();
         let bad = [crc[0] ^ 0x5A, crc[1] ^ 0xA5];
         // Wrong in either byte order.
         if bad != crc && bad != [crc[1], crc[0]] {

@@ -3,7 +3,8 @@
 use super::packet::Encoder;
 use super::{ConfigError, Error, udp_payload_len};
 use core::time::Duration;
-use firmware_sim::{CanFrame, SimTime};
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 
 /// Configuration of a [`Batcher`].

@@ -1,7 +1,9 @@
 //! One CAN frame on the cannelloni wire: its id word, length byte and data.
 
 use super::{EFF_FLAG, ERR_FLAG, Error, FD_FLAG, FD_MAX_LEN, ID_MASK, RTR_FLAG};
-use firmware_sim::{CanFrame, ExtendedId, StandardId};
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::frame::ExtendedId;
+use firmware_sim::util::frame::StandardId;
 
 /// The Linux `canid_t` of `frame`: identifier plus EFF and RTR flags.
 pub fn can_id(frame: &CanFrame) -> u32 {

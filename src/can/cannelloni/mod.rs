@@ -26,7 +26,7 @@
 //! In TCP mode each peer first sends the 12 bytes `CANNELLONIv1` (no terminator); after that
 //! frames follow back to back in the same encoding, with no header and no delimiter.
 //!
-//! Only classic frames map onto [`CanFrame`](firmware_sim::CanFrame): FD and error frames are recognised, skipped and
+//! Only classic frames map onto [`CanFrame`](firmware_sim::util::frame::CanFrame): FD and error frames are recognised, skipped and
 //! reported as errors so a receiver can count them.
 
 pub mod transport;
@@ -112,7 +112,7 @@ pub enum Error {
         /// The op code byte.
         got: u8,
     },
-    /// A CAN FD frame, which [`CanFrame`](firmware_sim::CanFrame) cannot hold; it was skipped.
+    /// A CAN FD frame, which [`CanFrame`](firmware_sim::util::frame::CanFrame) cannot hold; it was skipped.
     #[error(
         "cannelloni frame {frame} (id {can_id:#010X}) is CAN FD with {len} bytes, flags {flags:#04x}; only classic frames are supported, it was skipped"
     )]

@@ -2,7 +2,7 @@
 
 use super::frame::{Parsed, encode_frame, frame_len, parse_frame};
 use super::{Error, HEADER_LEN, MAX_CLASSIC_FRAME_LEN, MAX_UDP_PAYLOAD, OP_DATA, VERSION};
-use firmware_sim::CanFrame;
+use firmware_sim::util::frame::CanFrame;
 
 /// A data packet whose header checked out; iterate its frames with
 /// [`frames`](Self::frames).

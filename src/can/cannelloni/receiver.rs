@@ -2,7 +2,7 @@
 
 use super::Error;
 use super::packet::Packet;
-use firmware_sim::CanFrame;
+use firmware_sim::util::frame::CanFrame;
 
 /// Counters of a [`Receiver`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -2,7 +2,7 @@
 
 use super::frame::{Parsed, parse_frame, wire_len};
 use super::{Error, MAX_WIRE_FRAME, TCP_HANDSHAKE};
-use firmware_sim::CanFrame;
+use firmware_sim::util::frame::CanFrame;
 
 /// Counters of a [`StreamDecoder`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

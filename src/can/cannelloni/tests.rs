@@ -1,7 +1,10 @@
 //! Tests of the cannelloni codecs, batcher, receiver and stream decoder.
 
 use super::*;
-use firmware_sim::{CanFrame, ExtendedId, SimTime, StandardId};
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::frame::ExtendedId;
+use firmware_sim::util::frame::StandardId;
+use firmware_sim::util::time::SimTime;
 use proptest::prelude::*;
 
 /// protocols.md §3.1 computed example: seq 7; std 0x123 `11 22 33`; ext 0x12345678 `AA`;
@@ -445,7 +448,7 @@ fn any_frame() -> impl Strategy<Value = CanFrame> {
         proptest::collection::vec(any::<u8>(), 0..=8),
     )
         .prop_map(|(ext, rtr, id, data)| {
-            let id: firmware_sim::Id = if ext {
+            let id: firmware_sim::util::frame::Id = if ext {
                 ExtendedId::new(id & ID_MASK).unwrap().into()
             } else {
                 StandardId::new((id & 0x7FF) as u16).unwrap().into()

@@ -21,7 +21,7 @@
 use std::io;
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 
-use firmware_sim::SimTime;
+use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 
 use crate::can::bridge::FdSignal;

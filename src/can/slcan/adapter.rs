@@ -5,7 +5,8 @@ use super::line::{LineEnd, LineReader};
 use super::ring::Ring;
 use super::timing::{BitrateCode, CustomTiming, S7, StatusFlags, Timing};
 use super::{BEL, CR, ConfigError, HEX_UPPER};
-use firmware_sim::{CanFrame, SimTime};
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 
 /// How the adapter acknowledges a frame the host sent.

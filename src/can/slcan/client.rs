@@ -5,7 +5,8 @@ use super::line::{LineEnd, LineReader};
 use super::ring::Ring;
 use super::timing::{BitrateCode, S7, StatusFlags};
 use super::{ConfigError, Error, MAX_FRAME_LEN};
-use firmware_sim::{CanFrame, SimTime};
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 
 /// Configuration of an [`Client`].

@@ -2,7 +2,9 @@
 
 use super::{CR, Error, HEX_UPPER, TIMESTAMP_WRAP_MS};
 use core::time::Duration;
-use firmware_sim::{CanFrame, ExtendedId, StandardId};
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::frame::ExtendedId;
+use firmware_sim::util::frame::StandardId;
 
 /// A frame decoded from a line, with the adapter's timestamp when the line carried one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -59,7 +61,7 @@ pub(super) fn parse_hex(digits: &[u8]) -> Result<u32, usize> {
 ///
 /// ```
 /// # use hilbench::can::slcan::encode_frame;
-/// # use hilbench::firmware_sim::CanFrame;
+/// # use hilbench::firmware_sim::util::frame::CanFrame;
 /// let mut buf = [0u8; 32];
 /// let f = CanFrame::standard(0x456, &[0x11, 0x22, 0x33]).unwrap();
 /// let n = encode_frame(&f, None, &mut buf).unwrap();

@@ -2,7 +2,10 @@
 
 use super::*;
 use core::time::Duration;
-use firmware_sim::{CanFrame, ExtendedId, SimTime, StandardId};
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::frame::ExtendedId;
+use firmware_sim::util::frame::StandardId;
+use firmware_sim::util::time::SimTime;
 use proptest::prelude::*;
 
 fn std(id: u16, data: &[u8]) -> CanFrame {
@@ -797,7 +800,7 @@ fn any_frame() -> impl Strategy<Value = CanFrame> {
         proptest::collection::vec(any::<u8>(), 0..=8),
     )
         .prop_map(|(ext, rtr, id, data)| {
-            let id: firmware_sim::Id = if ext {
+            let id: firmware_sim::util::frame::Id = if ext {
                 ExtendedId::new(id & 0x1FFF_FFFF).unwrap().into()
             } else {
                 StandardId::new((id & 0x7FF) as u16).unwrap().into()

@@ -38,11 +38,18 @@
 
 use core::time::Duration;
 
-use firmware_sim::{
-    AliveCounter, ArmFaults, ArmFlags, ArmFrame, ArmMessage, ArmMode, ArmProtoError, CanFrame,
-    ControlRequest, FrameQueue, SimTime, Twist, TwistFrame, encode_control, encode_twist,
-    is_arm_id, rotation_from_rpy,
-};
+use firmware_sim::arm::proto;
+use firmware_sim::arm::proto::AliveCounter;
+use firmware_sim::arm::proto::ControlRequest;
+use firmware_sim::arm::proto::TwistFrame;
+use firmware_sim::arm::proto::encode_control;
+use firmware_sim::arm::proto::encode_twist;
+use firmware_sim::arm::proto::is_arm_id;
+use firmware_sim::arm::proto::rotation_from_rpy;
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::ring::FrameQueue;
+use firmware_sim::util::spatial::Twist;
+use firmware_sim::util::time::SimTime;
 use nalgebra::{Isometry3, Translation3, Vector6};
 use serde::{Deserialize, Serialize};
 
@@ -201,11 +208,11 @@ impl ClientConfig {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmState {
     /// Operating mode.
-    pub mode: ArmMode,
+    pub mode: proto::Mode,
     /// Fault bits (non-empty only in `Fault` mode).
-    pub faults: ArmFaults,
+    pub faults: proto::Faults,
     /// Condition flags (watchdog, near singular, limits, FIFO).
-    pub flags: ArmFlags,
+    pub flags: proto::Flags,
     /// The arm's own count of frames it refused for a bad CRC (saturates at 255).
     pub arm_rejected_crc: u8,
     /// The arm's count of frames refused for a repeated or stale alive counter (saturates).
@@ -231,9 +238,9 @@ pub struct ArmState {
 impl Default for ArmState {
     fn default() -> Self {
         ArmState {
-            mode: ArmMode::Disabled,
-            faults: ArmFaults::empty(),
-            flags: ArmFlags::empty(),
+            mode: proto::Mode::Disabled,
+            faults: proto::Faults::empty(),
+            flags: proto::Flags::empty(),
             arm_rejected_crc: 0,
             arm_rejected_counter: 0,
             arm_rejected_format: 0,
@@ -253,7 +260,7 @@ impl From<&ArmState> for ArmInput {
     fn from(s: &ArmState) -> Self {
         ArmInput {
             rx_time: s.complete.then_some(s.rx_time),
-            fault: s.mode == ArmMode::Fault || !s.faults.is_empty(),
+            fault: s.mode == proto::Mode::Fault || !s.faults.is_empty(),
             q_rad: s.q_rad,
             qdot_radps: s.qdot_radps,
             tool_pose_base: s.tool_pose_base,
@@ -442,7 +449,7 @@ impl Client {
         // `set_twist` only stores encodable twists, so the fallback never triggers; it keeps
         // the "zero, never garbage" rule local.
         let pair = encode_twist(&self.latest, frame, counter)
-            .or_else(|_: ArmProtoError| encode_twist(&Twist::zero(), frame, counter));
+            .or_else(|_: proto::Error| encode_twist(&Twist::zero(), frame, counter));
         if let Ok([lin, ang]) = pair {
             if self.tx.free() >= 2 {
                 self.tx.push(lin);
@@ -495,13 +502,13 @@ impl Client {
             self.counters.ignored_foreign += 1;
             return;
         };
-        if id < firmware_sim::ARM_STATUS_ID_FIRST {
+        if id < firmware_sim::arm::proto::STATUS_ID_FIRST {
             self.counters.ignored_commands += 1;
             return;
         }
-        let f = match ArmFrame::decode(frame) {
+        let f = match proto::Frame::decode(frame) {
             Ok(f) => f,
-            Err(ArmProtoError::BadCrc { .. }) => {
+            Err(proto::Error::BadCrc { .. }) => {
                 self.counters.bad_crc += 1;
                 return;
             }
@@ -510,7 +517,7 @@ impl Client {
                 return;
             }
         };
-        let bit = 1u8 << (id - firmware_sim::ARM_STATUS_ID_FIRST);
+        let bit = 1u8 << (id - firmware_sim::arm::proto::STATUS_ID_FIRST);
         if self.assembly_mask != 0 && f.counter != self.assembly.counter {
             self.counters.reports_incomplete += 1;
             self.assembly_mask = 0;
@@ -523,7 +530,7 @@ impl Client {
         self.assembly_mask |= bit;
         let a = &mut self.assembly;
         match f.message {
-            ArmMessage::Status(s) => {
+            proto::Message::Status(s) => {
                 a.mode = s.mode;
                 a.faults = s.faults;
                 a.flags = s.flags;
@@ -531,7 +538,7 @@ impl Client {
                 a.arm_rejected_counter = s.rejected_counter;
                 a.arm_rejected_format = s.rejected_format;
             }
-            ArmMessage::JointPositions {
+            proto::Message::JointPositions {
                 group,
                 position_rad,
             } => {
@@ -539,7 +546,7 @@ impl Client {
                     .fixed_rows_mut::<3>(group.first_index())
                     .copy_from(&position_rad);
             }
-            ArmMessage::JointVelocities {
+            proto::Message::JointVelocities {
                 group,
                 velocity_radps,
             } => {
@@ -547,16 +554,16 @@ impl Client {
                     .fixed_rows_mut::<3>(group.first_index())
                     .copy_from(&velocity_radps);
             }
-            ArmMessage::ToolPosition { position_m } => {
+            proto::Message::ToolPosition { position_m } => {
                 a.tool_pose_base.translation = Translation3::from(position_m);
             }
-            ArmMessage::ToolOrientation { rpy_rad } => {
+            proto::Message::ToolOrientation { rpy_rad } => {
                 a.tool_pose_base.rotation = rotation_from_rpy(&rpy_rad);
             }
             // Command kinds never decode from a status id.
-            ArmMessage::TwistLinear { .. }
-            | ArmMessage::TwistAngular { .. }
-            | ArmMessage::Control(_) => {}
+            proto::Message::TwistLinear { .. }
+            | proto::Message::TwistAngular { .. }
+            | proto::Message::Control(_) => {}
         }
         if self.assembly_mask == REPORT_ALL {
             self.publish(now);
@@ -576,8 +583,8 @@ impl Client {
         };
         self.counters.reports_complete += 1;
         match self.state.mode {
-            ArmMode::Ready => self.seen_ready = true,
-            ArmMode::Disabled if self.cfg.enable_at_start && !self.seen_ready => {
+            proto::Mode::Ready => self.seen_ready = true,
+            proto::Mode::Disabled if self.cfg.enable_at_start && !self.seen_ready => {
                 let retry = self
                     .last_enable_at
                     .is_none_or(|t| now.as_nanos().saturating_sub(t.as_nanos()) >= self.timeout_ns);

@@ -41,7 +41,7 @@
 //!
 //! # Streaming
 //!
-//! Every byte goes through an [`Ft300StreamDecoder`], which checks every CRC. The first
+//! Every byte goes through an [`ft300::StreamDecoder`], which checks every CRC. The first
 //! [`ClientConfig::tare_samples`] frames are averaged into the tare bias (tool out of
 //! contact at start; [`Client::begin_tare`] re-tares later, measurements keeping the
 //! old bias meanwhile), then each valid frame becomes an [`FtMeasurement`]. When no valid
@@ -54,12 +54,10 @@
 
 use core::time::Duration;
 
-use firmware_sim::{
-    FT300_REG_FIRMWARE_VERSION, FT300_REG_SELECT_OUTPUT, FT300_REG_SERIAL_NUMBER,
-    FT300_START_STREAM, Ft300Error, Ft300StreamDecoder, MODBUS_RTU_MAX_FRAME, SimTime, Wrench,
-    ft300_decode_fc03_response, ft300_decode_fc16_echo, ft300_fc03_request, ft300_fc16_echo,
-    ft300_fc16_request, ft300_wrench_from_counts,
-};
+use firmware_sim::ft::ft300;
+use firmware_sim::ft::ft300::MODBUS_RTU_MAX_FRAME;
+use firmware_sim::util::spatial::Wrench;
+use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 
 use crate::control::clients::netcanoem::FtClientError;
@@ -116,7 +114,7 @@ pub struct ClientConfig {
 impl Default for ClientConfig {
     fn default() -> Self {
         ClientConfig {
-            slave_id: firmware_sim::FT300_SLAVE_ID,
+            slave_id: firmware_sim::ft::ft300::SLAVE_ID,
             jam_bytes: 50,
             silence_ms: 100,
             silence_deadline_ms: 1000,
@@ -234,7 +232,7 @@ pub struct Client {
     last_rx: SimTime,
     firmware_version: Option<String>,
     serial_number: Option<String>,
-    decoder: Ft300StreamDecoder,
+    decoder: ft300::StreamDecoder,
     /// Decoder counters of decoders already replaced: frames, bad CRC, garbage.
     retired: (u64, u64, u64),
     stream_since: SimTime,
@@ -266,7 +264,7 @@ impl Client {
             last_rx: SimTime::ZERO,
             firmware_version: None,
             serial_number: None,
-            decoder: Ft300StreamDecoder::new(),
+            decoder: ft300::StreamDecoder::new(),
             retired: (0, 0, 0),
             stream_since: SimTime::ZERO,
             last_frame: None,
@@ -531,25 +529,26 @@ impl Client {
         self.step_started = Some(now);
         match step {
             FtStartupStep::Probe => self.queue(
-                &ft300_fc03_request(slave, FT300_REG_FIRMWARE_VERSION, 1),
+                &ft300::fc03_request(slave, ft300::REG_FIRMWARE_VERSION, 1),
                 true,
             ),
             FtStartupStep::FirmwareVersion => self.queue(
-                &ft300_fc03_request(slave, FT300_REG_FIRMWARE_VERSION, 3),
+                &ft300::fc03_request(slave, ft300::REG_FIRMWARE_VERSION, 3),
                 true,
             ),
-            FtStartupStep::SerialNumber => {
-                self.queue(&ft300_fc03_request(slave, FT300_REG_SERIAL_NUMBER, 4), true)
-            }
+            FtStartupStep::SerialNumber => self.queue(
+                &ft300::fc03_request(slave, ft300::REG_SERIAL_NUMBER, 4),
+                true,
+            ),
             _ => {
                 // A fresh decoder watches for the stream in case the echo is lost.
-                self.decoder = Ft300StreamDecoder::new();
+                self.decoder = ft300::StreamDecoder::new();
                 let mut out = [0u8; 16];
                 // 1 register always fits the 16-byte buffer.
-                if let Ok(n) = ft300_fc16_request(
+                if let Ok(n) = ft300::fc16_request(
                     slave,
-                    FT300_REG_SELECT_OUTPUT,
-                    &[FT300_START_STREAM],
+                    ft300::REG_SELECT_OUTPUT,
+                    &[ft300::START_STREAM],
                     &mut out,
                 ) {
                     self.queue(&out[..n], true);
@@ -612,10 +611,11 @@ impl Client {
         while self.rx_len > 0 {
             let buf = &self.rx[..self.rx_len];
             if step == FtStartupStep::StartStream {
-                match ft300_decode_fc16_echo(slave, buf) {
-                    Err(Ft300Error::Incomplete { .. }) => return,
+                match ft300::decode_fc16_echo(slave, buf) {
+                    Err(ft300::Error::Incomplete { .. }) => return,
                     Ok(_) => {
-                        let exact = buf[..8] == ft300_fc16_echo(slave, FT300_REG_SELECT_OUTPUT, 1);
+                        let exact =
+                            buf[..8] == ft300::fc16_echo(slave, ft300::REG_SELECT_OUTPUT, 1);
                         self.consume(8);
                         if exact {
                             self.start_streaming(now, true);
@@ -623,7 +623,7 @@ impl Client {
                         }
                         self.counters.bad_replies += 1;
                     }
-                    Err(Ft300Error::Exception { code, .. }) => {
+                    Err(ft300::Error::Exception { code, .. }) => {
                         self.consume(5);
                         self.on_exception(now, step, code);
                         return;
@@ -641,8 +641,8 @@ impl Client {
                 _ => 4,
             };
             let mut regs = [0u16; 4];
-            match ft300_decode_fc03_response(slave, buf, &mut regs) {
-                Err(Ft300Error::Incomplete { .. }) => return,
+            match ft300::decode_fc03_response(slave, buf, &mut regs) {
+                Err(ft300::Error::Incomplete { .. }) => return,
                 Ok(n) => {
                     self.consume(5 + 2 * n);
                     if n == expected {
@@ -651,7 +651,7 @@ impl Client {
                     }
                     self.counters.bad_replies += 1;
                 }
-                Err(Ft300Error::Exception { code, .. }) => {
+                Err(ft300::Error::Exception { code, .. }) => {
                     self.consume(5);
                     self.on_exception(now, step, code);
                     return;
@@ -717,7 +717,7 @@ impl Client {
     fn start_streaming(&mut self, now: SimTime, fresh_decoder: bool) {
         if fresh_decoder {
             // The watching decoder saw only the echo: its counts are not stream data.
-            self.decoder = Ft300StreamDecoder::new();
+            self.decoder = ft300::StreamDecoder::new();
         }
         self.rx_len = 0;
         self.step_started = None;
@@ -737,7 +737,7 @@ impl Client {
             self.lost = false;
             self.error = None;
         }
-        let raw = ft300_wrench_from_counts(counts).to_vector();
+        let raw = ft300::wrench_from_counts(counts).to_vector();
         if self.tare.offer(&raw, true) {
             self.counters.tares += 1;
             self.state = FtClientState::Running;
@@ -881,7 +881,7 @@ mod tests {
         let n = c.poll_tx(&mut all);
         assert_eq!(
             &all[..n],
-            &ft300_fc03_request(9, 500, 1),
+            &ft300::fc03_request(9, 500, 1),
             "stale jam tail dropped"
         );
         c.handle_tick(SimTime::from_millis(150));

@@ -47,10 +47,11 @@
 use core::fmt;
 use core::time::Duration;
 
-use firmware_sim::{
-    CanFrame, NETCANOEM_MAX_BASE_ID, NetCanOemCalibration, NetCanOemRequest, NetCanOemResponse,
-    NetCanOemStatusWord, SensorConfigError, SimTime, Wrench,
-};
+use firmware_sim::ft::netcanoem;
+use firmware_sim::ft::sensor;
+use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::spatial::Wrench;
+use firmware_sim::util::time::SimTime;
 use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
@@ -75,7 +76,7 @@ pub struct FtMeasurement {
 impl FtMeasurement {
     /// True when the status word's error bit (bit 15) is set.
     pub fn has_status_error(&self) -> bool {
-        self.status_word & NetCanOemStatusWord::ANY_ERROR != 0
+        self.status_word & netcanoem::StatusWord::ANY_ERROR != 0
     }
 
     /// The error the status word reports, if its error bit is set.
@@ -517,7 +518,7 @@ pub struct ClientConfig {
 impl Default for ClientConfig {
     fn default() -> Self {
         ClientConfig {
-            base_id: firmware_sim::NETCANOEM_DEFAULT_BASE_ID,
+            base_id: firmware_sim::ft::netcanoem::DEFAULT_BASE_ID,
             request_timeout_ms: 50,
             retries: 3,
             sample_timeout_ms: 5,
@@ -533,7 +534,7 @@ impl Default for ClientConfig {
 impl ClientConfig {
     /// Checks every field against its documented bounds.
     pub fn validate(&self) -> Result<(), FtClientError> {
-        if self.base_id > NETCANOEM_MAX_BASE_ID {
+        if self.base_id > netcanoem::MAX_BASE_ID {
             return Err(invalid("base_id", self.base_id, "0..=0x7F"));
         }
         check_u32(
@@ -630,7 +631,7 @@ pub struct Client {
     error: Option<FtClientError>,
     attempts: u32,
     sent_at: Option<SimTime>,
-    calibration: NetCanOemCalibration,
+    calibration: netcanoem::Calibration,
     parts: u8,
     gauge_to_wrench: Matrix6<f64>,
     identity: Identity,
@@ -744,7 +745,7 @@ impl Client {
     }
 
     /// The calibration read from the board, once start-up got past READ_COUNTS_PER_UNIT.
-    pub fn calibration(&self) -> Option<&NetCanOemCalibration> {
+    pub fn calibration(&self) -> Option<&netcanoem::Calibration> {
         self.past(FtStartupStep::UnitCodes)
             .then_some(&self.calibration)
     }
@@ -852,7 +853,7 @@ impl Client {
                 self.sample_wanted = false;
                 self.sg_sent_at.push(now);
                 self.counters.requests_tx += 1;
-                Some(NetCanOemRequest::ReadSg.to_frame(base))
+                Some(netcanoem::Request::ReadSg.to_frame(base))
             }
             _ => None,
         }
@@ -862,11 +863,11 @@ impl Client {
     /// on the board's ids is counted.
     pub fn handle_frame(&mut self, now: SimTime, frame: &CanFrame) {
         let base = self.config.base_id;
-        match NetCanOemResponse::from_frame(base, frame) {
+        match netcanoem::Response::from_frame(base, frame) {
             Ok(None) => self.counters.foreign_frames += 1,
             Err(_) => {
                 self.counters.frames_rx += 1;
-                if matches!(NetCanOemRequest::from_frame(base, frame), Ok(Some(_))) {
+                if matches!(netcanoem::Request::from_frame(base, frame), Ok(Some(_))) {
                     self.counters.echoed_requests += 1;
                 } else {
                     self.counters.bad_frames += 1;
@@ -925,10 +926,10 @@ impl Client {
         self.state == FtClientState::Starting(step) && self.sent_at.is_some()
     }
 
-    fn on_response(&mut self, now: SimTime, r: NetCanOemResponse) {
+    fn on_response(&mut self, now: SimTime, r: netcanoem::Response) {
         let running = matches!(self.state, FtClientState::Taring | FtClientState::Running);
         match r {
-            NetCanOemResponse::SgA {
+            netcanoem::Response::SgA {
                 status,
                 even_gauges,
             } if running => {
@@ -936,14 +937,14 @@ impl Client {
                     self.counters.unpaired += 1;
                 }
             }
-            NetCanOemResponse::SgB { odd_gauges: o } if running => match self.pending_a.take() {
+            netcanoem::Response::SgB { odd_gauges: o } if running => match self.pending_a.take() {
                 None => self.counters.unpaired += 1,
                 Some((status, e)) => {
                     self.counters.replies += 1;
                     self.on_reading(now, status, [e[0], o[0], e[1], o[1], e[2], o[2]]);
                 }
             },
-            NetCanOemResponse::MatrixPart { part, coefficients } => {
+            netcanoem::Response::MatrixPart { part, coefficients } => {
                 let FtClientState::Starting(FtStartupStep::CalibrationRow { row }) = self.state
                 else {
                     self.counters.unexpected_replies += 1;
@@ -962,7 +963,7 @@ impl Client {
                     self.advance();
                 }
             }
-            NetCanOemResponse::CountsPerUnit {
+            netcanoem::Response::CountsPerUnit {
                 counts_per_force,
                 counts_per_torque,
             } if self.awaiting(FtStartupStep::CountsPerUnit) => {
@@ -979,14 +980,14 @@ impl Client {
                     }
                 }
             }
-            NetCanOemResponse::UnitCodes { force, torque }
+            netcanoem::Response::UnitCodes { force, torque }
                 if self.awaiting(FtStartupStep::UnitCodes) =>
             {
                 self.identity.force_unit_code = force;
                 self.identity.torque_unit_code = torque;
                 self.advance();
             }
-            NetCanOemResponse::FirmwareVersion {
+            netcanoem::Response::FirmwareVersion {
                 major,
                 minor,
                 build,
@@ -994,7 +995,7 @@ impl Client {
                 self.identity.firmware_version = (major, minor, build);
                 self.advance();
             }
-            NetCanOemResponse::SerialNumber(s) if self.awaiting(FtStartupStep::SerialNumber) => {
+            netcanoem::Response::SerialNumber(s) if self.awaiting(FtStartupStep::SerialNumber) => {
                 self.identity.serial_number = s;
                 self.advance();
             }
@@ -1025,7 +1026,7 @@ impl Client {
         }
         match c.validate() {
             Ok(_) => {}
-            Err(SensorConfigError::CalibrationNotInvertible { ratio }) => {
+            Err(sensor::ConfigError::CalibrationNotInvertible { ratio }) => {
                 return Err(FtClientError::CalibrationNotInvertible { ratio });
             }
             // Entries and counts were checked above; anything else is a singular case too.
@@ -1042,10 +1043,10 @@ impl Client {
     fn on_reading(&mut self, now: SimTime, status: u16, gauges: [i16; 6]) {
         self.sg_sent_at.pop();
         self.counters.samples += 1;
-        if status & NetCanOemStatusWord::WATCHDOG_RESET != 0 {
+        if status & netcanoem::StatusWord::WATCHDOG_RESET != 0 {
             self.counters.watchdog_resets += 1;
         }
-        let error = status & NetCanOemStatusWord::ANY_ERROR != 0;
+        let error = status & netcanoem::StatusWord::ANY_ERROR != 0;
         if error {
             self.counters.status_errors += 1;
         }
@@ -1074,8 +1075,8 @@ impl Client {
     }
 }
 
-fn zero_calibration() -> NetCanOemCalibration {
-    NetCanOemCalibration {
+fn zero_calibration() -> netcanoem::Calibration {
+    netcanoem::Calibration {
         matrix: [[0.0; 6]; 6],
         counts_per_force: 0,
         counts_per_torque: 0,
@@ -1093,14 +1094,14 @@ fn step_index(s: FtStartupStep) -> u8 {
     }
 }
 
-fn step_request(step: FtStartupStep) -> NetCanOemRequest {
+fn step_request(step: FtStartupStep) -> netcanoem::Request {
     match step {
-        FtStartupStep::CalibrationRow { row } => NetCanOemRequest::ReadMatrix { row },
-        FtStartupStep::CountsPerUnit => NetCanOemRequest::ReadCountsPerUnit,
-        FtStartupStep::UnitCodes => NetCanOemRequest::ReadUnitCodes,
-        FtStartupStep::FirmwareVersion => NetCanOemRequest::ReadFirmwareVersion,
+        FtStartupStep::CalibrationRow { row } => netcanoem::Request::ReadMatrix { row },
+        FtStartupStep::CountsPerUnit => netcanoem::Request::ReadCountsPerUnit,
+        FtStartupStep::UnitCodes => netcanoem::Request::ReadUnitCodes,
+        FtStartupStep::FirmwareVersion => netcanoem::Request::ReadFirmwareVersion,
         // Only NETCANOEM steps reach here.
-        _ => NetCanOemRequest::ReadSerialNumber,
+        _ => netcanoem::Request::ReadSerialNumber,
     }
 }
 
@@ -1128,7 +1129,8 @@ mod tests {
 
     #[test]
     fn status_names_list_the_set_bits() {
-        let s = StatusNames(NetCanOemStatusWord::RANGE_EXCEEDED | NetCanOemStatusWord::ANY_ERROR);
+        let s =
+            StatusNames(netcanoem::StatusWord::RANGE_EXCEEDED | netcanoem::StatusWord::ANY_ERROR);
         assert_eq!(s.to_string(), "range exceeded, any error");
         assert_eq!(StatusNames(0).to_string(), "no bits set");
         let e = FtClientError::SensorStatus { word: 0x8040 };

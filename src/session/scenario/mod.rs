@@ -11,9 +11,13 @@ mod span;
 
 use std::path::Path;
 
-use firmware_sim::{
-    ArmConfig, Chain, ContactParams, MICO_READY_Q, RigConfig, SensorConfig, SurfaceConfig,
-};
+use firmware_sim::arm::chain::Chain;
+use firmware_sim::arm::chain::MICO_READY_Q;
+use firmware_sim::arm::firmware;
+use firmware_sim::ft::sensor;
+use firmware_sim::plant::contact;
+use firmware_sim::plant::surface;
+use firmware_sim::rig;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
@@ -130,13 +134,13 @@ pub struct Scenario {
     /// Start pose.
     pub start: StartConfig,
     /// The object and its pose in the base frame.
-    pub surface: SurfaceConfig,
+    pub surface: surface::Config,
     /// Contact physics.
-    pub contact: ContactParams,
+    pub contact: contact::Params,
     /// Arm firmware settings (`q0_rad` comes from `[start]`, do not set it here).
-    pub arm: ArmConfig,
+    pub arm: firmware::Config,
     /// F/T sensor imperfections and sample rate.
-    pub sensor: SensorConfig,
+    pub sensor: sensor::Config,
     /// The grasping policy's gains.
     pub policy: PolicyParams,
     /// Executor: base period, overrun policy, start-up grace.
@@ -159,10 +163,10 @@ impl Default for Scenario {
             seed: 1,
             duration_s: 8.0,
             start: StartConfig::default(),
-            surface: RigConfig::default().surface,
-            contact: ContactParams::default(),
-            arm: ArmConfig::default(),
-            sensor: SensorConfig::default(),
+            surface: rig::Config::default().surface,
+            contact: contact::Params::default(),
+            arm: firmware::Config::default(),
+            sensor: sensor::Config::default(),
             policy: PolicyParams::default(),
             executor: ExecConfig::default(),
             controller: ControllerConfig::default(),
@@ -339,18 +343,18 @@ impl Scenario {
                 in_range("start.q0_deg", v, -720.0, 720.0)?;
             }
         }
-        if self.arm.q0_rad != ArmConfig::default().q0_rad {
+        if self.arm.q0_rad != firmware::Config::default().q0_rad {
             return Err(invalid(
                 "arm.q0_rad".into(),
                 "the initial joint angles come from [start]: use start.tilt_deg / start.offset_m or start.q0_deg".into(),
             ));
         }
-        firmware_sim::Surface::from_config(&self.surface).map_err(|e| {
+        firmware_sim::plant::surface::Surface::from_config(&self.surface).map_err(|e| {
             let f = match &e {
-                firmware_sim::SurfaceError::OutOfRange { field: f, .. } => {
+                firmware_sim::plant::surface::Error::OutOfRange { field: f, .. } => {
                     field("surface.shape", f.trim_start_matches("shape."))
                 }
-                firmware_sim::SurfaceError::NonFinitePose { field: f, .. } => {
+                firmware_sim::plant::surface::Error::NonFinitePose { field: f, .. } => {
                     field("surface.pose", f.trim_start_matches("pose."))
                 }
                 _ => "surface".to_string(),
@@ -358,13 +362,13 @@ impl Scenario {
             invalid(f, e.to_string())
         })?;
         self.contact.validate().map_err(|e| {
-            let firmware_sim::ContactError::OutOfRange { field: f, .. } = &e else {
+            let firmware_sim::plant::contact::Error::OutOfRange { field: f, .. } = &e else {
                 return invalid("contact".into(), e.to_string());
             };
             invalid(field("contact", f), e.to_string())
         })?;
         self.sensor.validate().map_err(|e| match &e {
-            firmware_sim::SensorConfigError::OutOfBounds { field: f, .. } => {
+            firmware_sim::ft::sensor::ConfigError::OutOfBounds { field: f, .. } => {
                 invalid(field("sensor", f), e.to_string())
             }
             _ => invalid("sensor".into(), e.to_string()),
@@ -372,7 +376,7 @@ impl Scenario {
         let mut arm = self.arm.clone();
         arm.q0_rad = MICO_READY_Q;
         arm.validate().map_err(|e| match &e {
-            firmware_sim::ArmConfigError::OutOfBounds { field: f, .. } => {
+            firmware_sim::arm::firmware::ConfigError::OutOfBounds { field: f, .. } => {
                 invalid(field("arm", f), e.to_string())
             }
             #[allow(unreachable_patterns)]
@@ -462,24 +466,28 @@ impl Scenario {
         let target: Isometry3<f64> =
             shift * ready * Isometry3::from_parts(Translation3::identity(), tilt);
         let q = chain
-            .inverse_kinematics(&target, &seed, &firmware_sim::IkOptions::default())
+            .inverse_kinematics(
+                &target,
+                &seed,
+                &firmware_sim::arm::chain::IkOptions::default(),
+            )
             .map_err(|e| format!("the start pose is not reachable: {e}"))?;
         Ok([q[0], q[1], q[2], q[3], q[4], q[5]])
     }
 
     /// The rig configuration of this scenario (surface, contact, arm with its start pose,
     /// sensor).
-    pub fn rig_config(&self) -> Result<RigConfig, String> {
-        let mut rig = RigConfig {
+    pub fn rig_config(&self) -> Result<rig::Config, String> {
+        let mut rig = rig::Config {
             surface: self.surface,
             contact: self.contact,
             arm: self.arm.clone(),
-            ..RigConfig::default()
+            ..rig::Config::default()
         };
         rig.arm.q0_rad = self.initial_q()?;
         rig.netcanoem.sensor = self.sensor.clone();
         // The FT 300 streams at its own fixed rate; the rest of the transducer model is shared.
-        rig.ft300.sensor = firmware_sim::SensorConfig {
+        rig.ft300.sensor = firmware_sim::ft::sensor::Config {
             sample_rate_hz: rig.ft300.sensor.sample_rate_hz,
             ..self.sensor.clone()
         };
