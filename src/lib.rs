@@ -112,7 +112,8 @@ pub use serial_link::{
     SerialLinkState, SerialTarget,
 };
 pub use slcan_bus::{
-    SlcanBusConfig, SlcanEndpoint, SlcanServer, open_slcan_serial, open_slcan_tcp,
+    SLCAN_SERVER_BUSY, SlcanBusConfig, SlcanEndpoint, SlcanServer, SlcanServerConfig,
+    SlcanServerCounters, open_slcan_serial, open_slcan_tcp,
 };
 pub use socketcan_bus::{CanIdFilter, SocketCanBus, SocketCanConfig};
 

@@ -367,6 +367,14 @@ struct EmulateArgs {
     /// cannelloni: longest time a frame waits to share a UDP packet (microseconds).
     #[arg(long, value_name = "US", default_value_t = hilbench::CannelloniConfig::default().flush_timeout_us)]
     cannelloni_flush_us: u32,
+    /// SLCAN over TCP: disconnect a host that sends nothing for this long while its channel
+    /// is closed (milliseconds; 0 never). A host with the channel open is never idle.
+    #[arg(long, value_name = "MS", default_value_t = hilbench::SlcanServerConfig::default().idle_timeout_ms)]
+    slcan_idle_timeout_ms: u32,
+    /// SLCAN over TCP: disconnect a host that leaves a line unfinished (no CR or BEL) this
+    /// long after its first byte (milliseconds).
+    #[arg(long, value_name = "MS", default_value_t = hilbench::SlcanServerConfig::default().line_timeout_ms)]
+    slcan_line_timeout_ms: u32,
     /// Stop after this many seconds (default: run until Ctrl-C or SIGTERM).
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
@@ -433,6 +441,11 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
         ft300,
         allow_remote: args.allow_remote,
         bus,
+        slcan_server: hilbench::SlcanServerConfig {
+            idle_timeout_ms: args.slcan_idle_timeout_ms,
+            line_timeout_ms: args.slcan_line_timeout_ms,
+            ..hilbench::SlcanServerConfig::default()
+        },
         seed: args.seed,
         duration_s: args.duration,
         setup: args.rt.setup(0),
@@ -496,6 +509,13 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
         report.timing.clock.wake_latency.max_ns / 1000,
     ));
     say(format!("  {}", link_line(&report.link)));
+    if let Some(h) = &report.slcan_hosts {
+        say(format!(
+            "  SLCAN hosts: {} served, {} refused (busy), disconnected {} idle, {} mid-line, {} \
+             not reading",
+            h.hosts_served, h.hosts_refused, h.idle_timeouts, h.line_timeouts, h.write_timeouts
+        ));
+    }
     if let Some(s) = &report.serial {
         say(format!(
             "  FT 300 link: {} bytes out, {} in",

@@ -517,6 +517,12 @@ impl SlcanLineReader {
         if self.complete { 0 } else { self.len }
     }
 
+    /// True while a line has started and not ended: bytes are held, or an overlong line is
+    /// being discarded up to its terminator. LF and NUL between lines start none.
+    pub fn in_line(&self) -> bool {
+        !self.complete && (self.len > 0 || self.overflowed)
+    }
+
     /// Forgets the unfinished line (counters are kept).
     pub fn clear(&mut self) {
         self.len = 0;
@@ -1192,6 +1198,12 @@ impl SlcanAdapter {
     /// The channel state.
     pub fn state(&self) -> SlcanAdapterState {
         self.state
+    }
+
+    /// True while the host has started a line and not ended it (see
+    /// [`SlcanLineReader::in_line`]): a server times out a host stuck there.
+    pub fn line_in_progress(&self) -> bool {
+        self.reader.in_line()
     }
 
     /// The timing the host selected, `None` before any `S`/`s`.
@@ -1898,6 +1910,34 @@ mod tests {
         r.push(b'x');
         assert_eq!(r.line(), b"");
         assert_eq!(r.pending(), 1);
+    }
+
+    #[test]
+    fn line_reader_knows_when_a_line_is_unfinished() {
+        let mut r = SlcanLineReader::new();
+        assert!(!r.in_line());
+        // LF and NUL between lines start none.
+        for &b in b"\n\0" {
+            r.push(b);
+        }
+        assert!(!r.in_line());
+        r.push(b't');
+        assert!(r.in_line());
+        r.push(b'\r');
+        assert!(!r.in_line(), "a terminated line is finished");
+        // An overlong line being discarded is still unfinished until its terminator.
+        for _ in 0..SLCAN_LINE_CAPACITY + 1 {
+            r.push(b'A');
+        }
+        assert_eq!(r.pending(), 0);
+        assert!(r.in_line());
+        r.push(b'\x07');
+        assert!(!r.in_line());
+        let mut a = adapter();
+        a.handle_bytes(SimTime::ZERO, b"O\rt12");
+        assert!(a.line_in_progress());
+        a.handle_bytes(SimTime::ZERO, b"30\r");
+        assert!(!a.line_in_progress());
     }
 
     #[test]

@@ -44,8 +44,8 @@ use crate::{
     EventRecord, ExecConfig, Executor, FtClientState, FtSensorKind, LinkState, LinkStatusHandle,
     LoadedScenario, OverrunPolicy, RealBus, RealClock, RealClockConfig, Received, Record,
     RecordSink, RtReport, RtSetup, RunCounts, RunOptions, RunReport, Schedule, SerialLink,
-    SerialLinkCounters, SerialTarget, SlcanAdapterConfig, SlcanServer, SummaryBuilder, System,
-    TaskId, TickTiming, TimingReport, monotonic_ns, open_bus,
+    SerialLinkCounters, SerialTarget, SlcanServer, SlcanServerConfig, SlcanServerCounters,
+    SummaryBuilder, System, TaskId, TickTiming, TimingReport, monotonic_ns, open_bus,
 };
 
 /// Measured contact force (N, pressing) above which the controller process counts the tool
@@ -142,6 +142,9 @@ pub struct EmulateOptions {
     pub allow_remote: bool,
     /// Backend settings.
     pub bus: BusOptions,
+    /// The SLCAN adapter served on `slcan:pty` or `slcan-tcp:`, and the TCP server's
+    /// idle and unfinished-line timeouts. Default [`SlcanServerConfig::default`].
+    pub slcan_server: SlcanServerConfig,
     /// Override the scenario's seed.
     pub seed: Option<u64>,
     /// Stop after this long (s); `None` runs until stopped.
@@ -174,6 +177,14 @@ impl DeviceBus {
             DeviceBus::Slcan(s) => s.bus().align_to(now),
         }
     }
+
+    /// The SLCAN TCP server's hosts served, refused and timed out.
+    fn host_counters(&self) -> Option<SlcanServerCounters> {
+        match self {
+            DeviceBus::Real(_) => None,
+            DeviceBus::Slcan(s) => s.host_counters(),
+        }
+    }
 }
 
 impl CanBus for DeviceBus {
@@ -200,6 +211,7 @@ fn open_device_bus(
     spec: &BusSpec,
     allow_remote: bool,
     options: &BusOptions,
+    slcan: &SlcanServerConfig,
     origin_ns: u64,
 ) -> Result<(DeviceBus, EmulatorEndpoint), SplitError> {
     let open_err = |source| SplitError::Open {
@@ -225,8 +237,8 @@ fn open_device_bus(
             ))
         }
         BusSpec::Slcan { port, .. } if port == "pty" => {
-            let server = SlcanServer::pty(&SlcanAdapterConfig::default(), &options.io, origin_ns)
-                .map_err(open_err)?;
+            let server =
+                SlcanServer::pty(&slcan.adapter, &options.io, origin_ns).map_err(open_err)?;
             let path = server
                 .pty_path()
                 .map(|p| p.display().to_string())
@@ -264,14 +276,8 @@ fn open_device_bus(
                      --allow-remote, or use 127.0.0.1",
                 ));
             }
-            let server = SlcanServer::tcp(
-                *port,
-                any,
-                &SlcanAdapterConfig::default(),
-                &options.io,
-                origin_ns,
-            )
-            .map_err(open_err)?;
+            let server = SlcanServer::tcp_with(*port, any, slcan, &options.io, origin_ns)
+                .map_err(open_err)?;
             let spec = server.endpoint().client_spec();
             let addr = spec.strip_prefix("slcan-tcp:").unwrap_or(&spec).to_string();
             Ok((
@@ -394,6 +400,9 @@ pub struct EmulateReport {
     /// The CAN link's state and counters: among them frames the real-time loop did not take
     /// in time (`rx_ring_overflows`) and frames it could not queue (`tx_ring_full`).
     pub link: crate::LinkStatus,
+    /// For an SLCAN TCP server: the hosts it served, refused (another host was connected)
+    /// and disconnected for idling or leaving a line unfinished.
+    pub slcan_hosts: Option<SlcanServerCounters>,
     /// Frames the arm firmware refused (CRC, alive counter, format).
     pub arm_rejected: u64,
     /// Frames the NETCANOEM firmware refused.
@@ -464,7 +473,13 @@ impl Emulator {
         rig_cfg.ft300_enabled = opts.ft300.is_some();
         let rig = Rig::new(&rig_cfg, seed).map_err(|e| scenario_err(e.to_string()))?;
         let bus_opts = io_off_rt_core(&opts.bus, &opts.setup);
-        let (bus, can_ep) = open_device_bus(spec, opts.allow_remote, &bus_opts, monotonic_ns())?;
+        let (bus, can_ep) = open_device_bus(
+            spec,
+            opts.allow_remote,
+            &bus_opts,
+            &opts.slcan_server,
+            monotonic_ns(),
+        )?;
         let mut endpoints = vec![can_ep];
         let serial = match &opts.ft300 {
             Some(t) => {
@@ -561,6 +576,7 @@ impl Emulator {
             counters: self.sys.counters,
             serial: self.sys.serial.as_ref().map(|l| l.counters()),
             link: self.sys.bus.status(),
+            slcan_hosts: self.sys.bus.host_counters(),
             arm_rejected: self.sys.rig.arm_counters().rejected_total(),
             netcanoem_rejected: self.sys.rig.netcanoem_status().invalid_frames(),
             final_in_contact: c.in_contact,
