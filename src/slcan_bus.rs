@@ -845,9 +845,11 @@ const ACCEPT_RETRY: Duration = Duration::from_millis(20);
 /// Why a host's session ended.
 #[derive(Debug)]
 enum HostEnd {
-    /// The host closed the connection.
+    /// The host closed the connection, or reset it: a host that closes with replies or
+    /// frames still unread (the `\r` answering its last `C`, the device's stream) makes its
+    /// kernel answer them with a reset. Neither is an error of the server's.
     HungUp,
-    /// Reading or writing failed.
+    /// Reading or writing failed otherwise.
     Failed(io::Error),
     /// Nothing from the host for `idle_timeout_ms` with the channel closed.
     Idle,
@@ -923,7 +925,7 @@ impl Host {
                     self.write_since = Instant::now();
                 }
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => return Ok(()),
-                Err(e) => return Err(HostEnd::Failed(e)),
+                Err(e) => return Err(host_end(e)),
             }
         }
         self.out.clear();
@@ -939,7 +941,7 @@ impl Host {
             Ok(0) => return Err(HostEnd::HungUp),
             Ok(n) => n,
             Err(e) if e.kind() == io::ErrorKind::WouldBlock => return Ok(false),
-            Err(e) => return Err(HostEnd::Failed(e)),
+            Err(e) => return Err(host_end(e)),
         };
         let now_ns = monotonic_ns();
         let now = Instant::now();
@@ -1201,6 +1203,14 @@ impl TcpServer {
                 add(&self.io.counters().tx_dropped, 1);
             }
         }
+    }
+}
+
+/// What an error on the host's socket means: a reset or a broken pipe is the host gone.
+fn host_end(e: io::Error) -> HostEnd {
+    match e.kind() {
+        io::ErrorKind::ConnectionReset | io::ErrorKind::BrokenPipe => HostEnd::HungUp,
+        _ => HostEnd::Failed(e),
     }
 }
 

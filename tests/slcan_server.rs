@@ -352,6 +352,32 @@ fn a_new_host_finds_the_adapter_reset_and_no_stale_frames() {
 }
 
 #[test]
+fn a_host_that_hangs_up_with_replies_unread_is_no_io_error() {
+    let (mut server, addr) = start(&SlcanServerConfig::default());
+    for round in 0..5u64 {
+        let mut host = open_host(addr);
+        // Device frames the host never reads, then its `C`, then it closes: its kernel
+        // answers what arrives after the close with a reset.
+        for id in 0x300..0x310 {
+            server
+                .transmit(&CanFrame::standard(id, &[0x11; 8]).unwrap())
+                .unwrap();
+        }
+        assert!(eventually(
+            || server.bus().status().counters.frames_sent >= 16 * (round + 1)
+        ));
+        host.write_all(b"C\r").unwrap();
+        drop(host);
+        assert!(eventually(
+            || server.bus().status().state == LinkState::Listening
+        ));
+    }
+    let s = server.bus().status();
+    assert_eq!(s.counters.io_errors, 0, "{:?}", s.last_error);
+    assert_eq!(counters(&server).hosts_served, 5);
+}
+
+#[test]
 fn emulate_prints_the_slcan_host_counters() {
     // The command line wants a real port: take a free one from the kernel.
     let free = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
