@@ -27,9 +27,11 @@
 //!
 //! - **A second host is refused.** While a host is connected, every further connection is
 //!   accepted, sent [`SLCAN_SERVER_BUSY`] (BEL, the SLCAN error byte, then one line of text
-//!   for a person at `nc`) and closed at once. The listener is never left waiting, so its
-//!   backlog does not fill however many hosts knock. This bench's client reports the refusal
-//!   as such ([`TransportError::Connect`] saying the server is busy).
+//!   for a person at `nc`) and closed: its write side at once, the rest once the host closes
+//!   too (at most 0.5 s later), so the host reads the line before the close. The listener is
+//!   never left waiting, so its backlog does not fill however many hosts knock. This bench's
+//!   client reports the refusal as such ([`TransportError::Connect`] saying the server is
+//!   busy).
 //! - **A host stuck in a half line is dropped**: one that sends the first byte of a line and
 //!   no CR or BEL within [`SlcanServerConfig::line_timeout_ms`] (default 1 s; a real host
 //!   writes a whole command at once).
@@ -45,7 +47,11 @@
 //!
 //! Every host served, refused or dropped is counted in [`SlcanServerCounters`]
 //! ([`SlcanServer::host_counters`]), and the reason for the last drop is the link's
-//! `last_error`.
+//! `last_error`. A host that resets its connection has hung up, not caused an I/O error:
+//! hosts that close without reading the answer to their last `C` do that.
+//!
+//! The pty server has none of this: a pty has no second host to refuse, and no connection
+//! to drop.
 
 use std::io;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
