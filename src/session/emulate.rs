@@ -63,6 +63,9 @@ pub struct Options {
     pub allow_remote: bool,
     /// Backend settings.
     pub bus: BusOptions,
+    /// The SLCAN adapter served on `slcan:pty` or `slcan-tcp:`, and the TCP server's
+    /// idle and unfinished-line timeouts. Default [`slcan::transport::ServerConfig::default`].
+    pub slcan_server: slcan::transport::ServerConfig,
     /// Override the scenario's seed.
     pub seed: Option<u64>,
     /// Stop after this long (s); `None` runs until stopped.
@@ -93,6 +96,14 @@ impl DeviceBus {
         match self {
             DeviceBus::Real(b) => b.align_to(now),
             DeviceBus::Slcan(s) => s.bus().align_to(now),
+        }
+    }
+
+    /// The SLCAN TCP server's hosts served, refused and timed out.
+    fn host_counters(&self) -> Option<slcan::transport::ServerCounters> {
+        match self {
+            DeviceBus::Real(_) => None,
+            DeviceBus::Slcan(s) => s.host_counters(),
         }
     }
 
@@ -129,6 +140,7 @@ fn open_device_bus(
     spec: &BusSpec,
     allow_remote: bool,
     options: &BusOptions,
+    slcan_server: &slcan::transport::ServerConfig,
     origin_ns: u64,
 ) -> Result<(DeviceBus, Endpoint), SplitError> {
     let open_err = |source| SplitError::Open {
@@ -154,12 +166,9 @@ fn open_device_bus(
             ))
         }
         BusSpec::Slcan { port, .. } if port == "pty" => {
-            let server = slcan::transport::Server::pty(
-                &slcan::AdapterConfig::default(),
-                &options.io,
-                origin_ns,
-            )
-            .map_err(open_err)?;
+            let server =
+                slcan::transport::Server::pty(&slcan_server.adapter, &options.io, origin_ns)
+                    .map_err(open_err)?;
             let path = server
                 .pty_path()
                 .map(|p| p.display().to_string())
@@ -197,10 +206,10 @@ fn open_device_bus(
                      --allow-remote, or use 127.0.0.1",
                 ));
             }
-            let server = slcan::transport::Server::tcp(
+            let server = slcan::transport::Server::tcp_with(
                 *port,
                 any,
-                &slcan::AdapterConfig::default(),
+                slcan_server,
                 &options.io,
                 origin_ns,
             )
@@ -355,6 +364,9 @@ pub struct Report {
     /// The CAN link's state and counters: among them frames the real-time loop did not take
     /// in time (`rx_ring_overflows`) and frames it could not queue (`tx_ring_full`).
     pub link: crate::can::bridge::LinkStatus,
+    /// For an SLCAN TCP server: the hosts it served, refused (another host was connected)
+    /// and disconnected for idling or leaving a line unfinished.
+    pub slcan_hosts: Option<slcan::transport::ServerCounters>,
     /// Frames the arm firmware refused (CRC, alive counter, format).
     pub arm_rejected: u64,
     /// Frames the NETCANOEM firmware refused.
@@ -428,7 +440,13 @@ impl Emulator {
         rig_cfg.ft300_enabled = opts.ft300.is_some();
         let rig = Rig::new(&rig_cfg, seed).map_err(|e| scenario_err(e.to_string()))?;
         let bus_opts = io_off_rt_core(&opts.bus, &opts.setup);
-        let (bus, can_ep) = open_device_bus(spec, opts.allow_remote, &bus_opts, monotonic_ns())?;
+        let (bus, can_ep) = open_device_bus(
+            spec,
+            opts.allow_remote,
+            &bus_opts,
+            &opts.slcan_server,
+            monotonic_ns(),
+        )?;
         let mut endpoints = vec![can_ep];
         let serial = match &opts.ft300 {
             Some(t) => {
@@ -540,6 +558,7 @@ impl Emulator {
             counters: self.sys.counters,
             serial: self.sys.serial.as_ref().map(|l| l.counters()),
             link: self.sys.bus.status(),
+            slcan_hosts: self.sys.bus.host_counters(),
             arm_rejected: self.sys.rig.arm_counters().rejected_total(),
             netcanoem_rejected: self.sys.rig.netcanoem_status().invalid_frames(),
             final_in_contact: c.in_contact,

@@ -417,6 +417,12 @@ impl Adapter {
         self.state
     }
 
+    /// True while the host has started a line and not ended it (see
+    /// [`LineReader::in_line`]): a server times out a host stuck there.
+    pub fn line_in_progress(&self) -> bool {
+        self.reader.in_line()
+    }
+
     /// The timing the host selected, `None` before any `S`/`s`.
     pub fn timing(&self) -> Option<Timing> {
         self.timing

@@ -112,6 +112,12 @@ impl LineReader {
         if self.complete { 0 } else { self.len }
     }
 
+    /// True while a line has started and not ended: bytes are held, or an overlong line is
+    /// being discarded up to its terminator. LF and NUL between lines start none.
+    pub fn in_line(&self) -> bool {
+        !self.complete && (self.len > 0 || self.overflowed)
+    }
+
     /// Forgets the unfinished line (counters are kept).
     pub fn clear(&mut self) {
         self.len = 0;

@@ -242,6 +242,34 @@ fn line_reader_splits_on_cr_and_bel() {
 }
 
 #[test]
+fn line_reader_knows_when_a_line_is_unfinished() {
+    let mut r = LineReader::new();
+    assert!(!r.in_line());
+    // LF and NUL between lines start none.
+    for &b in b"\n\0" {
+        r.push(b);
+    }
+    assert!(!r.in_line());
+    r.push(b't');
+    assert!(r.in_line());
+    r.push(b'\r');
+    assert!(!r.in_line(), "a terminated line is finished");
+    // An overlong line being discarded is still unfinished until its terminator.
+    for _ in 0..LINE_CAPACITY + 1 {
+        r.push(b'A');
+    }
+    assert_eq!(r.pending(), 0);
+    assert!(r.in_line());
+    r.push(b'\x07');
+    assert!(!r.in_line());
+    let mut a = adapter();
+    a.handle_bytes(SimTime::ZERO, b"O\rt12");
+    assert!(a.line_in_progress());
+    a.handle_bytes(SimTime::ZERO, b"30\r");
+    assert!(!a.line_in_progress());
+}
+
+#[test]
 fn line_reader_discards_and_counts_overlong_lines() {
     let mut r = LineReader::new();
     let long = [b'A'; LINE_CAPACITY + 10];
