@@ -146,10 +146,12 @@ pub use supervisor::{
 // --- recording ---
 mod record;
 pub use record::{
-    Backpressure, CanRecord, ContactRecord, EventKind, EventRecord, FrameId, JointStateRecord,
-    PolicyTermsRecord, PoseRecord, RECORDED_TASKS_MAX, Record, RecordCompression, RecordError,
-    RecordSink, RecordStats, Recorder, RecorderHandle, RecorderOptions, RunMetadata,
-    TRAILER_METADATA, TimingRecord, Topic, TwistRecord, WrenchRecord,
+    Backpressure, CanRecord, ChunkSpan, ContactRecord, EventKind, EventRecord, FrameId,
+    JointStateRecord, OutputPlan, PARTIAL_SUFFIX, PolicyTermsRecord, PoseRecord,
+    RECORDED_TASKS_MAX, RECOVERY_METADATA, Record, RecordCompression, RecordError, RecordSink,
+    RecordStats, Recorder, RecorderHandle, RecorderOptions, RecorderStatus, RecordingTail,
+    Recovery, RunMetadata, TRAILER_METADATA, TimingRecord, Topic, TwistRecord, WrenchRecord,
+    WriterFailure, partial_path, prepare_output, recover_recording, scan_recording,
 };
 
 // --- scenarios ---

@@ -16,9 +16,12 @@
 //! [`Recorder`], where rustdoc shows them.
 
 mod encode;
+mod output;
 mod payload;
+mod recover;
 mod schema;
 mod sink;
+mod status;
 mod writer;
 
 use std::collections::BTreeMap;
@@ -27,11 +30,16 @@ use std::path::PathBuf;
 use firmware_sim::SimTime;
 use serde::{Deserialize, Serialize};
 
+pub use output::{OutputPlan, PARTIAL_SUFFIX, partial_path, prepare_output};
 pub use payload::{
     CanRecord, ContactRecord, EventKind, EventRecord, FrameId, JointStateRecord, PolicyTermsRecord,
     PoseRecord, RECORDED_TASKS_MAX, Record, TimingRecord, Topic, TwistRecord, WrenchRecord,
 };
+pub use recover::{
+    ChunkSpan, RECOVERY_METADATA, RecordingTail, Recovery, recover_recording, scan_recording,
+};
 pub use sink::RecordSink;
+pub use status::{RecorderStatus, WriterFailure};
 pub use writer::{Recorder, RecorderHandle, TRAILER_METADATA};
 
 /// What [`RecordSink::push`] does when the ring is full.
@@ -69,8 +77,14 @@ pub struct RecorderOptions {
     pub backpressure: Backpressure,
     /// Chunk compression. Default [`RecordCompression::Zstd`].
     pub compression: RecordCompression,
-    /// Target uncompressed chunk size (bytes). Default 1 MiB. Bounds 4096..=67_108_864.
+    /// Most uncompressed bytes of records in one chunk (bytes); a chunk ends before the
+    /// message that would take it past this (a single larger message gets a chunk of its
+    /// own). Default 1 MiB. Bounds 4096..=67_108_864.
     pub chunk_size_bytes: u64,
+    /// Longest span of log time in one chunk (ms): a chunk ends before the message whose log
+    /// time is this far or farther from the chunk's first. With the size bound it caps what a
+    /// crash loses (the open chunk). Default 1000 (1 s). Bounds 1..=600_000.
+    pub chunk_duration_ms: u64,
     /// Zstandard level when [`RecordCompression::Zstd`] is on (dimensionless). Default 1,
     /// the fastest regular level: on the bench's JSON it compresses about 5.9x, against
     /// 6.0x for zstd's own default (3), and roughly 1.3x faster. Bounds 1..=19.
@@ -84,6 +98,7 @@ impl Default for RecorderOptions {
             backpressure: Backpressure::Block,
             compression: RecordCompression::Zstd,
             chunk_size_bytes: 1 << 20,
+            chunk_duration_ms: 1000,
             zstd_level: 1,
         }
     }
@@ -115,6 +130,12 @@ impl RecorderOptions {
             return Err(RecordError::InvalidOption {
                 field: "chunk_size_bytes",
                 reason: format!("{} is outside 4096..=67108864 bytes", self.chunk_size_bytes),
+            });
+        }
+        if !(1..=600_000).contains(&self.chunk_duration_ms) {
+            return Err(RecordError::InvalidOption {
+                field: "chunk_duration_ms",
+                reason: format!("{} is outside 1..=600000 ms", self.chunk_duration_ms),
             });
         }
         if !(1..=19).contains(&self.zstd_level) {
@@ -226,6 +247,102 @@ pub enum RecordError {
         "the recorder's writer thread panicked; the recording is incomplete (try `mcap recover`)"
     )]
     WriterPanicked,
+    /// The output path is one of the run's input files (e.g. the scenario file).
+    #[error(
+        "refusing to record to {path}: it is the input file {input}, which the recording would replace; choose another output path"
+    )]
+    OutputIsInput {
+        /// The output path given.
+        path: PathBuf,
+        /// The input it names.
+        input: PathBuf,
+    },
+    /// The output path is a symbolic link.
+    #[error(
+        "refusing to record to {path}: it is a symbolic link to {points_to}; give the path of the file you mean (e.g. the link's target), or remove the link"
+    )]
+    OutputIsSymlink {
+        /// The output path given.
+        path: PathBuf,
+        /// Where the link points.
+        points_to: PathBuf,
+    },
+    /// The output path exists and is not a regular file, or has no file name.
+    #[error(
+        "refusing to record to {path}: it is a {kind}, not a regular file; give a file path (or do not record)"
+    )]
+    OutputNotRegular {
+        /// The output path given.
+        path: PathBuf,
+        /// What it is: `directory`, `device`, `FIFO`, `socket`, ...
+        kind: &'static str,
+    },
+    /// The output's directory does not exist or cannot be resolved.
+    #[error(
+        "cannot record to {path}: its directory {dir} cannot be used ({source}); create the directory or fix the path"
+    )]
+    OutputDirectory {
+        /// The output path given.
+        path: PathBuf,
+        /// The directory part.
+        dir: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The temporary file for the recording already exists.
+    #[error(
+        "cannot start recording to {target}: its temporary file {partial} already exists (another recording to that file is running in this process, or a crashed run with the same pid left it); recover it with `hil/tools/recover_mcap.py` or delete it"
+    )]
+    PartialExists {
+        /// The temporary file.
+        partial: PathBuf,
+        /// The recording's target.
+        target: PathBuf,
+    },
+    /// Syncing the finished recording or renaming it into place failed.
+    #[error(
+        "cannot put the finished recording in place: moving {partial} to {target} failed: {source}; the complete recording is in {partial}"
+    )]
+    Commit {
+        /// The temporary file, complete.
+        partial: PathBuf,
+        /// Where it should have gone.
+        target: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file recording failed before it was complete; the target was not touched.
+    #[error(
+        "recording to {target} failed: {msg}; {target} was not touched, and every chunk completed before the failure is in {partial} (read it with `hilbench::scan_recording` or `hil/tools/recover_mcap.py`)",
+        msg = error_chain(.error.as_ref())
+    )]
+    Unfinished {
+        /// The recording's target.
+        target: PathBuf,
+        /// The temporary file with what was written.
+        partial: PathBuf,
+        /// What failed (its text, with causes, is part of this error's message).
+        error: Box<RecordError>,
+    },
+    /// A file given to read is not an MCAP recording.
+    #[error("{path} is not an MCAP file ({reason}); check the path")]
+    NotMcap {
+        /// The file (or `<memory>`).
+        path: PathBuf,
+        /// What is wrong with its start.
+        reason: String,
+    },
+    /// A recording could not be read.
+    #[error("cannot read recording {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
 }
 
 /// An error and its sources, `outer: inner: ...` (the MCAP errors hide the I/O cause).

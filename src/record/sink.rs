@@ -8,6 +8,7 @@ use rtrb::{Producer, PushError};
 
 use super::Backpressure;
 use super::payload::{Record, Stamped};
+use super::status::RecorderStatus;
 
 /// Spins before the blocking policy starts yielding the CPU.
 const SPINS_BEFORE_YIELD: u32 = 64;
@@ -39,6 +40,7 @@ pub struct RecordSink {
     producer: Producer<Stamped>,
     policy: Backpressure,
     dropped: Arc<AtomicU64>,
+    status: Arc<RecorderStatus>,
 }
 
 impl core::fmt::Debug for RecordSink {
@@ -47,6 +49,7 @@ impl core::fmt::Debug for RecordSink {
             .field("policy", &self.policy)
             .field("capacity", &self.producer.buffer().capacity())
             .field("dropped", &self.dropped())
+            .field("writer_failed", &self.writer_failed())
             .finish()
     }
 }
@@ -56,11 +59,13 @@ impl RecordSink {
         producer: Producer<Stamped>,
         policy: Backpressure,
         dropped: Arc<AtomicU64>,
+        status: Arc<RecorderStatus>,
     ) -> Self {
         RecordSink {
             producer,
             policy,
             dropped,
+            status,
         }
     }
 
@@ -131,6 +136,19 @@ impl RecordSink {
     /// The backpressure policy.
     pub fn policy(&self) -> Backpressure {
         self.policy
+    }
+
+    /// True once the writer thread has failed (disk full, I/O error): one relaxed atomic
+    /// load, no lock, no allocation, so the tick may ask every tick. From then on every push
+    /// returns `false` and counts a drop. [`RecordSink::status`] says what failed.
+    #[inline]
+    pub fn writer_failed(&self) -> bool {
+        self.status.failed()
+    }
+
+    /// The recording's live status (the same one [`RecorderHandle::status`](super::RecorderHandle::status) gives).
+    pub fn status(&self) -> &RecorderStatus {
+        &self.status
     }
 }
 
