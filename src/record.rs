@@ -9,11 +9,21 @@
 //!
 //! ```text
 //!  tick thread                       writer thread ("hilbench-rec")
-//!  RecordSink::push(t, rec) --ring--> pop -> JSON -> mcap::Writer -> file (zstd chunks)
+//!  RecordSink::push(t, rec) --ring--> pop -> JSON -> mcap::Writer -> chunk in memory
+//!        |                                         (<= 1 MiB, < 1 s of log time)
+//!        |                                      -> written whole, flushed -> .NAME.PID.partial
+//!  RecordSink::writer_failed() <-- RecorderStatus (atomic flag, set the moment a write fails)
+//!                                   at the end: summary, footer, fsync, rename -> NAME
 //! ```
 //!
-//! The file layout, the topics and how a file gets finished are documented on
-//! [`Recorder`], where rustdoc shows them.
+//! A killed process leaves the partial file with every completed chunk in it;
+//! [`scan_recording`] reads it up to there and [`recover_recording`] makes it a finished file
+//! (`hil/tools/recover_mcap.py` does both with Python's `mcap`). [`prepare_output`] checks an
+//! output path before a run (refusing the run's input files, symbolic links and non-files)
+//! and says whether a file will be replaced.
+//!
+//! The file layout, the topics, the chunking, what a crash leaves and how a file gets
+//! finished are documented on [`Recorder`], where rustdoc shows them.
 
 mod encode;
 mod output;

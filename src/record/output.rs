@@ -73,7 +73,8 @@ pub fn partial_path(target: &Path, pid: u32) -> PathBuf {
 /// - **Missing file in an existing directory**: fine; the recording appears there when done.
 /// - **Existing regular file**: replaced when the recording is complete
 ///   ([`OutputPlan::replaces_existing`] is true so the caller can say so); an input file is
-///   refused, see below.
+///   refused, see below. The rename replaces the directory entry: the new file has the
+///   default permissions, and other hard links to the old file keep the old content.
 /// - **One of `inputs`** (e.g. the scenario file the run reads): refused
 ///   ([`RecordError::OutputIsInput`]), compared by canonical path and, for existing files,
 ///   by device and inode, so a hard link or a `dir/../` spelling is caught too. Inputs that

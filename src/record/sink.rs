@@ -138,8 +138,8 @@ impl RecordSink {
         self.policy
     }
 
-    /// True once the writer thread has failed (disk full, I/O error): one relaxed atomic
-    /// load, no lock, no allocation, so the tick may ask every tick. From then on every push
+    /// True once the writer thread has failed (disk full, I/O error): one atomic load, no
+    /// lock, no allocation, so the tick may ask every tick. From then on every push
     /// returns `false` and counts a drop. [`RecordSink::status`] says what failed.
     #[inline]
     pub fn writer_failed(&self) -> bool {

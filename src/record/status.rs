@@ -62,11 +62,12 @@ impl Default for RecorderStatus {
 }
 
 impl RecorderStatus {
-    /// True once the writer thread has failed. One relaxed atomic load: cheap enough for
-    /// every tick. [`RecorderStatus::failure`] says what happened.
+    /// True once the writer thread has failed. One acquire load of an atomic (a plain load
+    /// on x86-64): cheap enough for every tick. [`RecorderStatus::failure`] says what
+    /// happened.
     #[inline]
     pub fn failed(&self) -> bool {
-        self.failed.load(Ordering::Relaxed)
+        self.failed.load(Ordering::Acquire)
     }
 
     /// The flag behind [`RecorderStatus::failed`], for

@@ -61,7 +61,9 @@ const MESSAGE_RECORD_OVERHEAD: u64 = 31;
 /// would take it past [`RecorderOptions::chunk_size_bytes`](crate::RecorderOptions::chunk_size_bytes)
 /// uncompressed, or whose log time lies [`RecorderOptions::chunk_duration_ms`](crate::RecorderOptions::chunk_duration_ms)
 /// or more from the chunk's first message (default 1 s), whichever comes first. Both depend
-/// only on the records, so chunking is as deterministic as the rest.
+/// only on the records, so chunking is as deterministic as the rest. (So a chunk is closed
+/// by the next message, not by a clock: a recording that stops receiving records keeps its
+/// open chunk in memory until the next one or the end. The bench records every tick.)
 ///
 /// Each chunk is finished in memory (the crate's `disable_seeking` mode: header, compressed
 /// data and CRC are complete before any of it is written) and then written in one piece with
