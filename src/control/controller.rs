@@ -38,7 +38,7 @@ use crate::control::clients::netcanoem;
 use crate::control::clients::netcanoem::FtClientError;
 use crate::control::clients::netcanoem::FtClientState;
 use crate::control::clients::netcanoem::FtMeasurement;
-use crate::control::policy::GraspPolicy;
+use crate::control::law::ControlLaw;
 use crate::control::policy::PolicyError;
 use crate::control::policy::PolicyOutput;
 use crate::control::supervisor::ArmInput;
@@ -192,7 +192,7 @@ impl FtSource {
 pub struct Controller {
     ft: FtSource,
     arm: arm::Client,
-    policy: GraspPolicy,
+    law: Box<dyn ControlLaw>,
     supervisor: Supervisor,
     ft_ids: (u16, u16),
     dt_s: f64,
@@ -210,32 +210,32 @@ impl Controller {
     /// [`Controller::with_ft300`]).
     pub fn new(
         config: &ControllerConfig,
-        policy: GraspPolicy,
+        law: impl ControlLaw + 'static,
         supervisor: &SupervisorConfig,
         period: Duration,
     ) -> Result<Controller, ControllerError> {
         match config.sensor {
-            FtSensorKind::Netcanoem => Self::netcanoem_based(config, policy, supervisor, period),
-            FtSensorKind::Ft300 => Self::with_ft300(config, policy, supervisor, period),
+            FtSensorKind::Netcanoem => Self::netcanoem_based(config, law, supervisor, period),
+            FtSensorKind::Ft300 => Self::with_ft300(config, law, supervisor, period),
         }
     }
 
     /// Builds the controller with the NETCANOEM on the CAN bus, whatever `config.sensor` says.
     pub fn netcanoem_based(
         config: &ControllerConfig,
-        policy: GraspPolicy,
+        law: impl ControlLaw + 'static,
         supervisor: &SupervisorConfig,
         period: Duration,
     ) -> Result<Controller, ControllerError> {
         let ft = FtSource::NetCanOem(Box::new(netcanoem::Client::new(&config.ft)?));
-        Self::build(config, ft, policy, supervisor.clone(), period)
+        Self::build(config, ft, Box::new(law), supervisor.clone(), period)
     }
 
     /// Builds the controller with a Robotiq FT 300 on a serial link (`config.ft300`) instead
     /// of the NETCANOEM; step it with [`Controller::step_with_serial`].
     pub fn with_ft300(
         config: &ControllerConfig,
-        policy: GraspPolicy,
+        law: impl ControlLaw + 'static,
         supervisor: &SupervisorConfig,
         period: Duration,
     ) -> Result<Controller, ControllerError> {
@@ -244,13 +244,13 @@ impl Controller {
         sup.ft_timeout_s = sup
             .ft_timeout_s
             .max(f64::from(config.ft300.stream_loss_ms) / 1e3);
-        Self::build(config, ft, policy, sup, period)
+        Self::build(config, ft, Box::new(law), sup, period)
     }
 
     fn build(
         config: &ControllerConfig,
         ft: FtSource,
-        policy: GraspPolicy,
+        law: Box<dyn ControlLaw>,
         supervisor: SupervisorConfig,
         period: Duration,
     ) -> Result<Controller, ControllerError> {
@@ -271,7 +271,7 @@ impl Controller {
         Ok(Controller {
             ft,
             arm,
-            policy,
+            law,
             supervisor,
             ft_ids: (base, base | 0xF),
             dt_s: period.as_secs_f64(),
@@ -338,9 +338,7 @@ impl Controller {
             self.last_seq = m.seq;
         }
         let (policy, policy_ran) = match (self.ft.state(), measurement) {
-            (FtClientState::Running, Some(m)) => {
-                (self.policy.update(&m.wrench_tool, self.dt_s), true)
-            }
+            (FtClientState::Running, Some(m)) => (self.law.update(&m.wrench_tool, self.dt_s), true),
             _ => (PolicyOutput::default(), false),
         };
         // A stream the FT 300 client declared lost counts as no data at all.
@@ -511,8 +509,8 @@ impl Controller {
         &self.arm
     }
 
-    /// The policy.
-    pub fn policy(&self) -> &GraspPolicy {
-        &self.policy
+    /// The control law.
+    pub fn law(&self) -> &dyn ControlLaw {
+        self.law.as_ref()
     }
 }

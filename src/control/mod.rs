@@ -1,4 +1,5 @@
-//! The control layer: the grasping policy and its load-time gain check, the safety
+//! The control layer: the control-law trait and its two laws (the grasping policy, with its
+//! load-time gain check, and a plain admittance), the safety
 //! supervisor, the device clients (arm, NETCANOEM, FT 300) and the controller that wires
 //! them together behind one [`CanBus`](crate::can::CanBus).
 //!
@@ -8,5 +9,6 @@
 pub mod clients;
 pub mod controller;
 pub mod gains;
+pub mod law;
 pub mod policy;
 pub mod supervisor;

@@ -71,7 +71,7 @@ impl RecorderStatus {
     }
 
     /// The flag behind [`RecorderStatus::failed`], for
-    /// [`StopWhen::or_flag`](crate::StopWhen::or_flag): a run loop given it stops at the first
+    /// [`StopWhen::or_flag`](crate::runtime::exec::StopWhen::or_flag): a run loop given it stops at the first
     /// tick after a recorder failure.
     pub fn failed_flag(&self) -> &AtomicBool {
         &self.failed

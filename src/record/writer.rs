@@ -73,8 +73,8 @@ const MESSAGE_RECORD_OVERHEAD: u64 = 31;
 /// `hilbench` metadata, every completed chunk with its indexes, and at most the head of one
 /// more chunk that was being written. What is lost is the open chunk (at most one chunk's
 /// size or duration of log time) plus whatever was still in the ring.
-/// [`scan_recording`](crate::scan_recording) reads such a file up to its last complete chunk,
-/// [`recover_recording`](crate::recover_recording) turns it into a finished one, and any
+/// [`scan_recording`](crate::record::scan_recording) reads such a file up to its last complete chunk,
+/// [`recover_recording`](crate::record::recover_recording) turns it into a finished one, and any
 /// streaming MCAP reader (Python `mcap`'s `StreamReader`, `mcap recover`) reads it up to there.
 ///
 /// # Topics
@@ -109,7 +109,7 @@ const MESSAGE_RECORD_OVERHEAD: u64 = 31;
 ///
 /// A file recording ([`Recorder::create`], [`Recorder::create_at`]) is written to a hidden
 /// temporary file beside the target, `.<file name>.<pid>.partial`
-/// ([`partial_path`](crate::partial_path)); when the file is complete the writer thread
+/// ([`partial_path`](crate::record::partial_path)); when the file is complete the writer thread
 /// flushes it, fsyncs it, renames it over the target and fsyncs the directory. Until then a
 /// file already at the target is untouched. If writing fails, or the process dies first
 /// (SIGKILL, SIGHUP, SIGUSR1, a power loss), the partial file stays where it is with every
@@ -120,7 +120,7 @@ const MESSAGE_RECORD_OVERHEAD: u64 = 31;
 ///
 /// # Failures
 ///
-/// When writing fails the writer thread records a [`WriterFailure`](crate::WriterFailure) in
+/// When writing fails the writer thread records a [`WriterFailure`](crate::record::WriterFailure) in
 /// the [`RecorderStatus`] (see [`RecordSink::writer_failed`], [`RecorderHandle::status`]) at
 /// once and stops; pushes then return `false` and count drops, so the run goes on without
 /// blocking and can stop or warn as it sees fit. [`RecorderHandle::finish`] returns the error.

@@ -38,6 +38,7 @@ use crate::control::controller::ControllerError;
 use crate::control::controller::ControllerTick;
 use crate::control::controller::FtSensorKind;
 use crate::control::gains::GainCheck;
+use crate::control::law::ControlLaw;
 use crate::control::policy::GraspPolicy;
 use crate::record::CanRecord;
 use crate::record::ContactRecord;
@@ -614,10 +615,12 @@ struct Parts {
 }
 
 /// The scenario's controller (gains checked against the scenario's contact), reading the
-/// sensor `sensor` names (`None`: the scenario's `controller.sensor`).
+/// sensor `sensor` names (`None`: the scenario's `controller.sensor`), running `law` (`None`:
+/// the scenario's grasping policy).
 pub(crate) fn controller_for(
     loaded: &LoadedScenario,
     sensor: Option<FtSensorKind>,
+    law: Option<Box<dyn ControlLaw>>,
 ) -> Result<Controller, BenchError> {
     let sc = &loaded.scenario;
     let origin = loaded.origin.clone();
@@ -626,6 +629,20 @@ pub(crate) fn controller_for(
         message,
     };
     let period = Duration::from_micros(sc.executor.period_us);
+    let mut cfg = sc.controller.clone();
+    if let Some(k) = sensor {
+        cfg.sensor = k;
+    }
+    if let Some(law) = law {
+        // A user's law: its stability is the user's (only the grasping policy's gains have a
+        // closed-loop model to check).
+        return Controller::new(&cfg, law, &sc.supervisor, period).map_err(|source| {
+            BenchError::Controller {
+                origin: origin.clone(),
+                source,
+            }
+        });
+    }
     let gains = GainCheck {
         contact_stiffness_npm: sc.contact.stiffness_n_per_m,
         lateral_stiffness_npm: sc.contact.stiffness_n_per_m,
@@ -641,10 +658,6 @@ pub(crate) fn controller_for(
         .map_err(|e| scenario_err(format!("policy gains: {e}")))?;
     let policy =
         GraspPolicy::new(sc.policy.clone()).map_err(|e| scenario_err(format!("policy: {e}")))?;
-    let mut cfg = sc.controller.clone();
-    if let Some(k) = sensor {
-        cfg.sensor = k;
-    }
     Controller::new(&cfg, policy, &sc.supervisor, period).map_err(|source| BenchError::Controller {
         origin: origin.clone(),
         source,
@@ -747,6 +760,7 @@ fn build(
     loaded: &LoadedScenario,
     opts: &RunOptions<'_>,
     realtime: bool,
+    law: Option<Box<dyn ControlLaw>>,
 ) -> Result<Parts, BenchError> {
     let sc = &loaded.scenario;
     let origin = loaded.origin.clone();
@@ -758,14 +772,21 @@ fn build(
     let duration_s = opts.duration_s.unwrap_or(sc.duration_s);
     let rig_cfg = sc.rig_config().map_err(scenario_err)?;
     let rig = Rig::new(&rig_cfg, seed).map_err(|e| scenario_err(e.to_string()))?;
-    let ctrl = controller_for(loaded, None)?;
+    let law_name = law.as_ref().map(|l| l.name());
+    let ctrl = controller_for(loaded, None, law)?;
     let bus = VirtualBus::new(&VirtualBusConfig {
         latency_ticks: sc.bus.latency_ticks,
         rx_capacity: sc.bus.queue_capacity,
         in_flight_capacity: sc.bus.queue_capacity.max(256),
         ..VirtualBusConfig::default()
     })?;
-    let (sink, handle) = recording_for(loaded, opts, realtime, seed, duration_s, &[])?;
+    // A caller's control law is named in the metadata (the scenario's policy is not: its
+    // gains are in the scenario).
+    let extra: Vec<(&str, String)> = law_name
+        .map(|n| ("control_law", n.to_string()))
+        .into_iter()
+        .collect();
+    let (sink, handle) = recording_for(loaded, opts, realtime, seed, duration_s, &extra)?;
     let mut schedule = Schedule::new();
     let device_task = schedule
         .add("device", 1, 0)
@@ -827,7 +848,17 @@ impl<C: Clock> std::fmt::Debug for Bench<C> {
 impl Bench<SimClock> {
     /// The scenario on the simulated lockstep clock: bit-exact, as fast as the CPU allows.
     pub fn simulated(loaded: &LoadedScenario, opts: &RunOptions<'_>) -> Result<Self, BenchError> {
-        let p = build(loaded, opts, false)?;
+        Self::simulated_with_law(loaded, opts, None)
+    }
+
+    /// The same with a control law of the caller's instead of the scenario's grasping policy
+    /// (`None`: the policy); see [`crate::control::law`].
+    pub fn simulated_with_law(
+        loaded: &LoadedScenario,
+        opts: &RunOptions<'_>,
+        law: Option<Box<dyn ControlLaw>>,
+    ) -> Result<Self, BenchError> {
+        let p = build(loaded, opts, false, law)?;
         let (clock, _handle) = SimClock::mock();
         let exec = Executor::new(clock, p.schedule, opts.exec_config(&loaded.scenario))
             .map_err(|e| BenchError::Exec(e.to_string()))?;
@@ -870,7 +901,7 @@ impl Bench<RealClock> {
         setup: &RtSetup,
         clock: &RealClockConfig,
     ) -> Result<Self, BenchError> {
-        let p = build(loaded, opts, true)?;
+        let p = build(loaded, opts, true, None)?;
         let (exec, session) =
             realtime_executor(setup, clock, p.schedule, opts.exec_config(&loaded.scenario))?;
         let report = session.report().clone();
@@ -1062,7 +1093,7 @@ impl crate::jitter::Workload for ControlLoad {
 
 /// Builds the control loop of `loaded` for the jitter bench.
 pub fn control_load(loaded: &LoadedScenario) -> Result<ControlLoad, BenchError> {
-    let p = build(loaded, &RunOptions::default(), true)?;
+    let p = build(loaded, &RunOptions::default(), true, None)?;
     Ok(ControlLoad {
         sys: p.sys,
         schedule: p.schedule,
@@ -1077,6 +1108,17 @@ pub fn run(loaded: &LoadedScenario, opts: &RunOptions<'_>) -> Result<RunReport, 
             Ok(Bench::realtime(loaded, opts, setup, clock)?.run_to_end(opts.stop))
         }
     }
+}
+
+/// Runs the scenario on the simulated clock with the caller's control law instead of the
+/// scenario's grasping policy: the same F/T client, supervisor, arm client, stop path,
+/// recording and acceptance criteria as [`run`]. See [`crate::control::law`].
+pub fn run_with_law(
+    loaded: &LoadedScenario,
+    opts: &RunOptions<'_>,
+    law: Box<dyn ControlLaw>,
+) -> Result<RunReport, BenchError> {
+    Ok(Bench::simulated_with_law(loaded, opts, Some(law))?.run_to_end(opts.stop))
 }
 
 /// The default recording path of a scenario: `<name>.mcap` in the current directory.

@@ -374,7 +374,7 @@ fn open_loop(
                 .into(),
         ));
     }
-    let ctrl = controller_for(loaded, Some(sensor))?;
+    let ctrl = controller_for(loaded, Some(sensor), None)?;
     let surface =
         Surface::from_config(&sc.surface).map_err(|e| scenario_err(format!("surface: {e}")))?;
     let model =

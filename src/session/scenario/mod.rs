@@ -7,7 +7,10 @@
 //! scenario writes only what it changes. Unknown keys and out-of-bounds values are errors
 //! that name the file, the line and the key.
 
+mod builder;
 mod span;
+
+pub use builder::Builder;
 
 use std::path::Path;
 
