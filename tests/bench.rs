@@ -268,3 +268,33 @@ fn the_recording_marks_the_end_of_the_run_and_what_ended_it() {
         .collect();
     assert_eq!(ends, ["stop requested (signal)"]);
 }
+
+#[test]
+fn an_interrupted_run_is_not_a_pass_even_when_its_criteria_hold() {
+    // `hilbench run bottle --duration 3600`, Ctrl-C once the bottle is aligned: every
+    // criterion holds on what was recorded, and the run is still not a pass.
+    let loaded = Scenario::resolve("bottle").unwrap();
+    let opts = RunOptions {
+        duration_s: Some(3600.0),
+        ..RunOptions::default()
+    };
+    let mut bench = Bench::simulated(&loaded, &opts).unwrap();
+    bench.run_until(SimTime::from_millis(10_000), None).unwrap();
+    let report = bench.finish(hilbench::session::bench::ENDED_BY_SIGNAL);
+    let s = &report.summary;
+    assert!(s.criteria.iter().all(|c| c.pass), "{:?}", s.criteria);
+    assert!(!s.passed);
+    assert_eq!(
+        s.verdict,
+        hilbench::session::summary::RunVerdict::Interrupted
+    );
+    assert_eq!(s.verdict.to_string(), "INTERRUPTED");
+    // The same run to its end would pass.
+    let mut whole = Bench::simulated(&loaded, &RunOptions::default()).unwrap();
+    whole.run_until(whole.end(), None).unwrap();
+    let r = whole.finish("end of scenario");
+    assert_eq!(
+        r.summary.verdict,
+        hilbench::session::summary::RunVerdict::Pass
+    );
+}

@@ -17,7 +17,7 @@
 //! file. Where the run itself was at the kill is not in the recording (that is what was
 //! lost), so the test checks what the recording itself shows:
 //!
-//! 1. the file reads (our [`hilbench::scan_recording`], and Python's `mcap` reader through
+//! 1. the file reads (our [`hilbench::record::scan_recording`], and Python's `mcap` reader through
 //!    `hil/tools/recover_mcap.py` when it is installed) up to its last complete chunk, and the
 //!    two readers agree on chunks, messages and the last log time;
 //! 2. every chunk in it spans less than one second of log time, which bounds the open chunk

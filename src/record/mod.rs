@@ -325,7 +325,7 @@ pub enum RecordError {
     },
     /// A file recording failed before it was complete; the target was not touched.
     #[error(
-        "recording to {target} failed: {msg}; {target} was not touched, and every chunk completed before the failure is in {partial} (read it with `hilbench::scan_recording` or `hil/tools/recover_mcap.py`)",
+        "recording to {target} failed: {msg}; {target} was not touched, and every chunk completed before the failure is in {partial} (read it with `hilbench::record::scan_recording` or `hil/tools/recover_mcap.py`)",
         msg = error_chain(.error.as_ref())
     )]
     Unfinished {
@@ -360,8 +360,12 @@ fn error_chain(e: &dyn std::error::Error) -> String {
     let mut s = e.to_string();
     let mut cur = e.source();
     while let Some(inner) = cur {
-        s.push_str(": ");
-        s.push_str(&inner.to_string());
+        // Many errors already print their source in their own message: say each cause once.
+        let text = inner.to_string();
+        if !s.contains(&text) {
+            s.push_str(": ");
+            s.push_str(&text);
+        }
         cur = inner.source();
     }
     s

@@ -102,6 +102,9 @@ fn histogram_json(h: &hdrhistogram::Histogram<u64>) -> String {
     serde_json::to_string(&buckets).unwrap_or_default()
 }
 
+/// What [`RunReport::ended_by`] says when the stop flag (a signal) ended the run.
+pub const ENDED_BY_SIGNAL: &str = "stop requested (signal)";
+
 /// How long the loop keeps running after the zero-velocity command (s): thirty arm DSP cycles, six velocity time constants at the default 50 ms.
 pub const STOP_WINDOW_S: f64 = 0.3;
 
@@ -938,9 +941,14 @@ impl<C: Clock> Bench<C> {
         if let Some(flag) = stop {
             when = when.or_flag(flag);
         }
+        // A recording that fails ends the run at once (its verdict could not be checked
+        // against what it recorded): the loop stops with `StopReason::Callback`.
         self.exec
             .run_until(&mut self.sys, when, |s, t| {
                 s.record_timing(t);
+                if s.sink.as_ref().is_some_and(RecordSink::writer_failed) {
+                    return ControlFlow::Break(());
+                }
                 ControlFlow::Continue(())
             })
             .map_err(|e| BenchError::Exec(e.to_string()))
@@ -1027,6 +1035,9 @@ impl<C: Clock> Bench<C> {
         };
         let mut summary = sys.summary.finish(sys.f_dz_n, counts);
         summary.judge(&sys.acceptance);
+        if ended_by == ENDED_BY_SIGNAL {
+            summary.mark_interrupted();
+        }
         RunReport {
             scenario: sys.scenario.clone(),
             seed: self.seed,
@@ -1049,7 +1060,17 @@ impl<C: Clock> Bench<C> {
     fn run_to_end(mut self, stop: Option<&AtomicBool>) -> RunReport {
         let end = self.end;
         match self.run_until(end, stop) {
-            Ok(crate::runtime::exec::StopReason::Flag) => self.finish("stop requested (signal)"),
+            Ok(crate::runtime::exec::StopReason::Flag) => self.finish(ENDED_BY_SIGNAL),
+            Ok(crate::runtime::exec::StopReason::Callback) => {
+                let why = self.recording_failure().unwrap_or_default();
+                let at = self.now().as_secs_f64();
+                self.finish_with(
+                    "recording failed",
+                    vec![format!(
+                        "the recording failed at {at:.3} s, so the run was stopped there: {why}"
+                    )],
+                )
+            }
             Ok(_) => self.finish("end of scenario"),
             Err(e) => {
                 let why = if self.exec.halted_at().is_some() {
@@ -1060,6 +1081,23 @@ impl<C: Clock> Bench<C> {
                 self.finish_with(why, vec![format!("the run stopped early: {e}")])
             }
         }
+    }
+
+    /// What went wrong with the recording, once its writer has failed.
+    fn recording_failure(&self) -> Option<String> {
+        let sink = self.sys.sink.as_ref()?;
+        sink.writer_failed().then(|| {
+            sink.status().failure().map_or_else(
+                || "the writer stopped".to_string(),
+                |f| {
+                    let kept = f.written_until.map_or_else(
+                        || "nothing".to_string(),
+                        |t| format!("everything up to {:.3} s", t.as_secs_f64()),
+                    );
+                    format!("{} (the file keeps {kept})", f.message)
+                },
+            )
+        })
     }
 }
 

@@ -33,12 +33,12 @@ use crate::session::bench::EventState;
 use crate::session::bench::RecordingBus;
 use crate::session::bench::RunOptions;
 use crate::session::bench::RunReport;
-use crate::session::bench::STOP_WINDOW_S;
 use crate::session::bench::TickView;
 use crate::session::bench::controller_for;
 use crate::session::bench::observe_tick;
 use crate::session::bench::realtime_executor;
 use crate::session::bench::recording_for;
+use crate::session::bench::{ENDED_BY_SIGNAL, STOP_WINDOW_S};
 use crate::session::scenario::LoadedScenario;
 use crate::session::stop::Stoppable;
 use crate::session::stop::stop;
@@ -272,23 +272,35 @@ pub fn run(loaded: &LoadedScenario, opts: &Options<'_>) -> Result<RunReport, Spl
             startup_failure = Some(why);
             return ControlFlow::Break(());
         }
-        if s.ctrl.fault().is_some() {
+        if s.ctrl.fault().is_some() || s.sink.as_ref().is_some_and(RecordSink::writer_failed) {
             return ControlFlow::Break(());
         }
         ControlFlow::Continue(())
+    });
+    let recording_failed = sys.sink.as_ref().and_then(|k| {
+        k.writer_failed()
+            .then(|| k.status().failure().map(|f| f.message.clone()))
     });
     let ended_by = match &ran {
         _ if startup_failure.is_some() => "start-up failed",
         _ if exec.halted_at().is_some() => "overrun policy halted the executor",
         _ if sys.bus_failed => "bus failure (zero velocity sent where the bus allowed)",
         _ if sys.ctrl.fault().is_some() => "fault latched by the supervisor",
-        Ok(crate::runtime::exec::StopReason::Flag) => "stop requested (signal)",
+        _ if recording_failed.is_some() => "recording failed",
+        Ok(crate::runtime::exec::StopReason::Flag) => ENDED_BY_SIGNAL,
         Ok(_) => "end of scenario",
         Err(_) => "error",
     };
     let mut errors = Vec::new();
     if let Err(e) = &ran {
         errors.push(format!("the run stopped early: {e}"));
+    }
+    if let Some(why) = &recording_failed {
+        let at = exec.deadline(exec.next_tick()).as_secs_f64();
+        errors.push(format!(
+            "the recording failed at {at:.3} s, so the run was stopped there: {}",
+            why.as_deref().unwrap_or("the writer stopped")
+        ));
     }
     let stopped = stop(
         &mut exec,
@@ -326,6 +338,9 @@ pub fn run(loaded: &LoadedScenario, opts: &Options<'_>) -> Result<RunReport, Spl
     };
     let mut summary = sys.summary.finish(sc.policy.f_dz_n, counts);
     summary.judge(&sc.acceptance);
+    if ended_by == ENDED_BY_SIGNAL {
+        summary.mark_interrupted();
+    }
     Ok(RunReport {
         scenario: sc.name.clone(),
         seed,

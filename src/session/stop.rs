@@ -95,8 +95,12 @@ pub(crate) fn stop<C: Clock, S: Stoppable>(
     sys.drain(exec.deadline(exec.next_tick()), &mut problems);
     let timing = exec.report();
     let sink = sys.take_sink();
+    // A writer that failed during the run was reported by the session when it stopped the
+    // run; finishing it fails with the same error, which would only repeat it.
+    let failed_before = sink.as_ref().is_some_and(RecordSink::writer_failed);
     let record_stats = match finish_recording(handle, sink, &timing, exec, tasks) {
         Ok(stats) => stats,
+        Err(_) if failed_before => None,
         Err(e) => {
             problems.push(format!("recording not finished: {e}"));
             None

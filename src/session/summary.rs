@@ -161,6 +161,7 @@ impl SummaryBuilder {
             counts,
             criteria: Vec::new(),
             passed: false,
+            verdict: RunVerdict::Fail,
         }
     }
 }
@@ -232,8 +233,43 @@ pub struct Summary {
     pub counts: RunCounts,
     /// Each acceptance criterion checked.
     pub criteria: Vec<CriterionResult>,
-    /// True when every criterion passed.
+    /// True when every criterion passed and the run was not interrupted.
     pub passed: bool,
+    /// The run's verdict: PASS, FAIL, or INTERRUPTED (stopped by a signal before its end:
+    /// whatever its criteria say, it is not a pass).
+    pub verdict: RunVerdict,
+}
+
+impl Summary {
+    /// Marks the run as stopped before its end: never a pass, whatever its criteria say.
+    pub fn mark_interrupted(&mut self) {
+        self.passed = false;
+        self.verdict = RunVerdict::Interrupted;
+    }
+}
+
+/// The verdict of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "UPPERCASE")]
+pub enum RunVerdict {
+    /// Every criterion passed over the whole run.
+    Pass,
+    /// At least one criterion failed.
+    #[default]
+    Fail,
+    /// The run was stopped (Ctrl-C, SIGTERM, SIGHUP, SIGQUIT) before its end; the criteria
+    /// judged what it recorded up to then.
+    Interrupted,
+}
+
+impl std::fmt::Display for RunVerdict {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            RunVerdict::Pass => "PASS",
+            RunVerdict::Fail => "FAIL",
+            RunVerdict::Interrupted => "INTERRUPTED",
+        })
+    }
 }
 
 impl Summary {
@@ -307,6 +343,11 @@ impl Summary {
             pass: self.counts.errors == 0,
         });
         self.passed = c.iter().all(|r| r.pass);
+        self.verdict = if self.passed {
+            RunVerdict::Pass
+        } else {
+            RunVerdict::Fail
+        };
         self.criteria = c;
     }
 }
