@@ -139,6 +139,47 @@ fn an_emulator_that_stops_mid_run_faults_the_controller_which_commands_zero() {
     assert!(rec.metadata.contains_key(TRAILER_METADATA));
 }
 
+/// The controller's link dies mid-run (the emulator behind SLCAN over TCP goes away, as a
+/// killed process's socket does): the bus fault ends the run at once through the stop path,
+/// with its summary, instead of running on to the end of its 30 s.
+#[test]
+fn a_dead_link_ends_control_at_once_through_the_stop_path() {
+    let loaded = scenario();
+    let emu = RunningEmulator::start(&loaded, slcan_tcp_any_port(), None, Some(300));
+    let can = can_of(&emu.endpoints);
+    let out = tmp("dead-link.mcap");
+    let ctrl = run_controller(&loaded, can, None, &out, Some(30.0)).unwrap();
+    emu.thread.join().expect("the emulator thread");
+    assert!(
+        ctrl.ended_by.starts_with("bus failure"),
+        "ended by {}",
+        ctrl.ended_by
+    );
+    assert_eq!(
+        ctrl.fault.map(|f| f.cause),
+        Some(FaultCause::BusFault),
+        "{:?}",
+        ctrl.fault
+    );
+    assert!(!ctrl.summary.passed);
+    let fault_s = ctrl.fault.unwrap().at.as_secs_f64();
+    let ran_s = ctrl.timing.clock.ticks as f64 * ctrl.timing.clock.period_ns as f64 * 1e-9;
+    // The run ends one stop window after the fault, not at 30 s.
+    assert!(
+        ran_s < fault_s + 1.0,
+        "ran {ran_s:.3} s with the fault at {fault_s:.3} s"
+    );
+    let rec = Recording::read(&out);
+    assert!(rec.metadata.contains_key(TRAILER_METADATA), "the recording is finished");
+    let ends: Vec<_> = rec
+        .events()
+        .filter(|(_, e)| e["kind"] == "run_end")
+        .map(|(_, e)| e["detail"].as_str().unwrap_or_default().to_string())
+        .collect();
+    assert_eq!(ends.len(), 1, "{ends:?}");
+    assert!(ends[0].starts_with("bus failure"), "{ends:?}");
+}
+
 #[test]
 fn garbage_on_the_slcan_link_is_survived_and_a_bad_frame_is_counted() {
     let loaded = scenario();
