@@ -170,7 +170,10 @@ fn a_dead_link_ends_control_at_once_through_the_stop_path() {
         "ran {ran_s:.3} s with the fault at {fault_s:.3} s"
     );
     let rec = Recording::read(&out);
-    assert!(rec.metadata.contains_key(TRAILER_METADATA), "the recording is finished");
+    assert!(
+        rec.metadata.contains_key(TRAILER_METADATA),
+        "the recording is finished"
+    );
     let ends: Vec<_> = rec
         .events()
         .filter(|(_, e)| e["kind"] == "run_end")
@@ -178,6 +181,31 @@ fn a_dead_link_ends_control_at_once_through_the_stop_path() {
         .collect();
     assert_eq!(ends.len(), 1, "{ends:?}");
     assert!(ends[0].starts_with("bus failure"), "{ends:?}");
+}
+
+/// An FT 300 port where nothing answers: the error names that port and what was heard on it,
+/// not the CAN bus (where the arm answered).
+#[test]
+fn a_silent_ft300_port_is_named_in_the_error_not_the_can_bus() {
+    let loaded = scenario();
+    let emu = RunningEmulator::start(&loaded, slcan_tcp_any_port(), None, None);
+    let can = can_of(&emu.endpoints);
+    // A pty pair whose other end nobody serves (the runtime only hosts the pair's handles).
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let (_master, slave) = rt.block_on(async { tokio_serial::SerialStream::pair().unwrap() });
+    let port = tokio_serial::SerialPort::name(&slave).expect("the pty's path");
+    let out = tmp("silent-ft300.mcap");
+    let e = run_controller(&loaded, can, Some(port.clone()), &out, Some(6.0))
+        .expect_err("a silent FT 300 cannot start");
+    emu.finish();
+    let text = e.to_string();
+    assert!(matches!(e, SplitError::NoAnswer { .. }), "{e:?}");
+    assert!(text.starts_with(&format!("--ft ft300:{port}: ")), "{text}");
+    assert!(text.contains("heard 0 bytes"), "{text}");
+    assert!(!text.contains("--can"), "the CAN bus is not blamed: {text}");
 }
 
 #[test]

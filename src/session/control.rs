@@ -66,6 +66,17 @@ pub struct Options<'a> {
     pub run: RunOptions<'a>,
 }
 
+/// Why a controller run could not get going.
+#[derive(Debug, Clone, Copy)]
+enum StartupFailure {
+    /// The F/T client gave up: no answer, or the start-up sequence was refused.
+    FtRefused,
+    /// No arm status within [`STARTUP_TIMEOUT_S`].
+    NoArmStatus,
+    /// The F/T sensor did not stream within [`STARTUP_TIMEOUT_S`].
+    FtNotStreaming,
+}
+
 struct ControlLoop {
     bus: RealBus,
     status: LinkStatusHandle,
@@ -129,24 +140,64 @@ impl ControlLoop {
     }
 
     /// Why the run cannot get going, if it cannot: the F/T client gave up starting, or no
-    /// arm status arrived within [`STARTUP_TIMEOUT_S`].
-    fn startup_failure(&self, now: SimTime) -> Option<&'static str> {
+    /// arm status arrived within [`STARTUP_TIMEOUT_S`]. Called every tick: no allocation.
+    fn startup_failure(&self, now: SimTime) -> Option<StartupFailure> {
         if self.ctrl.ft_state() == FtClientState::Failed {
-            return Some(
-                "the F/T sensor did not start (no answer, or it refused the start-up sequence): \
-                 check that the emulator or the sensor is on this bus",
-            );
+            return Some(StartupFailure::FtRefused);
         }
         let waited = now.as_secs_f64() > STARTUP_TIMEOUT_S;
         if waited && !self.ctrl.arm().state().complete {
-            return Some(
-                "no status from the arm: check that the emulator or the arm is on this bus",
-            );
+            return Some(StartupFailure::NoArmStatus);
         }
         if waited && self.ctrl.ft_state() != FtClientState::Running && self.ctrl.fault().is_none() {
-            return Some("the F/T sensor did not start streaming in time");
+            return Some(StartupFailure::FtNotStreaming);
         }
         None
+    }
+
+    /// The error for a run that could not get going: it names the link that stayed silent
+    /// (the FT 300's serial port when the sensor is on one) and what was heard on it.
+    fn startup_error(
+        &self,
+        failure: StartupFailure,
+        can: &BusSpec,
+        port: Option<&str>,
+    ) -> SplitError {
+        let sensor = match failure {
+            StartupFailure::NoArmStatus => None,
+            StartupFailure::FtRefused => Some(
+                "the F/T sensor did not start (no answer, or it refused the start-up sequence)",
+            ),
+            StartupFailure::FtNotStreaming => {
+                Some("the F/T sensor did not start streaming in time")
+            }
+        };
+        match (sensor, port, self.serial.as_ref(), self.ctrl.ft300()) {
+            (Some(what), Some(port), Some(link), Some(ft)) => {
+                let bytes = link.counters();
+                let c = ft.counters();
+                SplitError::NoAnswer {
+                    link: format!("--ft ft300:{port}"),
+                    why: format!(
+                        "{what}: heard {} bytes on {port} ({} valid stream frames, {} with a bad                          CRC, {} garbage bytes) after sending {} bytes; check that the FT 300 or                          the emulator's FT 300 pty is on this port, at 19200 baud",
+                        bytes.rx_bytes,
+                        c.stream_frames,
+                        c.bad_crc_frames,
+                        c.stream_garbage_bytes,
+                        bytes.tx_bytes
+                    ),
+                }
+            }
+            (Some(what), ..) => SplitError::NoAnswer {
+                link: format!("--can {can}"),
+                why: format!("{what}: check that the emulator or the sensor is on this bus"),
+            },
+            (None, ..) => SplitError::NoAnswer {
+                link: format!("--can {can}"),
+                why: "no status from the arm: check that the emulator or the arm is on this bus"
+                    .into(),
+            },
+        }
     }
 
     fn record_timing(&mut self, t: &TickTiming) {
@@ -311,11 +362,8 @@ pub fn run(loaded: &LoadedScenario, opts: &Options<'_>) -> Result<RunReport, Spl
         STOP_WINDOW_S,
     );
     errors.extend(stopped.problems);
-    if let Some(why) = startup_failure {
-        return Err(SplitError::NoAnswer {
-            bus: spec.to_string(),
-            why,
-        });
+    if let Some(failure) = startup_failure {
+        return Err(sys.startup_error(failure, spec, opts.ft300_port.as_deref()));
     }
     let cc = *sys.ctrl.counters();
     let a = sys.ctrl.arm().counters();

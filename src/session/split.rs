@@ -67,12 +67,13 @@ pub enum SplitError {
     },
     /// Nothing (or not the expected device) answered on the bus; the run was stopped with
     /// zero velocity and its recording finished.
-    #[error("--can {bus}: {why}")]
+    #[error("{link}: {why}")]
     NoAnswer {
-        /// The bus spec.
-        bus: String,
-        /// What did not answer.
-        why: &'static str,
+        /// The link that stayed silent, as given on the command line (`--can SPEC` or
+        /// `--ft ft300:PORT`).
+        link: String,
+        /// What did not answer, what was heard, and what to check.
+        why: String,
     },
     /// Setting up the run failed.
     #[error(transparent)]
