@@ -417,6 +417,9 @@ pub(crate) fn observe_tick(
         gate,
         cmd_vy_mps: t.command.linear_mps.y,
         pose_base: view.pose_base,
+        ft_age_s: t.measurement.map_or(f64::INFINITY, |m| {
+            now.as_secs_f64() - m.rx_time.as_secs_f64()
+        }),
     });
     let Some(sink) = sink else {
         return;
@@ -805,7 +808,8 @@ fn build(
         rig,
         ctrl,
         sink,
-        summary: SummaryBuilder::new(duration_s, sc.acceptance.aligned_below_deg),
+        summary: SummaryBuilder::new(duration_s, sc.acceptance.aligned_below_deg)
+            .stale_after(sc.supervisor.ft_timeout_s),
         events: EventState::default(),
         stopping: false,
         device_tx_errors: 0,

@@ -478,7 +478,8 @@ fn open_loop(
         serial,
         ctrl,
         sink,
-        summary: SummaryBuilder::new(duration_s, sc.acceptance.aligned_below_deg),
+        summary: SummaryBuilder::new(duration_s, sc.acceptance.aligned_below_deg)
+            .stale_after(sc.supervisor.ft_timeout_s),
         events: EventState::default(),
         surface,
         model,

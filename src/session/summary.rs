@@ -34,6 +34,10 @@ pub struct Observation {
     pub cmd_vy_mps: f64,
     /// Tool pose in the base frame.
     pub pose_base: Isometry3<f64>,
+    /// Age of the F/T measurement the torques and force come from (s; infinite when there is
+    /// none yet). Samples older than [`SummaryBuilder::stale_after`] do not enter the final
+    /// figures.
+    pub ft_age_s: f64,
 }
 
 /// Accumulates observations into the summary figures, without allocating per tick.
@@ -53,6 +57,8 @@ pub struct SummaryBuilder {
     /// stopped early still reports its own end.
     tail: Vec<[f64; 4]>,
     tail_next: usize,
+    /// Measurements older than this (s) are stale: held values, not data.
+    stale_after_s: f64,
     last_t_s: f64,
     gated_s: f64,
     final_misalignment_rad: Option<f64>,
@@ -74,10 +80,19 @@ impl SummaryBuilder {
             max_vy_gated_mps: 0.0,
             tail: Vec::with_capacity(TAIL_CAPACITY),
             tail_next: 0,
+            stale_after_s: f64::INFINITY,
             last_t_s: 0.0,
             gated_s: 0.0,
             final_misalignment_rad: None,
         }
+    }
+
+    /// Measurements older than `limit_s` (the supervisor's F/T staleness limit) are stale:
+    /// the final torque and force figures then leave them out, and are unavailable (NaN,
+    /// `null` in JSON, failing their criteria) when the final window has no fresh sample.
+    pub fn stale_after(mut self, limit_s: f64) -> Self {
+        self.stale_after_s = limit_s;
+        self
     }
 
     /// Adds one tick.
@@ -119,6 +134,10 @@ impl SummaryBuilder {
             o.tau_xy_nm[1].abs(),
             o.contact_force_z_n,
         ];
+        if o.ft_age_s > self.stale_after_s {
+            // A held value is not data: it stays out of the final figures.
+            return;
+        }
         if self.tail.len() < TAIL_CAPACITY {
             self.tail.push(sample);
         } else {
@@ -139,7 +158,9 @@ impl SummaryBuilder {
                 fz += f;
             }
         }
-        let n = f64::max(n, 1.0);
+        // No fresh measurement in the final window: the figures are unavailable, not zero
+        // and not the last held value.
+        let n = if n > 0.0 { n } else { f64::NAN };
         let fz = fz / n;
         Summary {
             duration_s: self.last_t_s,
@@ -366,7 +387,42 @@ mod tests {
             gate,
             cmd_vy_mps: 0.001 * (1.0 - gate),
             pose_base: Isometry3::translation(0.0, y, 0.0),
+            ft_age_s: 0.0,
         }
+    }
+
+    #[test]
+    fn final_figures_from_stale_data_are_unavailable_not_the_held_value() {
+        // The sensor's last sample (F_z 5.2 N, tau 0.01/-0.02) is held from 1 s on while the
+        // run goes to 2 s; the supervisor calls data older than 0.05 s stale.
+        let mut b = SummaryBuilder::new(2.0, 1.0).stale_after(0.05);
+        for k in 0..=2000 {
+            let t = k as f64 * 1e-3;
+            let mut o = obs(t, true, 0.5, 1.0, 0.0);
+            o.ft_age_s = (t - 1.0).max(0.0);
+            b.observe(&o);
+        }
+        let mut s = b.finish(5.0, RunCounts::default());
+        assert!(s.final_fz_n.is_nan(), "{}", s.final_fz_n);
+        assert!(s.final_fz_error.is_nan());
+        assert!(s.final_abs_tau_x_nm.is_nan() && s.final_abs_tau_y_nm.is_nan());
+        s.judge(&Acceptance {
+            final_fz_error_below: Some(0.1),
+            ..Acceptance::default()
+        });
+        let fz = s
+            .criteria
+            .iter()
+            .find(|c| c.name == "final_fz_error_below")
+            .unwrap();
+        assert!(!fz.pass, "no data is no pass");
+        // The same run with fresh data all along reports the held figures as data.
+        let mut b = SummaryBuilder::new(2.0, 1.0).stale_after(0.05);
+        for k in 0..=2000 {
+            b.observe(&obs(k as f64 * 1e-3, true, 0.5, 1.0, 0.0));
+        }
+        let s = b.finish(5.0, RunCounts::default());
+        assert!((s.final_fz_n - 5.2).abs() < 1e-12);
     }
 
     #[test]
