@@ -208,6 +208,44 @@ fn a_silent_ft300_port_is_named_in_the_error_not_the_can_bus() {
     assert!(!text.contains("--can"), "the CAN bus is not blamed: {text}");
 }
 
+/// Two `control` sessions against one `emulate`: the second starts from the scenario's start
+/// too (it used to start in contact, "time to contact 0.000 s").
+#[test]
+fn a_second_controller_session_starts_from_the_scenario_start() {
+    let loaded = scenario();
+    let emu = RunningEmulator::start(&loaded, slcan_tcp_any_port(), None, None);
+    let can = can_of(&emu.endpoints);
+    let first = run_controller(
+        &loaded,
+        can.clone(),
+        None,
+        &tmp("session-1.mcap"),
+        Some(2.5),
+    )
+    .unwrap();
+    // More than the session gap of silence between the two, as between two commands.
+    std::thread::sleep(Duration::from_secs_f64(
+        hilbench::session::emulate::SESSION_GAP_S + 0.5,
+    ));
+    let second = run_controller(&loaded, can, None, &tmp("session-2.mcap"), Some(2.5)).unwrap();
+    let emu = emu.finish();
+    let t1 = first
+        .summary
+        .time_to_contact_s
+        .expect("first session touches");
+    let t2 = second
+        .summary
+        .time_to_contact_s
+        .expect("second session touches");
+    assert!(
+        t1 > 0.5 && t2 > 0.5,
+        "both approach from the start: {t1} s, {t2} s"
+    );
+    assert!((t1 - t2).abs() < 0.1, "the same approach: {t1} s vs {t2} s");
+    assert_eq!(emu.counters.sessions, 1, "{:?}", emu.counters);
+    assert_eq!(emu.counters.rig_resets, 1);
+}
+
 #[test]
 fn garbage_on_the_slcan_link_is_survived_and_a_bad_frame_is_counted() {
     let loaded = scenario();

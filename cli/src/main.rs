@@ -389,6 +389,11 @@ struct EmulateArgs {
     /// Override the scenario's seed (sensor noise and drift).
     #[arg(long, value_name = "N")]
     seed: Option<u64>,
+    /// Keep the rig's state (arm pose, contact, sensor drift) from one controller session to
+    /// the next, instead of starting each session from the scenario's start. A new session is
+    /// a frame after 1 s of silence, or a new SLCAN TCP host.
+    #[arg(long)]
+    keep_state: bool,
     #[command(flatten)]
     rt: RtArgs,
     /// Print the end-of-run report as one JSON object on stdout.
@@ -456,6 +461,7 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
         },
         seed: args.seed,
         duration_s: args.duration,
+        keep_state: args.keep_state,
         setup: args.rt.setup(0),
         clock: RealClockConfig::default(),
     };
@@ -524,6 +530,20 @@ fn emulate(args: &EmulateArgs) -> anyhow::Result<()> {
             h.hosts_served, h.hosts_refused, h.idle_timeouts, h.line_timeouts, h.write_timeouts
         ));
     }
+    let c = &report.counters;
+    say(format!(
+        "  controller sessions: {}; the rig started again from the scenario's start {} times{}",
+        c.sessions + 1,
+        c.rig_resets,
+        if c.rig_reset_errors > 0 {
+            format!(
+                " ({} restarts failed: the rig kept its state)",
+                c.rig_reset_errors
+            )
+        } else {
+            String::new()
+        }
+    ));
     if let Some(s) = &report.serial {
         say(format!(
             "  FT 300 link: {} bytes out, {} in",

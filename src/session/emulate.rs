@@ -70,6 +70,9 @@ pub struct Options {
     pub seed: Option<u64>,
     /// Stop after this long (s); `None` runs until stopped.
     pub duration_s: Option<f64>,
+    /// Keep the rig's state from one controller session to the next instead of starting each
+    /// from the scenario's start (`--keep-state`).
+    pub keep_state: bool,
     /// Real-time set-up of the device thread.
     pub setup: RtSetup,
     /// The clock.
@@ -258,6 +261,13 @@ pub struct Counters {
     pub bus_errors: u64,
     /// FT 300 bytes the serial link refused.
     pub serial_bytes_lost: u64,
+    /// Controller sessions after the first (a frame after [`SESSION_GAP_S`] of silence, or a
+    /// new SLCAN TCP host).
+    pub sessions: u64,
+    /// Times the rig started again from the scenario's start for a new session.
+    pub rig_resets: u64,
+    /// Times starting it again failed (the rig kept its state).
+    pub rig_reset_errors: u64,
 }
 
 struct EmuLoop {
@@ -266,7 +276,22 @@ struct EmuLoop {
     rig: Rig,
     aligned: bool,
     counters: Counters,
+    /// The rig's configuration and seed, to start it again for a new controller session.
+    rig_config: firmware_sim::rig::Config,
+    seed: u64,
+    /// Start of the current session on the emulator's clock: the rig's time is `now - origin`,
+    /// so every session starts at the scenario's t = 0.
+    origin: SimTime,
+    /// When the host last sent a frame.
+    last_rx: Option<SimTime>,
+    /// Hosts the SLCAN TCP server had served at the last check.
+    hosts_seen: u64,
+    /// Start each new controller session from the scenario's start (the default).
+    reset_between_sessions: bool,
 }
+
+/// Silence from the host longer than this, then a frame, is a new controller session.
+pub const SESSION_GAP_S: f64 = 1.0;
 
 impl EmuLoop {
     /// Puts what the rig has to send on the bus.
@@ -276,6 +301,37 @@ impl EmuLoop {
                 Ok(()) => self.counters.frames_sent += 1,
                 Err(_) => self.counters.transmit_errors += 1,
             }
+        }
+    }
+}
+
+impl EmuLoop {
+    /// A frame from the host at `now`: after [`SESSION_GAP_S`] of silence, or from a new
+    /// SLCAN TCP host, a new controller session begins, and the rig starts again from the
+    /// scenario's start (unless told to keep its state). Starting the rig again allocates;
+    /// it happens between sessions, while no controller is running.
+    fn watch_session(&mut self, now: SimTime) {
+        let hosts = self.bus.host_counters().map_or(0, |c| c.hosts_served);
+        let new_host = hosts > self.hosts_seen && self.hosts_seen > 0;
+        self.hosts_seen = hosts;
+        let gap = self
+            .last_rx
+            .is_some_and(|t| now.as_secs_f64() - t.as_secs_f64() > SESSION_GAP_S);
+        self.last_rx = Some(now);
+        if !(gap || new_host) {
+            return;
+        }
+        self.counters.sessions += 1;
+        if !self.reset_between_sessions {
+            return;
+        }
+        match Rig::new(&self.rig_config, self.seed) {
+            Ok(rig) => {
+                self.rig = rig;
+                self.origin = now;
+                self.counters.rig_resets += 1;
+            }
+            Err(_) => self.counters.rig_reset_errors += 1,
         }
     }
 }
@@ -292,7 +348,14 @@ impl System for EmuLoop {
             match self.bus.receive() {
                 Ok(Some(rx)) => {
                     self.counters.frames_received += 1;
-                    self.rig.handle_frame(rx.timestamp.min(now), &rx.frame);
+                    self.watch_session(now);
+                    let at = SimTime::from_nanos(
+                        rx.timestamp
+                            .min(now)
+                            .saturating_since(self.origin)
+                            .as_nanos() as u64,
+                    );
+                    self.rig.handle_frame(at, &rx.frame);
                     // A board puts each reply on the bus before the next request arrives;
                     // after a stall many requests arrive in one tick, and holding all their
                     // replies until the end of it would overflow the firmware's reply queue
@@ -306,6 +369,7 @@ impl System for EmuLoop {
                 }
             }
         }
+        let now = SimTime::from_nanos(now.saturating_since(self.origin).as_nanos() as u64);
         if let Some(link) = self.serial.as_mut() {
             ft300_receive(&mut self.rig, link, now);
         }
@@ -487,6 +551,12 @@ impl Emulator {
                 rig,
                 aligned: false,
                 counters: Counters::default(),
+                rig_config: rig_cfg,
+                seed,
+                origin: SimTime::ZERO,
+                last_rx: None,
+                hosts_seen: 0,
+                reset_between_sessions: !opts.keep_state,
             },
             task,
             endpoints,
