@@ -298,3 +298,43 @@ fn an_interrupted_run_is_not_a_pass_even_when_its_criteria_hold() {
         hilbench::session::summary::RunVerdict::Pass
     );
 }
+
+#[test]
+fn a_start_up_tare_over_no_samples_is_refused_before_the_run() {
+    for ft300 in [false, true] {
+        let loaded = Scenario::builder()
+            .edit(|s| {
+                if ft300 {
+                    s.controller.sensor = hilbench::control::controller::FtSensorKind::Ft300;
+                    s.controller.ft300.tare_samples = 0;
+                } else {
+                    s.controller.ft.tare_samples = 0;
+                }
+            })
+            .build()
+            .unwrap();
+        let e = run(&loaded, &RunOptions::default()).expect_err("an empty tare");
+        let table = if ft300 {
+            "controller.ft300"
+        } else {
+            "controller.ft"
+        };
+        assert!(
+            e.to_string().contains(&format!("{table}.tare_samples = 0")),
+            "{e}"
+        );
+    }
+}
+
+#[test]
+fn a_controller_that_skips_the_tare_runs_without_a_stale_fault() {
+    // With `tare_at_start = false` the client runs before its first sample; the supervisor
+    // used to be armed then and call the sensor stale at 0.010 s.
+    let loaded = Scenario::builder()
+        .edit(|s| s.controller.ft.tare_at_start = false)
+        .build()
+        .unwrap();
+    let r = run(&loaded, &RunOptions::default()).unwrap();
+    assert!(r.fault.is_none(), "{:?}", r.fault);
+    assert!(r.summary.time_to_contact_s.is_some());
+}

@@ -97,6 +97,17 @@ pub enum ControllerError {
     /// The supervisor's configuration.
     #[error("supervisor: {0}")]
     Supervisor(#[from] SupervisorError),
+    /// A start-up tare over no samples.
+    #[error(
+        "{table}.tare_samples = 0 with tare_at_start = true: the start-up tare would average no \
+         samples; set tare_samples to 1 or more (the default is {default}), or tare_at_start = false"
+    )]
+    EmptyTare {
+        /// The client's scenario table (`controller.ft` or `controller.ft300`).
+        table: &'static str,
+        /// The client's default sample count.
+        default: u32,
+    },
 }
 
 /// What the controller did in one tick, for recording and the summary.
@@ -254,6 +265,23 @@ impl Controller {
         supervisor: SupervisorConfig,
         period: Duration,
     ) -> Result<Controller, ControllerError> {
+        let (table, samples, at_start, default) = match &ft {
+            FtSource::NetCanOem(_) => (
+                "controller.ft",
+                config.ft.tare_samples,
+                config.ft.tare_at_start,
+                netcanoem::ClientConfig::default().tare_samples,
+            ),
+            FtSource::Ft300(_) => (
+                "controller.ft300",
+                config.ft300.tare_samples,
+                config.ft300.tare_at_start,
+                ft300::ClientConfig::default().tare_samples,
+            ),
+        };
+        if at_start && samples == 0 {
+            return Err(ControllerError::EmptyTare { table, default });
+        }
         let arm = arm::Client::new(config.arm.clone(), period)?;
         let supervisor = Supervisor::new(supervisor)?;
         let base = u16::from(config.ft.base_id) << 4;
@@ -329,10 +357,16 @@ impl Controller {
             }
             c.handle_tick(now);
         }
-        if self.ft.state() == FtClientState::Running && !self.supervisor.is_armed() {
+        let measurement = self.ft.latest().copied();
+        // Armed with the first sample of a running client: a client that skips the tare
+        // (`tare_at_start = false`) runs before any sample has arrived, and arming then would
+        // call the sensor stale before it could have answered.
+        if self.ft.state() == FtClientState::Running
+            && measurement.is_some()
+            && !self.supervisor.is_armed()
+        {
             self.supervisor.arm(now);
         }
-        let measurement = self.ft.latest().copied();
         let fresh = measurement.is_some_and(|m| m.seq != self.last_seq);
         if let Some(m) = measurement {
             self.last_seq = m.seq;
