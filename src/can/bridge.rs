@@ -28,7 +28,7 @@
 
 use std::future::Future;
 use std::io;
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
+use std::os::fd::{AsFd, OwnedFd};
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 use std::thread::JoinHandle;
@@ -36,6 +36,10 @@ use std::thread::JoinHandle;
 use firmware_sim::util::frame::CanFrame;
 use firmware_sim::util::time::SimTime;
 use rtrb::{Consumer, Producer, RingBuffer};
+use rustix::event::{EventfdFlags, eventfd};
+use rustix::time::{
+    Itimerspec, TimerfdClockId, TimerfdFlags, TimerfdTimerFlags, timerfd_create, timerfd_settime,
+};
 use serde::{Deserialize, Serialize};
 use tokio::io::unix::AsyncFd;
 
@@ -44,6 +48,7 @@ use crate::can::CanBus;
 use crate::can::Received;
 use crate::runtime::clock::RtSetup;
 use crate::runtime::clock::monotonic_ns;
+use crate::runtime::clock::timespec_from_ns;
 
 /// How the I/O thread learns that the real-time side queued frames to send.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -447,9 +452,7 @@ impl Shared {
     fn notify(&self) {
         if let Some(fd) = &self.notify_fd {
             if !self.wake_pending.swap(true, Ordering::SeqCst) {
-                // A full counter (EAGAIN) still leaves the eventfd readable, so the wake-up
-                // is not lost; no other error is possible on a valid eventfd.
-                let _ = write_u64(fd.as_raw_fd(), 1);
+                signal_eventfd(fd);
             }
         }
     }
@@ -507,92 +510,45 @@ pub(crate) struct Stamped {
 }
 
 // ------------------------------------------------------------------------------------------
-// File-descriptor helpers (eventfd, timerfd)
+// File-descriptor helpers (eventfd, timerfd), through rustix
 // ------------------------------------------------------------------------------------------
-
-fn cvt(rc: libc::c_int) -> io::Result<libc::c_int> {
-    if rc < 0 {
-        Err(io::Error::last_os_error())
-    } else {
-        Ok(rc)
-    }
-}
 
 /// A non-blocking eventfd and a second descriptor of it: one end signals, the other (on an I/O
 /// thread's reactor, see [`FdSignal::from_fd`]) waits.
 pub(crate) fn eventfd_pair() -> io::Result<(OwnedFd, OwnedFd)> {
-    let fd = new_eventfd()?;
-    let dup = dup_fd(&fd)?;
+    let fd = eventfd(0, EventfdFlags::NONBLOCK | EventfdFlags::CLOEXEC)?;
+    let dup = fd.try_clone()?;
     Ok((fd, dup))
 }
 
-/// Signals an eventfd: one non-blocking `write(2)`. A full counter still leaves it readable,
-/// so the wake-up is not lost.
+/// Signals an eventfd: one non-blocking `write(2)`. A full counter (`EAGAIN`) still leaves it
+/// readable, so the wake-up is not lost; no other error is possible on a valid eventfd.
 pub(crate) fn signal_eventfd(fd: &OwnedFd) {
-    let _ = write_u64(fd.as_raw_fd(), 1);
+    let _ = rustix::io::write(fd, &1u64.to_ne_bytes());
 }
 
-fn new_eventfd() -> io::Result<OwnedFd> {
-    // SAFETY: eventfd takes two integers; on success it returns a new descriptor we own.
-    let fd = cvt(unsafe { libc::eventfd(0, libc::EFD_NONBLOCK | libc::EFD_CLOEXEC) })?;
-    // SAFETY: `fd` is a freshly created descriptor owned by nobody else.
-    Ok(unsafe { OwnedFd::from_raw_fd(fd) })
-}
-
+/// A non-blocking timerfd on `CLOCK_MONOTONIC`, disarmed.
 fn new_timerfd() -> io::Result<OwnedFd> {
-    // SAFETY: timerfd_create takes two integers; on success it returns a new descriptor.
-    let fd = cvt(unsafe {
-        libc::timerfd_create(
-            libc::CLOCK_MONOTONIC,
-            libc::TFD_NONBLOCK | libc::TFD_CLOEXEC,
-        )
-    })?;
-    // SAFETY: `fd` is a freshly created descriptor owned by nobody else.
-    Ok(unsafe { OwnedFd::from_raw_fd(fd) })
-}
-
-fn dup_fd(fd: &OwnedFd) -> io::Result<OwnedFd> {
-    fd.try_clone()
-}
-
-fn timespec(ns: u64) -> libc::timespec {
-    libc::timespec {
-        tv_sec: (ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (ns % 1_000_000_000) as libc::c_long,
-    }
+    let flags = TimerfdFlags::NONBLOCK | TimerfdFlags::CLOEXEC;
+    Ok(timerfd_create(TimerfdClockId::Monotonic, flags)?)
 }
 
 /// Arms a timerfd to fire at the absolute `CLOCK_MONOTONIC` time `first_ns` (0 disarms), then
 /// every `period_ns` (0 for one shot).
-fn timerfd_arm(fd: RawFd, first_ns: u64, period_ns: u64) -> io::Result<()> {
-    let spec = libc::itimerspec {
-        it_interval: timespec(period_ns),
-        it_value: timespec(first_ns),
+fn timerfd_arm(fd: impl AsFd, first_ns: u64, period_ns: u64) -> io::Result<()> {
+    let spec = Itimerspec {
+        it_interval: timespec_from_ns(period_ns),
+        it_value: timespec_from_ns(first_ns),
     };
-    // SAFETY: `spec` is a valid itimerspec for the call; the old-value pointer may be null.
-    cvt(unsafe { libc::timerfd_settime(fd, libc::TFD_TIMER_ABSTIME, &spec, std::ptr::null_mut()) })
-        .map(drop)
+    timerfd_settime(fd, TimerfdTimerFlags::ABSTIME, &spec)?;
+    Ok(())
 }
 
-fn read_u64(fd: RawFd) -> io::Result<u64> {
-    let mut v = 0u64;
-    // SAFETY: `v` is 8 writable bytes for the duration of the call.
-    let n = unsafe { libc::read(fd, (&raw mut v).cast(), 8) };
-    if n < 0 {
-        Err(io::Error::last_os_error())
-    } else {
-        Ok(v)
-    }
-}
-
-fn write_u64(fd: RawFd, v: u64) -> io::Result<()> {
-    // SAFETY: `v` is 8 readable bytes for the duration of the call.
-    let n = unsafe { libc::write(fd, (&raw const v).cast(), 8) };
-    if n < 0 {
-        Err(io::Error::last_os_error())
-    } else {
-        Ok(())
-    }
+/// Reads the 8-byte counter of an eventfd or timerfd (which resets it).
+fn read_u64(fd: impl AsFd) -> io::Result<u64> {
+    let mut bytes = [0u8; 8];
+    rustix::io::read(fd, &mut bytes[..])?;
+    Ok(u64::from_ne_bytes(bytes))
 }
 
 /// A readable-when-signalled descriptor (eventfd or timerfd) on the I/O thread's reactor.
@@ -621,19 +577,19 @@ impl FdSignal {
 
     /// Arms this timer (see [`FdSignal::timer`]) for the absolute monotonic time `at_ns`.
     pub(crate) fn arm_at(&self, at_ns: u64) -> io::Result<()> {
-        timerfd_arm(self.fd.as_raw_fd(), at_ns.max(1), 0)
+        timerfd_arm(self.fd.get_ref(), at_ns.max(1), 0)
     }
 
     /// Disarms this timer.
     pub(crate) fn disarm(&self) -> io::Result<()> {
-        timerfd_arm(self.fd.as_raw_fd(), 0, 0)
+        timerfd_arm(self.fd.get_ref(), 0, 0)
     }
 
     /// Waits until the descriptor is signalled and consumes the signal.
     pub(crate) async fn wait(&self) -> io::Result<()> {
         loop {
             let mut guard = self.fd.readable().await?;
-            match guard.try_io(|inner| read_u64(inner.as_raw_fd())) {
+            match guard.try_io(|inner| read_u64(inner.get_ref())) {
                 Ok(Ok(_)) => return Ok(()),
                 Ok(Err(e)) => return Err(e),
                 Err(_would_block) => continue,
@@ -725,63 +681,26 @@ where
 {
     config.validate()?;
     let notify_mode = config.tx_wake == TxWake::Notify;
-    let (notify_fd, kick_fd) = if notify_mode {
-        let fd = new_eventfd().map_err(TransportError::IoThread)?;
-        let dup = dup_fd(&fd).map_err(TransportError::IoThread)?;
-        (Some(fd), dup)
-    } else {
-        let fd = new_timerfd().map_err(TransportError::IoThread)?;
-        let period_ns = u64::from(config.poll_period_us) * 1_000;
-        timerfd_arm(fd.as_raw_fd(), monotonic_ns() + period_ns, period_ns)
-            .map_err(TransportError::IoThread)?;
-        (None, fd)
-    };
+    let (notify_fd, kick_fd) = kick_descriptors(config).map_err(TransportError::IoThread)?;
     let shared = Arc::new(Shared::new(name.clone(), notify_fd));
     let (tx_prod, tx_cons) = RingBuffer::<CanFrame>::new(config.ring_frames);
     let (rx_prod, rx_cons) = RingBuffer::<Stamped>::new(config.ring_frames);
     let (ready_tx, ready_rx) = mpsc::sync_channel(1);
 
-    let thread_shared = Arc::clone(&shared);
+    let parts = IoParts {
+        tx: tx_cons,
+        rx: rx_prod,
+        shared: Arc::clone(&shared),
+        kick_fd,
+        notify_mode,
+    };
     let cpu = config.cpu;
     let thread = std::thread::Builder::new()
         .name(format!("bus-io {name}"))
-        .spawn(move || {
-            let ready = Ready(ready_tx);
-            if let Some(cpu) = cpu {
-                match RtSetup::new().cpu(cpu).apply() {
-                    Ok(session) => {
-                        if let Some(w) = session.report().warnings.first() {
-                            thread_shared.note_warning(w.clone());
-                        }
-                    }
-                    Err(e) => thread_shared.note_warning(e.to_string()),
-                }
-            }
-            let rt = match tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()
-            {
-                Ok(rt) => rt,
-                Err(e) => return ready.send(Err(TransportError::IoThread(e))),
-            };
-            rt.block_on(async move {
-                let kick = match FdSignal::new(kick_fd) {
-                    Ok(k) => k,
-                    Err(e) => return ready.send(Err(TransportError::IoThread(e))),
-                };
-                let io = IoSide {
-                    tx: tx_cons,
-                    rx: rx_prod,
-                    shared: thread_shared,
-                    kick,
-                    notify_mode,
-                };
-                task(io, ready).await;
-            });
-        })
+        .spawn(move || io_thread_main(cpu, parts, Ready(ready_tx), task))
         .map_err(TransportError::IoThread)?;
 
-    let mut bus = RingBus {
+    let bus = RingBus {
         tx: tx_prod,
         rx: rx_cons,
         shared,
@@ -790,6 +709,83 @@ where
         report_down,
         thread: Some(thread),
     };
+    wait_until_open(bus, &ready_rx)
+}
+
+/// The descriptors that wake the I/O thread: in `notify` mode an eventfd pair (the first for
+/// the real-time side), in `poll` mode no signalling end and a periodic timerfd.
+fn kick_descriptors(config: &IoConfig) -> io::Result<(Option<OwnedFd>, OwnedFd)> {
+    if config.tx_wake == TxWake::Notify {
+        let (fd, dup) = eventfd_pair()?;
+        Ok((Some(fd), dup))
+    } else {
+        let fd = new_timerfd()?;
+        let period_ns = u64::from(config.poll_period_us) * 1_000;
+        timerfd_arm(&fd, monotonic_ns() + period_ns, period_ns)?;
+        Ok((None, fd))
+    }
+}
+
+/// What [`spawn_bridge`] hands the I/O thread to build its [`IoSide`] from.
+#[derive(Debug)]
+struct IoParts {
+    tx: Consumer<CanFrame>,
+    rx: Producer<Stamped>,
+    shared: Arc<Shared>,
+    kick_fd: OwnedFd,
+    notify_mode: bool,
+}
+
+/// Body of the I/O thread: pin it when asked, start the runtime, register the wake-up
+/// descriptor and run `task` to its end.
+fn io_thread_main<T, F, Fut>(cpu: Option<usize>, parts: IoParts, ready: Ready<T>, task: F)
+where
+    F: FnOnce(IoSide, Ready<T>) -> Fut,
+    Fut: Future<Output = ()>,
+{
+    if let Some(cpu) = cpu {
+        pin_io_thread(cpu, &parts.shared);
+    }
+    let rt = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => return ready.send(Err(TransportError::IoThread(e))),
+    };
+    rt.block_on(async move {
+        let kick = match FdSignal::new(parts.kick_fd) {
+            Ok(k) => k,
+            Err(e) => return ready.send(Err(TransportError::IoThread(e))),
+        };
+        let io = IoSide {
+            tx: parts.tx,
+            rx: parts.rx,
+            shared: parts.shared,
+            kick,
+            notify_mode: parts.notify_mode,
+        };
+        task(io, ready).await;
+    });
+}
+
+/// Pins the calling (I/O) thread to `cpu`; a refusal becomes the link's I/O-thread warning.
+fn pin_io_thread(cpu: usize, shared: &Shared) {
+    match RtSetup::new().cpu(cpu).apply() {
+        Ok(session) => {
+            if let Some(w) = session.report().warnings.first() {
+                shared.note_warning(w.clone());
+            }
+        }
+        Err(e) => shared.note_warning(e.to_string()),
+    }
+}
+
+/// Waits for the I/O task's word on opening its transport; on failure stops the thread.
+fn wait_until_open<T>(
+    mut bus: RingBus,
+    ready_rx: &mpsc::Receiver<Result<T, TransportError>>,
+) -> Result<(RingBus, T), TransportError> {
     match ready_rx.recv() {
         Ok(Ok(value)) => Ok((bus, value)),
         Ok(Err(e)) => {
@@ -898,7 +894,7 @@ impl RingBus {
     fn stop(&mut self) {
         self.shared.stop.store(true, Ordering::Release);
         if let Some(fd) = &self.shared.notify_fd {
-            let _ = write_u64(fd.as_raw_fd(), 1);
+            signal_eventfd(fd);
         }
         if let Some(t) = self.thread.take() {
             let _ = t.join();

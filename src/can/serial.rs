@@ -23,6 +23,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use rtrb::{Consumer, Producer, RingBuffer};
+use rustix::io::Errno;
 use serde::Serialize;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio_serial::{SerialPort, SerialPortBuilderExt};
@@ -359,7 +360,7 @@ async fn serve(
                         }
                     }
                 }
-                Err(e) if target == Target::Pty && e.raw_os_error() == Some(libc::EIO) => {
+                Err(e) if target == Target::Pty && Errno::from_io_error(&e) == Some(Errno::IO) => {
                     // The slave side has no opener right now (the host closed it).
                     tokio::time::sleep(Duration::from_millis(1)).await;
                 }

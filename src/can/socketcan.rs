@@ -29,6 +29,8 @@ use std::time::{Duration, SystemTime};
 
 use firmware_sim::util::frame::CanFrame;
 use firmware_sim::util::time::SimTime;
+use rustix::io::Errno;
+use rustix::net::{AddressFamily, Protocol, RawProtocol, SocketType, socket};
 use serde::{Deserialize, Serialize};
 use socketcan::{
     CanFilter, CanSocket, EmbeddedFrame, Frame as SocketCanFrameExt, Socket, SocketOptions,
@@ -46,6 +48,11 @@ use crate::can::bridge::TransportError;
 use crate::can::bridge::add;
 use crate::runtime::clock::monotonic_ns;
 
+/// Raw CAN sockets, protocol 1 of the `AF_CAN` family (`CAN_RAW` in linux/can.h).
+const CAN_RAW: Protocol = Protocol::from_raw(match RawProtocol::new(1) {
+    Some(raw) => raw,
+    None => panic!("protocol numbers are non-zero"),
+});
 /// `can_id` flag of an extended (29-bit) frame.
 const CAN_EFF_FLAG: u32 = 0x8000_0000;
 /// Error-class bits of an error frame's `can_id` (linux/can/error.h).
@@ -229,15 +236,16 @@ fn system_time_ns(t: SystemTime) -> Option<u64> {
 
 /// Whether this kernel can make CAN sockets at all.
 fn af_can_available() -> bool {
-    // SAFETY: socket() takes three integers; a returned descriptor is closed at once.
-    let fd = unsafe { libc::socket(libc::AF_CAN, libc::SOCK_RAW, libc::CAN_RAW) };
-    if fd >= 0 {
-        // SAFETY: `fd` is a descriptor this function just created and nobody else owns.
-        unsafe { libc::close(fd) };
-        true
-    } else {
-        io::Error::last_os_error().raw_os_error() != Some(libc::EAFNOSUPPORT)
+    // The descriptor, if one is made, is closed at once when dropped.
+    match socket(AddressFamily::CAN, SocketType::RAW, Some(CAN_RAW)) {
+        Ok(_fd) => true,
+        Err(e) => e != Errno::AFNOSUPPORT,
     }
+}
+
+/// Whether `e` is the operating-system error `errno`.
+fn is_errno(e: &io::Error, errno: Errno) -> bool {
+    Errno::from_io_error(e) == Some(errno)
 }
 
 const HINT_NO_AF_CAN: &str = "this kernel has no CAN support (AF_CAN unavailable, e.g. a \
@@ -250,9 +258,9 @@ const HINT_SETUP: &str = "check that the interface is a CAN interface and is up 
     up IFACE`)";
 
 fn open_error(iface: &str, source: io::Error) -> TransportError {
-    let hint = if source.raw_os_error() == Some(libc::EAFNOSUPPORT) || !af_can_available() {
+    let hint = if is_errno(&source, Errno::AFNOSUPPORT) || !af_can_available() {
         HINT_NO_AF_CAN
-    } else if source.raw_os_error() == Some(libc::ENODEV) {
+    } else if is_errno(&source, Errno::NODEV) {
         HINT_NO_IFACE
     } else {
         HINT_SETUP
@@ -386,10 +394,7 @@ impl CanBus for Bus {
                 add(&self.shared.counters.frames_sent, 1);
                 Ok(())
             }
-            Err(e)
-                if e.kind() == io::ErrorKind::WouldBlock
-                    || e.raw_os_error() == Some(libc::ENOBUFS) =>
-            {
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock || is_errno(&e, Errno::NOBUFS) => {
                 // The kernel's transmit queue is this backend's ring.
                 add(&self.shared.counters.tx_ring_full, 1);
                 Err(BusError::QueueFull {

@@ -48,7 +48,9 @@ use crate::runtime::clock::RtReport;
 use crate::runtime::clock::RtSetup;
 use crate::runtime::clock::SchedPolicy;
 use crate::runtime::clock::WaitMode;
+use crate::runtime::clock::allowed_cpus;
 use crate::runtime::clock::monotonic_ns;
+use crate::runtime::clock::set_thread_policy;
 use crate::runtime::exec::ExecConfig;
 use crate::runtime::exec::ExecConfigError;
 use crate::runtime::exec::Executor;
@@ -949,35 +951,6 @@ fn rt_throttle() -> Option<(u64, u64)> {
     (runtime >= 0 && runtime < period).then_some((runtime as u64, period as u64))
 }
 
-/// CPUs the calling thread may run on.
-fn allowed_cpus() -> Vec<usize> {
-    // SAFETY: all-zero is a valid (empty) cpu_set_t; sched_getaffinity writes at most
-    // size_of::<cpu_set_t>() bytes into it; CPU_ISSET only reads it, with indices below
-    // CPU_SETSIZE (1024).
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return Vec::new();
-        }
-        (0..RtSetup::MAX_CPUS)
-            .filter(|&c| libc::CPU_ISSET(c, &set))
-            .collect()
-    }
-}
-
-/// Put the calling thread on `SCHED_OTHER` (a hog must never compete as real-time).
-fn become_sched_other() -> Result<(), std::io::Error> {
-    let param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: `param` is a valid sched_param that outlives the call; pid 0 is the calling
-    // thread.
-    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(std::io::Error::last_os_error())
-    }
-}
-
 /// A bounded CPU hog: one `SCHED_OTHER` thread busy-looping on a chosen core until stopped.
 ///
 /// It stops when [`Hog::stop`] is called, when it is dropped, or on its own after the
@@ -1083,7 +1056,8 @@ fn hog_main(
     rounds: &AtomicU64,
 ) -> HogReport {
     let mut warnings = Vec::new();
-    if let Err(e) = become_sched_other() {
+    // A hog must never compete as real-time.
+    if let Err(e) = set_thread_policy(SchedPolicy::Other, 0) {
         warnings.push(format!("SCHED_OTHER not granted ({e})"));
     }
     let (cpu, policy) = match target {

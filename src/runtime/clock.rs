@@ -2,11 +2,19 @@
 
 use std::fs::File;
 use std::io::{self, Write};
+use std::num::NonZeroU64;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use firmware_sim::util::time::SimTime;
+use rustix::io::Errno;
+use rustix::mm::{MlockAllFlags, mlockall};
+use rustix::thread::{
+    CpuSet, clock_nanosleep_absolute, current_timer_slack, sched_getaffinity, sched_setaffinity,
+    set_current_timer_slack,
+};
+use rustix::time::{ClockId, Timespec, clock_gettime};
 use serde::{Deserialize, Serialize};
 
 /// Errors of the clock and real-time setup boundary.
@@ -45,7 +53,7 @@ pub enum ClockError {
 ///   deadline, so a run takes no wall time and is bit-exact. It is created as a pair with a
 ///   [`SimClockHandle`] that can move time forward from anywhere (a test task can "take"
 ///   simulated time to force an overrun), after copper-rs' `RobotClock::mock()`.
-/// - [`RealClock`]: `CLOCK_MONOTONIC` read through libc, waiting with
+/// - [`RealClock`]: `CLOCK_MONOTONIC` read through rustix (the vDSO), waiting with
 ///   `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)` (absolute deadlines, so sleep errors do
 ///   not accumulate), optionally busy-spinning for the last microseconds before a deadline.
 ///
@@ -156,24 +164,18 @@ impl SimClockHandle {
 ///
 /// The executor uses this for wall-clock execution times whatever its [`Clock`] is.
 pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec for the duration of the call, and
-    // CLOCK_MONOTONIC is always supported on Linux, so the call only writes `ts`.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    debug_assert_eq!(rc, 0, "clock_gettime(CLOCK_MONOTONIC) failed");
+    let ts = clock_gettime(ClockId::Monotonic);
     // tv_sec and tv_nsec are non-negative for CLOCK_MONOTONIC.
     (ts.tv_sec as u64)
         .saturating_mul(1_000_000_000)
         .saturating_add(ts.tv_nsec as u64)
 }
 
-fn timespec_from_ns(ns: u64) -> libc::timespec {
-    libc::timespec {
-        tv_sec: (ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (ns % 1_000_000_000) as libc::c_long,
+/// `ns` nanoseconds as a `timespec` (for absolute `CLOCK_MONOTONIC` times and periods).
+pub(crate) fn timespec_from_ns(ns: u64) -> Timespec {
+    Timespec {
+        tv_sec: (ns / 1_000_000_000) as i64,
+        tv_nsec: (ns % 1_000_000_000) as i64,
     }
 }
 
@@ -295,21 +297,10 @@ impl RealClock {
     fn nanosleep_abs(&mut self, target_ns: u64) {
         let ts = timespec_from_ns(target_ns);
         loop {
-            // SAFETY: `ts` is a valid timespec that outlives the call; the remaining-time
-            // pointer may be null with TIMER_ABSTIME. clock_nanosleep returns an error number
-            // instead of setting errno.
-            let rc = unsafe {
-                libc::clock_nanosleep(
-                    libc::CLOCK_MONOTONIC,
-                    libc::TIMER_ABSTIME,
-                    &ts,
-                    std::ptr::null_mut(),
-                )
-            };
-            match rc {
-                0 => return,
-                libc::EINTR => continue,
-                _ => {
+            match clock_nanosleep_absolute(ClockId::Monotonic, &ts) {
+                Ok(()) => return,
+                Err(Errno::INTR) => continue,
+                Err(_) => {
                     self.sleep_errors += 1;
                     return;
                 }
@@ -387,6 +378,17 @@ impl std::fmt::Display for SchedPolicy {
 }
 
 impl SchedPolicy {
+    fn to_raw(self) -> libc::c_int {
+        match self {
+            SchedPolicy::Other => libc::SCHED_OTHER,
+            SchedPolicy::Fifo => libc::SCHED_FIFO,
+            SchedPolicy::RoundRobin => libc::SCHED_RR,
+            SchedPolicy::Batch => libc::SCHED_BATCH,
+            SchedPolicy::Idle => libc::SCHED_IDLE,
+            SchedPolicy::Unknown(raw) => raw,
+        }
+    }
+
     fn from_raw(raw: libc::c_int) -> Self {
         match raw {
             libc::SCHED_OTHER => SchedPolicy::Other,
@@ -594,105 +596,132 @@ impl RtSetup {
     /// thread on `SCHED_OTHER`.
     pub fn apply(&self) -> Result<RtSession, ClockError> {
         self.validate()?;
-        let mut warnings = Vec::new();
-        let mut refuse = |what: String, err: io::Error, advice: &str| -> Result<(), ClockError> {
-            if self.strict {
-                Err(ClockError::NotGranted { what, source: err })
-            } else {
-                warnings.push(format!("{what} not granted ({err}); {advice}"));
-                Ok(())
-            }
+        let mut grants = Grants {
+            strict: self.strict,
+            warnings: Vec::new(),
         };
-
         let mut mlocked = false;
         if self.mlock_all {
-            // SAFETY: mlockall takes only flags and touches no Rust-visible memory.
-            let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
-            if rc == 0 {
-                mlocked = true;
-            } else {
-                refuse(
-                    "mlockall(MCL_CURRENT | MCL_FUTURE)".into(),
-                    io::Error::last_os_error(),
+            mlocked = grants
+                .check(
+                    "mlockall(MCL_CURRENT | MCL_FUTURE)",
+                    mlockall(MlockAllFlags::CURRENT | MlockAllFlags::FUTURE).map_err(io::Error::from),
                     "pages may fault during the run; run as root, give CAP_IPC_LOCK or raise `ulimit -l`",
-                )?;
-            }
+                )?
+                .is_some();
         }
-
         if let Some(cpu) = self.cpu {
-            // SAFETY: cpu_set_t is a plain bit array for which all-zero is valid (the empty
-            // set); `cpu` < 1024 = CPU_SETSIZE was checked by validate(), so CPU_SET stays in
-            // bounds; sched_setaffinity reads exactly size_of::<cpu_set_t>() bytes from `set`.
-            let rc = unsafe {
-                let mut set: libc::cpu_set_t = std::mem::zeroed();
-                libc::CPU_SET(cpu, &mut set);
-                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
-            };
-            if rc != 0 {
-                refuse(
-                    format!("pinning to CPU {cpu}"),
-                    io::Error::last_os_error(),
-                    "the thread may migrate between cores; check the core exists (`nproc`)",
-                )?;
-            }
+            grants.check(
+                format!("pinning to CPU {cpu}"),
+                pin_to_cpu(cpu),
+                "the thread may migrate between cores; check the core exists (`nproc`)",
+            )?;
         }
-
         if let Some(priority) = self.fifo_priority {
-            let param = libc::sched_param {
-                sched_priority: libc::c_int::from(priority),
-            };
-            // SAFETY: `param` is a valid sched_param that outlives the call; pid 0 is the
-            // calling thread.
-            let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-            if rc != 0 {
-                refuse(
-                    format!("SCHED_FIFO priority {priority}"),
-                    io::Error::last_os_error(),
-                    "falling back to SCHED_OTHER (expect ~3x the wake-up latency); run as root, \
-                     `setcap cap_sys_nice+ep` the binary or raise `ulimit -r`",
-                )?;
-            }
+            grants.check(
+                format!("SCHED_FIFO priority {priority}"),
+                set_thread_policy(SchedPolicy::Fifo, i32::from(priority)),
+                "falling back to SCHED_OTHER (expect ~3x the wake-up latency); run as root, \
+                 `setcap cap_sys_nice+ep` the binary or raise `ulimit -r`",
+            )?;
         }
-
         if let Some(ns) = self.timer_slack_ns {
-            // SAFETY: PR_SET_TIMERSLACK takes one unsigned long argument and no pointers.
-            let rc = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, ns as libc::c_ulong) };
-            if rc != 0 {
-                refuse(
-                    format!("timer slack {ns} ns"),
-                    io::Error::last_os_error(),
-                    "wake-ups may be deferred by the default slack (50 us)",
-                )?;
+            grants.check(
+                format!("timer slack {ns} ns"),
+                set_current_timer_slack(NonZeroU64::new(ns)).map_err(io::Error::from),
+                "wake-ups may be deferred by the default slack (50 us)",
+            )?;
+        }
+        let dma = if self.hold_dma_latency {
+            grants.check(
+                format!("holding {} at 0", DmaLatencyGuard::PATH),
+                DmaLatencyGuard::open(),
+                "CPUs may enter deep idle states (about 2x median latency here); run as root",
+            )?
+        } else {
+            None
+        };
+        Ok(RtSession {
+            report: RtReport::read_back(mlocked, dma.is_some(), grants.warnings),
+            _dma: dma,
+        })
+    }
+}
+
+/// The refusals collected while [`RtSetup::apply`] makes its requests.
+struct Grants {
+    strict: bool,
+    warnings: Vec<String>,
+}
+
+impl Grants {
+    /// The value of a granted request; for a refused one, an error when strict, else a
+    /// warning line (what, why, what to do) and `None`.
+    fn check<V>(
+        &mut self,
+        what: impl Into<String>,
+        result: io::Result<V>,
+        advice: &str,
+    ) -> Result<Option<V>, ClockError> {
+        match result {
+            Ok(value) => Ok(Some(value)),
+            Err(source) => {
+                let what = what.into();
+                if self.strict {
+                    return Err(ClockError::NotGranted { what, source });
+                }
+                self.warnings
+                    .push(format!("{what} not granted ({source}); {advice}"));
+                Ok(None)
             }
         }
+    }
+}
 
-        let mut dma = None;
-        if self.hold_dma_latency {
-            match DmaLatencyGuard::open() {
-                Ok(guard) => dma = Some(guard),
-                Err(err) => refuse(
-                    format!("holding {} at 0", DmaLatencyGuard::PATH),
-                    err,
-                    "CPUs may enter deep idle states (about 2x median latency here); run as root",
-                )?,
-            }
-        }
-
+impl RtReport {
+    /// What the kernel reports for the calling thread now, with what `apply` did itself.
+    fn read_back(mlocked: bool, dma_latency_held: bool, warnings: Vec<String>) -> Self {
         let (policy, priority) = current_policy();
-        let report = RtReport {
+        RtReport {
             policy,
             priority,
             cpu: current_single_cpu(),
             mlocked,
-            dma_latency_held: dma.is_some(),
-            timer_slack_ns: current_timer_slack_ns(),
+            dma_latency_held,
+            timer_slack_ns: current_timer_slack().unwrap_or(0),
             warnings,
-        };
-        Ok(RtSession { report, _dma: dma })
+        }
+    }
+}
+
+/// Pins the calling thread to `cpu` (below [`RtSetup::MAX_CPUS`], `CPU_SETSIZE`).
+fn pin_to_cpu(cpu: usize) -> io::Result<()> {
+    let mut set = CpuSet::new();
+    set.set(cpu);
+    Ok(sched_setaffinity(None, &set)?)
+}
+
+/// Puts the calling thread on `policy` at static `priority` (`sched_setscheduler`).
+///
+/// Neither rustix nor nix wraps `sched_setscheduler` (rustix lists it as not implemented), so
+/// this is one of the few libc calls left.
+pub(crate) fn set_thread_policy(policy: SchedPolicy, priority: i32) -> io::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: `param` is a valid sched_param that outlives the call; pid 0 is the calling
+    // thread; the policy is a plain integer the kernel checks.
+    let rc = unsafe { libc::sched_setscheduler(0, policy.to_raw(), &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
     }
 }
 
 /// Policy and priority of the calling thread, as the kernel reports them.
+///
+/// libc, for want of a `sched_getscheduler` / `sched_getparam` wrapper in rustix and nix.
 fn current_policy() -> (SchedPolicy, i32) {
     // SAFETY: sched_getscheduler takes only a pid (0 = calling thread).
     let raw = unsafe { libc::sched_getscheduler(0) };
@@ -703,28 +732,20 @@ fn current_policy() -> (SchedPolicy, i32) {
     (SchedPolicy::from_raw(raw), priority)
 }
 
-/// The only CPU in the calling thread's affinity mask, if there is exactly one.
-fn current_single_cpu() -> Option<usize> {
-    // SAFETY: all-zero is a valid cpu_set_t; sched_getaffinity writes at most
-    // size_of::<cpu_set_t>() bytes into it; CPU_COUNT/CPU_ISSET only read it, with indices
-    // below CPU_SETSIZE.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return None;
-        }
-        if libc::CPU_COUNT(&set) != 1 {
-            return None;
-        }
-        (0..RtSetup::MAX_CPUS).find(|&cpu| libc::CPU_ISSET(cpu, &set))
+/// CPUs the calling thread may run on, in increasing order (empty if the query failed).
+pub(crate) fn allowed_cpus() -> Vec<usize> {
+    match sched_getaffinity(None) {
+        Ok(set) => (0..RtSetup::MAX_CPUS).filter(|&c| set.is_set(c)).collect(),
+        Err(_) => Vec::new(),
     }
 }
 
-/// Timer slack of the calling thread in ns (0 if the query failed).
-fn current_timer_slack_ns() -> u64 {
-    // SAFETY: PR_GET_TIMERSLACK takes no further arguments and returns the slack.
-    let rc = unsafe { libc::prctl(libc::PR_GET_TIMERSLACK) };
-    u64::try_from(rc).unwrap_or(0)
+/// The only CPU in the calling thread's affinity mask, if there is exactly one.
+fn current_single_cpu() -> Option<usize> {
+    match allowed_cpus()[..] {
+        [cpu] => Some(cpu),
+        _ => None,
+    }
 }
 
 #[cfg(test)]
