@@ -801,6 +801,44 @@ fn wait_until_open<T>(
     }
 }
 
+/// The methods every real backend ([`RingBus`], [`socketcan::Bus`](crate::can::socketcan::Bus))
+/// has for its run origin and status, written once. The type needs an `origin_ns: u64` field
+/// (the run origin in `CLOCK_MONOTONIC` nanoseconds) and a `shared: Arc<Shared>` one.
+macro_rules! origin_and_status_methods {
+    () => {
+        /// The run origin, in `CLOCK_MONOTONIC` nanoseconds
+        /// ([`monotonic_ns`]($crate::runtime::clock::monotonic_ns)); receive timestamps count
+        /// from it.
+        pub fn origin_ns(&self) -> u64 {
+            self.origin_ns
+        }
+
+        /// Sets the run origin, in `CLOCK_MONOTONIC` nanoseconds. Frames already queued are
+        /// stamped against the new origin too (they carry monotonic times until taken).
+        pub fn set_origin_ns(&mut self, origin_ns: u64) {
+            self.origin_ns = origin_ns;
+        }
+
+        /// Sets the run origin so that this instant is `now` on the run's timeline: call it
+        /// with the executor clock's `now` (e.g. in the first tick) to make receive timestamps
+        /// comparable with that clock.
+        pub fn align_to(&mut self, now: firmware_sim::util::time::SimTime) {
+            self.origin_ns = $crate::runtime::clock::monotonic_ns().saturating_sub(now.as_nanos());
+        }
+
+        /// The backend's current status (link and bus state, counters).
+        pub fn status(&self) -> $crate::can::bridge::LinkStatus {
+            self.shared.snapshot()
+        }
+
+        /// A handle a supervisor thread can read the status through.
+        pub fn status_handle(&self) -> $crate::can::bridge::LinkStatusHandle {
+            $crate::can::bridge::LinkStatusHandle::new(std::sync::Arc::clone(&self.shared))
+        }
+    };
+}
+pub(crate) use origin_and_status_methods;
+
 // ------------------------------------------------------------------------------------------
 // The real-time side
 // ------------------------------------------------------------------------------------------
@@ -829,34 +867,7 @@ pub struct RingBus {
 }
 
 impl RingBus {
-    /// The run origin, in `CLOCK_MONOTONIC` nanoseconds ([`monotonic_ns`]); receive
-    /// timestamps count from it.
-    pub fn origin_ns(&self) -> u64 {
-        self.origin_ns
-    }
-
-    /// Sets the run origin, in `CLOCK_MONOTONIC` nanoseconds. Frames already in the ring are
-    /// stamped against the new origin too (the ring carries raw monotonic times).
-    pub fn set_origin_ns(&mut self, origin_ns: u64) {
-        self.origin_ns = origin_ns;
-    }
-
-    /// Sets the run origin so that this instant is `now` on the run's timeline: call it with
-    /// the executor clock's `now` (e.g. in the first tick) to make receive timestamps
-    /// comparable with that clock.
-    pub fn align_to(&mut self, now: SimTime) {
-        self.origin_ns = monotonic_ns().saturating_sub(now.as_nanos());
-    }
-
-    /// The backend's current status.
-    pub fn status(&self) -> LinkStatus {
-        self.shared.snapshot()
-    }
-
-    /// A handle another thread can read the status through.
-    pub fn status_handle(&self) -> LinkStatusHandle {
-        LinkStatusHandle(Arc::clone(&self.shared))
-    }
+    origin_and_status_methods!();
 
     /// The backend, as its spec.
     pub fn name(&self) -> &str {

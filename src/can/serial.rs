@@ -16,6 +16,7 @@
 
 use std::collections::VecDeque;
 use std::io;
+use std::ops::ControlFlow;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
@@ -26,7 +27,7 @@ use rtrb::{Consumer, Producer, RingBuffer};
 use rustix::io::Errno;
 use serde::Serialize;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio_serial::{SerialPort, SerialPortBuilderExt};
+use tokio_serial::{SerialPort, SerialPortBuilderExt, SerialStream};
 
 use crate::can::bridge::TransportError;
 
@@ -289,8 +290,8 @@ impl Drop for Link {
 /// The I/O thread: opens the target, then moves bytes both ways until stopped or failed.
 async fn serve(
     target: Target,
-    mut tx: Consumer<u8>,
-    mut rx: Producer<u8>,
+    tx: Consumer<u8>,
+    rx: Producer<u8>,
     shared: Arc<Shared>,
     wake: std::os::fd::OwnedFd,
     ready: mpsc::SyncSender<Result<Option<PathBuf>, TransportError>>,
@@ -304,98 +305,142 @@ async fn serve(
     };
     // `_slave` keeps a pty's slave side open so the master never sees a hang-up while the
     // other program reopens it.
-    let (mut port, _slave, path) = match &target {
-        Target::Port { path, baud } => {
-            match tokio_serial::new(path, *baud)
-                .data_bits(tokio_serial::DataBits::Eight)
-                .parity(tokio_serial::Parity::None)
-                .stop_bits(tokio_serial::StopBits::One)
-                .flow_control(tokio_serial::FlowControl::None)
-                .open_native_async()
-            {
-                Ok(p) => (p, None, None),
-                Err(e) => {
-                    let _ = ready.send(Err(TransportError::Serial {
-                        port: path.clone(),
-                        baud: *baud,
-                        source: io::Error::from(e),
-                    }));
-                    return;
-                }
-            }
+    let (port, _slave, path) = match open_target(&target) {
+        Ok(opened) => opened,
+        Err(e) => {
+            let _ = ready.send(Err(e));
+            return;
         }
-        Target::Pty => match tokio_serial::SerialStream::pair() {
-            Ok((master, slave)) => match slave.name() {
-                Some(p) => (master, Some(slave), Some(PathBuf::from(p))),
-                None => {
-                    let _ = ready.send(Err(TransportError::Pty(io::Error::other(
-                        "the pseudo-terminal has no slave path",
-                    ))));
-                    return;
-                }
-            },
-            Err(e) => {
-                let _ = ready.send(Err(TransportError::Pty(io::Error::from(e))));
-                return;
-            }
-        },
     };
     if ready.send(Ok(path)).is_err() {
         return;
     }
-    let mut rbuf = [0u8; 512];
-    let mut wbuf: VecDeque<u8> = VecDeque::with_capacity(RING_BYTES);
-    while !shared.stop.load(Ordering::Acquire) {
-        tokio::select! {
-            r = port.read(&mut rbuf) => match r {
-                Ok(0) => {
-                    // A pty master reads 0 / EIO while no program holds the slave; wait.
-                    tokio::time::sleep(Duration::from_millis(1)).await;
-                }
-                Ok(n) => {
-                    shared.rx_bytes.fetch_add(n as u64, Ordering::Relaxed);
-                    for &b in &rbuf[..n] {
-                        if rx.push(b).is_err() {
-                            shared.rx_overflow.fetch_add(1, Ordering::Relaxed);
-                        }
-                    }
-                }
-                Err(e) if target == Target::Pty && Errno::from_io_error(&e) == Some(Errno::IO) => {
-                    // The slave side has no opener right now (the host closed it).
-                    tokio::time::sleep(Duration::from_millis(1)).await;
-                }
-                Err(e) => {
-                    shared.fail(format!("read: {e}"));
-                    return;
-                }
-            },
-            r = wake.wait() => {
-                if r.is_err() {
-                    shared.fail("wake-up descriptor failed".into());
-                    return;
-                }
-                shared.wake_pending.store(false, Ordering::Release);
-                while let Ok(b) = tx.pop() {
-                    wbuf.push_back(b);
-                }
-                if !wbuf.is_empty() {
-                    let (a, _) = wbuf.as_slices();
-                    let chunk = a.to_vec();
-                    match port.write_all(&chunk).await {
-                        Ok(()) => {
-                            shared.tx_bytes.fetch_add(chunk.len() as u64, Ordering::Relaxed);
-                            wbuf.drain(..chunk.len());
-                        }
-                        Err(e) => {
-                            shared.fail(format!("write: {e}"));
-                            return;
-                        }
-                    }
-                }
+    let pty = target == Target::Pty;
+    pump(port, pty, tx, rx, &shared, &wake).await;
+}
+
+/// A port opened 8N1 without flow control, or a new pty: the stream to serve, the pty's
+/// slave side to hold open, and its path.
+type Opened = (SerialStream, Option<SerialStream>, Option<PathBuf>);
+
+/// Opens `target`; an error names the port.
+fn open_target(target: &Target) -> Result<Opened, TransportError> {
+    match target {
+        Target::Port { path, baud } => tokio_serial::new(path, *baud)
+            .data_bits(tokio_serial::DataBits::Eight)
+            .parity(tokio_serial::Parity::None)
+            .stop_bits(tokio_serial::StopBits::One)
+            .flow_control(tokio_serial::FlowControl::None)
+            .open_native_async()
+            .map(|p| (p, None, None))
+            .map_err(|e| TransportError::Serial {
+                port: path.clone(),
+                baud: *baud,
+                source: io::Error::from(e),
+            }),
+        Target::Pty => {
+            let (master, slave) =
+                SerialStream::pair().map_err(|e| TransportError::Pty(io::Error::from(e)))?;
+            match slave.name() {
+                Some(p) => Ok((master, Some(slave), Some(PathBuf::from(p)))),
+                None => Err(TransportError::Pty(io::Error::other(
+                    "the pseudo-terminal has no slave path",
+                ))),
             }
         }
     }
+}
+
+/// Moves bytes both ways until the link is stopped (then flushes the port) or fails (then
+/// the link is down and the port is left as it is).
+async fn pump(
+    mut port: SerialStream,
+    pty: bool,
+    mut tx: Consumer<u8>,
+    mut rx: Producer<u8>,
+    shared: &Shared,
+    wake: &crate::can::bridge::FdSignal,
+) {
+    let mut rbuf = [0u8; 512];
+    let mut wbuf: VecDeque<u8> = VecDeque::with_capacity(RING_BYTES);
+    while !shared.stop.load(Ordering::Acquire) {
+        let step = tokio::select! {
+            r = port.read(&mut rbuf) => on_read(r, &rbuf, pty, &mut rx, shared).await,
+            r = wake.wait() => on_wake(r, &mut port, &mut tx, &mut wbuf, shared).await,
+        };
+        if step.is_break() {
+            return;
+        }
+    }
     let _ = port.flush().await;
+}
+
+/// Hands what one read of the port returned to the real-time side.
+async fn on_read(
+    r: io::Result<usize>,
+    rbuf: &[u8],
+    pty: bool,
+    rx: &mut Producer<u8>,
+    shared: &Shared,
+) -> ControlFlow<()> {
+    match r {
+        Ok(0) => {
+            // A pty master reads 0 / EIO while no program holds the slave; wait.
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        Ok(n) => {
+            shared.rx_bytes.fetch_add(n as u64, Ordering::Relaxed);
+            for &b in &rbuf[..n] {
+                if rx.push(b).is_err() {
+                    shared.rx_overflow.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        }
+        Err(e) if pty && Errno::from_io_error(&e) == Some(Errno::IO) => {
+            // The slave side has no opener right now (the host closed it).
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        Err(e) => {
+            shared.fail(format!("read: {e}"));
+            return ControlFlow::Break(());
+        }
+    }
+    ControlFlow::Continue(())
+}
+
+/// After a wake-up: takes what the real-time side queued and writes it to the port.
+async fn on_wake(
+    r: io::Result<()>,
+    port: &mut SerialStream,
+    tx: &mut Consumer<u8>,
+    wbuf: &mut VecDeque<u8>,
+    shared: &Shared,
+) -> ControlFlow<()> {
+    if r.is_err() {
+        shared.fail("wake-up descriptor failed".into());
+        return ControlFlow::Break(());
+    }
+    shared.wake_pending.store(false, Ordering::Release);
+    while let Ok(b) = tx.pop() {
+        wbuf.push_back(b);
+    }
+    if !wbuf.is_empty() {
+        let (a, _) = wbuf.as_slices();
+        let chunk = a.to_vec();
+        match port.write_all(&chunk).await {
+            Ok(()) => {
+                shared
+                    .tx_bytes
+                    .fetch_add(chunk.len() as u64, Ordering::Relaxed);
+                wbuf.drain(..chunk.len());
+            }
+            Err(e) => {
+                shared.fail(format!("write: {e}"));
+                return ControlFlow::Break(());
+            }
+        }
+    }
+    ControlFlow::Continue(())
 }
 
 /// One end of an in-process byte pipe ([`BytePipe::pair`]).

@@ -41,8 +41,6 @@ use crate::can::CanBus;
 use crate::can::Received;
 use crate::can::bridge::CanBusState;
 use crate::can::bridge::LinkState;
-use crate::can::bridge::LinkStatus;
-use crate::can::bridge::LinkStatusHandle;
 use crate::can::bridge::Shared;
 use crate::can::bridge::TransportError;
 use crate::can::bridge::add;
@@ -328,30 +326,7 @@ impl Bus {
         })
     }
 
-    /// The run origin in `CLOCK_MONOTONIC` nanoseconds.
-    pub fn origin_ns(&self) -> u64 {
-        self.origin_ns
-    }
-
-    /// Sets the run origin in `CLOCK_MONOTONIC` nanoseconds.
-    pub fn set_origin_ns(&mut self, origin_ns: u64) {
-        self.origin_ns = origin_ns;
-    }
-
-    /// Sets the run origin so that this instant is `now` on the run's timeline.
-    pub fn align_to(&mut self, now: SimTime) {
-        self.origin_ns = monotonic_ns().saturating_sub(now.as_nanos());
-    }
-
-    /// The current status (bus state, counters).
-    pub fn status(&self) -> LinkStatus {
-        self.shared.snapshot()
-    }
-
-    /// A handle a supervisor thread can read the status through.
-    pub fn status_handle(&self) -> LinkStatusHandle {
-        LinkStatusHandle::new(Arc::clone(&self.shared))
-    }
+    crate::can::bridge::origin_and_status_methods!();
 
     /// The last transmit and receive error counters an error frame reported.
     pub fn error_counters(&self) -> Option<(u8, u8)> {

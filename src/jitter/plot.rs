@@ -40,29 +40,46 @@ fn us(ns: u64) -> f64 {
     ns as f64 / 1e3
 }
 
-fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, report: &Report) -> Result<(), String> {
-    let e = |err: DrawingAreaErrorKind<DB::ErrorType>| err.to_string();
-    root.fill(&WHITE).map_err(e)?;
+/// The axes' ranges: microseconds on x, ticks per bucket on y, both logarithmic.
+#[derive(Debug, Clone, Copy)]
+struct Ranges {
+    x_lo: f64,
+    x_hi: f64,
+    y_lo: f64,
+    y_hi: f64,
+}
 
-    let all: Vec<&HistogramBucket> = report
-        .histogram
-        .iter()
-        .chain(&report.exec_histogram)
-        .filter(|b| b.count > 0)
-        .collect();
-    let x_lo = all
-        .iter()
-        .map(|b| us(b.lower_ns.max(10)))
-        .fold(f64::INFINITY, f64::min)
-        .min(1.0);
-    let x_hi = all
-        .iter()
-        .map(|b| us(b.upper_ns.min(1_000_000_000)))
-        .fold(1.0f64, f64::max)
-        .max(us(report.wake_latency.max_ns) * 1.5);
-    let y_hi = all.iter().map(|b| b.count).max().unwrap_or(1) as f64 * 3.0;
-    let y_lo = 0.5;
+impl Ranges {
+    /// Ranges that hold every non-empty bucket of both histograms and the maximum latency.
+    fn of(report: &Report) -> Self {
+        let all: Vec<&HistogramBucket> = report
+            .histogram
+            .iter()
+            .chain(&report.exec_histogram)
+            .filter(|b| b.count > 0)
+            .collect();
+        let x_lo = all
+            .iter()
+            .map(|b| us(b.lower_ns.max(10)))
+            .fold(f64::INFINITY, f64::min)
+            .min(1.0);
+        let x_hi = all
+            .iter()
+            .map(|b| us(b.upper_ns.min(1_000_000_000)))
+            .fold(1.0f64, f64::max)
+            .max(us(report.wake_latency.max_ns) * 1.5);
+        let y_hi = all.iter().map(|b| b.count).max().unwrap_or(1) as f64 * 3.0;
+        Ranges {
+            x_lo,
+            x_hi,
+            y_lo: 0.5,
+            y_hi,
+        }
+    }
+}
 
+/// The title (period, ticks, wait mode, load, tasks) and the subtitle (the set-up granted).
+fn titles(report: &Report) -> (String, String) {
     let o = &report.options;
     let s = &report.setup;
     let title = format!(
@@ -90,6 +107,17 @@ fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, report: &Report) -> Re
             ""
         },
     );
+    (title, subtitle)
+}
+
+/// A chart on microseconds against ticks per bucket, both logarithmic.
+type LogChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<LogCoord<f64>, LogCoord<f64>>>;
+
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, report: &Report) -> Result<(), String> {
+    let e = |err: DrawingAreaErrorKind<DB::ErrorType>| err.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let r = Ranges::of(report);
+    let (title, subtitle) = titles(report);
     let (top, body) = root.split_vertically(60);
     top.draw(&Text::new(title, (20, 8), ("sans-serif", 22)))
         .map_err(e)?;
@@ -100,7 +128,7 @@ fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, report: &Report) -> Re
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(70)
-        .build_cartesian_2d((x_lo..x_hi).log_scale(), (y_lo..y_hi).log_scale())
+        .build_cartesian_2d((r.x_lo..r.x_hi).log_scale(), (r.y_lo..r.y_hi).log_scale())
         .map_err(e)?;
     chart
         .configure_mesh()
@@ -110,53 +138,8 @@ fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, report: &Report) -> Re
         .y_label_formatter(&|v| format!("{v:.0}"))
         .draw()
         .map_err(e)?;
-
-    let bars = |buckets: &[HistogramBucket], color: RGBColor| {
-        buckets
-            .iter()
-            .filter(|b| b.count > 0)
-            .map(|b| {
-                let lo = us(b.lower_ns).max(x_lo);
-                let hi = us(b.upper_ns.min(1_000_000_000)).max(lo);
-                Rectangle::new([(lo, y_lo), (hi, b.count as f64)], color.mix(0.55).filled())
-            })
-            .collect::<Vec<_>>()
-    };
-    let wake_color = RGBColor(31, 119, 180);
-    let exec_color = RGBColor(255, 127, 14);
-    chart
-        .draw_series(bars(&report.histogram, wake_color))
-        .map_err(e)?
-        .label("wake-up latency")
-        .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], wake_color.filled()));
-    chart
-        .draw_series(bars(&report.exec_histogram, exec_color))
-        .map_err(e)?
-        .label("execution time per tick")
-        .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], exec_color.filled()));
-
-    let w = &report.wake_latency;
-    let marks = [
-        ("p50", w.p50_ns, RGBColor(44, 160, 44)),
-        ("p99", w.p99_ns, RGBColor(148, 103, 189)),
-        ("p99.9", w.p999_ns, RGBColor(140, 86, 75)),
-        ("max", w.max_ns, RGBColor(214, 39, 40)),
-    ];
-    if w.count > 0 {
-        for (name, ns, color) in marks {
-            let x = us(ns).clamp(x_lo, x_hi);
-            chart
-                .draw_series(LineSeries::new(
-                    [(x, y_lo), (x, y_hi)],
-                    color.stroke_width(2),
-                ))
-                .map_err(e)?
-                .label(format!("{name} {:.1} us", us(ns)))
-                .legend(move |(x, y)| {
-                    PathElement::new([(x, y), (x + 14, y)], color.stroke_width(2))
-                });
-        }
-    }
+    draw_histograms(&mut chart, report, r).map_err(e)?;
+    draw_marks(&mut chart, report, r).map_err(e)?;
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::UpperRight)
@@ -166,6 +149,68 @@ fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, report: &Report) -> Re
         .draw()
         .map_err(e)?;
     root.present().map_err(e)?;
+    Ok(())
+}
+
+/// The two histograms as translucent bars, with their legend entries.
+fn draw_histograms<DB: DrawingBackend>(
+    chart: &mut LogChart<'_, DB>,
+    report: &Report,
+    r: Ranges,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let bars = |buckets: &[HistogramBucket], color: RGBColor| {
+        buckets
+            .iter()
+            .filter(|b| b.count > 0)
+            .map(|b| {
+                let lo = us(b.lower_ns).max(r.x_lo);
+                let hi = us(b.upper_ns.min(1_000_000_000)).max(lo);
+                Rectangle::new(
+                    [(lo, r.y_lo), (hi, b.count as f64)],
+                    color.mix(0.55).filled(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    let wake_color = RGBColor(31, 119, 180);
+    let exec_color = RGBColor(255, 127, 14);
+    chart
+        .draw_series(bars(&report.histogram, wake_color))?
+        .label("wake-up latency")
+        .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], wake_color.filled()));
+    chart
+        .draw_series(bars(&report.exec_histogram, exec_color))?
+        .label("execution time per tick")
+        .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], exec_color.filled()));
+    Ok(())
+}
+
+/// Vertical lines at the wake-up latency's p50, p99, p99.9 and maximum (none without ticks).
+fn draw_marks<DB: DrawingBackend>(
+    chart: &mut LogChart<'_, DB>,
+    report: &Report,
+    r: Ranges,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let w = &report.wake_latency;
+    if w.count == 0 {
+        return Ok(());
+    }
+    let marks = [
+        ("p50", w.p50_ns, RGBColor(44, 160, 44)),
+        ("p99", w.p99_ns, RGBColor(148, 103, 189)),
+        ("p99.9", w.p999_ns, RGBColor(140, 86, 75)),
+        ("max", w.max_ns, RGBColor(214, 39, 40)),
+    ];
+    for (name, ns, color) in marks {
+        let x = us(ns).clamp(r.x_lo, r.x_hi);
+        chart
+            .draw_series(LineSeries::new(
+                [(x, r.y_lo), (x, r.y_hi)],
+                color.stroke_width(2),
+            ))?
+            .label(format!("{name} {:.1} us", us(ns)))
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 14, y)], color.stroke_width(2)));
+    }
     Ok(())
 }
 
