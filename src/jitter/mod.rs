@@ -62,6 +62,7 @@ use crate::runtime::exec::StopWhen;
 use crate::runtime::exec::System;
 use crate::runtime::exec::TaskId;
 use crate::runtime::exec::TaskWallReport;
+use crate::runtime::exec::TickTiming;
 
 /// Lowest value the jitter histograms resolve, ns.
 const HIST_LOW_NS: u64 = 1;
@@ -215,54 +216,23 @@ impl fmt::Display for Tasks {
     }
 }
 
-/// Parse a duration with a unit: `50us` (or `50µs`), `1ms`, `1.5ms`, `20s`, `3 s`.
+/// Parse a duration with units, as [`humantime`] reads it: `50us` (or `50µs`), `1ms`, `1.5ms`,
+/// `20s`, `3 s`, `1m 30s`.
 ///
-/// The number is a non-negative decimal; the unit is required (`us`, `ms` or `s`) so that
-/// `1000` cannot be mistaken for microseconds or seconds. The result is rounded to whole
-/// nanoseconds; values above 1e6 s are refused.
+/// A unit is required (only `0` may go without), so that `1000` cannot be mistaken for
+/// microseconds or seconds. A fraction finer than a nanosecond is cut off (`ns` takes none).
 pub fn parse_duration(text: &str) -> Result<Duration, Error> {
-    let err = || Error::Parse {
+    humantime::parse_duration(text).map_err(|_| Error::Parse {
         what: "a duration",
         text: text.to_string(),
-        expected: "a number with a unit: us, ms or s (e.g. 50us, 1ms, 1.5ms, 20s)",
-    };
-    let t = text.trim();
-    let split = t
-        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
-        .ok_or_else(err)?;
-    let (number, unit) = t.split_at(split);
-    if number.is_empty() || !number.bytes().any(|b| b.is_ascii_digit()) {
-        return Err(err());
-    }
-    let value: f64 = number.parse().map_err(|_| err())?;
-    let scale_ns = match unit.trim() {
-        "us" | "µs" => 1e3,
-        "ms" => 1e6,
-        "s" => 1e9,
-        _ => return Err(err()),
-    };
-    let ns = (value * scale_ns).round();
-    if !ns.is_finite() || ns > 1e15 {
-        return Err(err());
-    }
-    Ok(Duration::from_nanos(ns as u64))
+        expected: "a number with a unit: ns, us, ms, s, m or h (e.g. 50us, 1.5ms, 20s, 1m 30s)",
+    })
 }
 
-/// Format a duration in the largest of `s`, `ms`, `us`, `ns` that shows it exactly, the form
-/// [`parse_duration`] reads back (nanoseconds only when needed, which it does not read).
+/// Format a duration as [`humantime`] writes it (`1ms`, `20s`, `1ms 500us`), which
+/// [`parse_duration`] reads back.
 pub fn format_duration(d: Duration) -> String {
-    let ns = d.as_nanos();
-    if ns == 0 {
-        "0s".into()
-    } else if ns % 1_000_000_000 == 0 {
-        format!("{}s", ns / 1_000_000_000)
-    } else if ns % 1_000_000 == 0 {
-        format!("{}ms", ns / 1_000_000)
-    } else if ns % 1_000 == 0 {
-        format!("{}us", ns / 1_000)
-    } else {
-        format!("{ns}ns")
-    }
+    humantime::format_duration(d).to_string()
 }
 
 /// Serde for a [`Duration`] written as text with a unit (`"1ms"`).
@@ -718,6 +688,25 @@ where
 {
     opts.validate()?;
     let mut warnings = Vec::new();
+    let hog = start_hog(opts, &mut warnings)?;
+    let outcome = run_loop_thread(opts, make_load, stop, &mut progress);
+    let hog_report = match hog {
+        Some(h) => Some(h.stop()?),
+        None => None,
+    };
+    let mut report = outcome?;
+    if let Some(h) = &hog_report {
+        warnings.extend(hog_warnings(h));
+    }
+    warnings.append(&mut report.warnings);
+    report.warnings = warnings;
+    report.hog = hog_report;
+    Ok(report)
+}
+
+/// Starts the run's hog, if it has one, and waits for it to spin; one that does not in time
+/// is a warning.
+fn start_hog(opts: &Options, warnings: &mut Vec<String>) -> Result<Option<Hog>, Error> {
     let hog = Hog::start(
         opts.load,
         opts.cpu,
@@ -732,49 +721,54 @@ where
             HOG_START_TIMEOUT.as_secs()
         ));
     }
+    Ok(hog)
+}
 
-    let (producer, mut consumer) = rtrb::RingBuffer::<u64>::new(PROGRESS_RING);
-    let shared = Arc::new(LoopCounters::default());
-    let mut progress_hist = new_histogram();
-    let mut progress_max = 0u64;
+/// What a finished hog's report says against the figures.
+fn hog_warnings(h: &HogReport) -> Vec<String> {
+    let mut warnings = Vec::new();
+    if h.rounds == 0 {
+        warnings.push(format!("the {} hog never ran", h.load));
+    }
+    if h.cpu.is_none() || !h.warnings.is_empty() {
+        warnings.push(format!(
+            "the {} hog could not be pinned as asked: {}",
+            h.load,
+            h.warnings.join("; ")
+        ));
+    }
+    warnings
+}
 
-    let outcome = thread::scope(|scope| {
-        let counters = Arc::clone(&shared);
+/// Runs [`measure`] on a thread of its own and feeds `progress` on the calling thread until
+/// that thread ends.
+fn run_loop_thread<L, F>(
+    opts: &Options,
+    make_load: F,
+    stop: Option<&AtomicBool>,
+    progress: &mut impl FnMut(&Progress),
+) -> Result<Report, Error>
+where
+    L: Workload,
+    F: FnOnce() -> Result<L, String> + Send,
+{
+    let (producer, consumer) = rtrb::RingBuffer::<u64>::new(PROGRESS_RING);
+    let counters = LoopCounters::default();
+    thread::scope(|scope| {
+        let loop_counters = &counters;
         let handle = thread::Builder::new()
             .name("hilbench-jitter".into())
             .spawn_scoped(scope, move || {
-                measure(opts, make_load, stop, producer, &counters)
+                measure(opts, make_load, stop, producer, loop_counters)
             })
             .map_err(|e| Error::Thread {
                 what: "starting the loop thread",
                 reason: e.to_string(),
             })?;
-        let mut last_progress = monotonic_ns();
+        let mut feed = ProgressFeed::new(consumer);
         loop {
             let finished = handle.is_finished();
-            while let Ok(ns) = consumer.pop() {
-                progress_hist.saturating_record(ns);
-                progress_max = progress_max.max(ns);
-            }
-            let now = monotonic_ns();
-            if finished || now.saturating_sub(last_progress) >= PROGRESS_EVERY.as_nanos() as u64 {
-                last_progress = now;
-                let ticks = shared.ticks.load(Ordering::Relaxed);
-                progress(&Progress {
-                    elapsed: opts
-                        .period
-                        .saturating_mul(u32::try_from(ticks).unwrap_or(u32::MAX)),
-                    duration: opts.duration,
-                    ticks,
-                    p99_ns: if progress_hist.is_empty() {
-                        0
-                    } else {
-                        progress_hist.value_at_quantile(0.99)
-                    },
-                    max_ns: progress_max,
-                    overruns: shared.overruns.load(Ordering::Relaxed),
-                });
-            }
+            feed.poll(opts, &counters, finished, progress);
             if finished {
                 break;
             }
@@ -784,29 +778,7 @@ where
             what: "the loop thread",
             reason: "panicked".into(),
         })?
-    });
-
-    let hog_report = match hog {
-        Some(h) => Some(h.stop()?),
-        None => None,
-    };
-    let mut report = outcome?;
-    if let Some(h) = &hog_report {
-        if h.rounds == 0 {
-            warnings.push(format!("the {} hog never ran", h.load));
-        }
-        if h.cpu.is_none() || !h.warnings.is_empty() {
-            warnings.push(format!(
-                "the {} hog could not be pinned as asked: {}",
-                h.load,
-                h.warnings.join("; ")
-            ));
-        }
-    }
-    warnings.append(&mut report.warnings);
-    report.warnings = warnings;
-    report.hog = hog_report;
-    Ok(report)
+    })
 }
 
 /// Counters the loop thread publishes for the progress line.
@@ -814,6 +786,61 @@ where
 struct LoopCounters {
     ticks: AtomicU64,
     overruns: AtomicU64,
+}
+
+/// The calling thread's side of the progress figures: the latencies drained from the loop's
+/// ring, and when the callback was last called.
+struct ProgressFeed {
+    ring: rtrb::Consumer<u64>,
+    hist: Histogram<u64>,
+    max_ns: u64,
+    last_ns: u64,
+}
+
+impl ProgressFeed {
+    fn new(ring: rtrb::Consumer<u64>) -> Self {
+        ProgressFeed {
+            ring,
+            hist: new_histogram(),
+            max_ns: 0,
+            last_ns: monotonic_ns(),
+        }
+    }
+
+    /// Drains the ring, then calls `progress` when [`PROGRESS_EVERY`] has passed since the
+    /// last call, or when the loop `finished`.
+    fn poll(
+        &mut self,
+        opts: &Options,
+        counters: &LoopCounters,
+        finished: bool,
+        progress: &mut impl FnMut(&Progress),
+    ) {
+        while let Ok(ns) = self.ring.pop() {
+            self.hist.saturating_record(ns);
+            self.max_ns = self.max_ns.max(ns);
+        }
+        let now = monotonic_ns();
+        if !finished && now.saturating_sub(self.last_ns) < PROGRESS_EVERY.as_nanos() as u64 {
+            return;
+        }
+        self.last_ns = now;
+        let ticks = counters.ticks.load(Ordering::Relaxed);
+        progress(&Progress {
+            elapsed: opts
+                .period
+                .saturating_mul(u32::try_from(ticks).unwrap_or(u32::MAX)),
+            duration: opts.duration,
+            ticks,
+            p99_ns: if self.hist.is_empty() {
+                0
+            } else {
+                self.hist.value_at_quantile(0.99)
+            },
+            max_ns: self.max_ns,
+            overruns: counters.overruns.load(Ordering::Relaxed),
+        });
+    }
 }
 
 /// The loop thread: set up, build the load, run the executor, summarise.
@@ -835,13 +862,7 @@ where
     let schedule = load.schedule()?;
     let mut exec = Executor::new(clock, schedule, opts.exec_config())?;
 
-    let mut exec_hist = new_histogram();
-    let (mut exec_min, mut exec_max) = (u64::MAX, 0u64);
-    let mut worst = WorstTicks::new();
-    let mut first_hist = new_histogram();
-    let (mut first_min, mut first_max) = (u64::MAX, 0u64);
-    let mut previous_overran = false;
-    let mut catch_up_ticks = 0u64;
+    let mut stats = TickStats::new();
     let mut when = StopWhen::before(SimTime::from_nanos(
         u64::try_from(opts.duration.as_nanos()).unwrap_or(u64::MAX),
     ));
@@ -850,20 +871,7 @@ where
     }
     let started_ns = monotonic_ns();
     let result = exec.run_until(&mut load, when, |_, t| {
-        let total: u64 = t.wall.exec_ns.iter().sum();
-        exec_hist.saturating_record(total);
-        exec_min = exec_min.min(total);
-        exec_max = exec_max.max(total);
-        let latency = t.clock.wake_latency_ns;
-        worst.offer(t.clock.tick, latency);
-        if previous_overran {
-            catch_up_ticks += 1;
-        } else {
-            first_hist.saturating_record(latency);
-            first_min = first_min.min(latency);
-            first_max = first_max.max(latency);
-        }
-        previous_overran = t.clock.overrun;
+        stats.record(t);
         let _ = ring.push(t.clock.wake_latency_ns);
         counters.ticks.store(t.clock.tick + 1, Ordering::Relaxed);
         if t.clock.overrun {
@@ -878,48 +886,114 @@ where
         Err(e) => return Err(Error::Task(e.to_string())),
     };
     drop(session);
+    Ok(stats.into_report(opts, setup, &exec, wall_s, stopped_early))
+}
 
-    let timing = exec.report();
-    let wake = exec.wake_latency_histogram();
-    let mut warnings = Vec::new();
-    let degraded = is_degraded(opts, &setup);
-    if opts.mode == WaitMode::Spin
-        && setup.policy == SchedPolicy::Fifo
-        && let Some((runtime_us, period_us)) = rt_throttle()
-    {
-        warnings.push(format!(
-            "spin mode under SCHED_FIFO is throttled by the kernel ({runtime_us} us of every \
-             {period_us} us, kernel.sched_rt_runtime_us): expect a stall of about {} ms a second",
-            period_us.saturating_sub(runtime_us) / 1000
-        ));
+/// What the loop thread gathers per tick beyond the executor's own figures. Recording
+/// allocates nothing: the histograms are sized at creation.
+struct TickStats {
+    exec_hist: Histogram<u64>,
+    exec_min: u64,
+    exec_max: u64,
+    worst: WorstTicks,
+    /// Wake-up latencies of the ticks that slept to their deadline (no catch-up).
+    first_hist: Histogram<u64>,
+    first_min: u64,
+    first_max: u64,
+    previous_overran: bool,
+    catch_up_ticks: u64,
+}
+
+impl TickStats {
+    fn new() -> Self {
+        TickStats {
+            exec_hist: new_histogram(),
+            exec_min: u64::MAX,
+            exec_max: 0,
+            worst: WorstTicks::new(),
+            first_hist: new_histogram(),
+            first_min: u64::MAX,
+            first_max: 0,
+            previous_overran: false,
+            catch_up_ticks: 0,
+        }
     }
-    Ok(Report {
-        options: opts.clone(),
-        setup,
-        degraded,
-        warnings,
-        hog: None,
-        ticks: timing.clock.ticks,
-        overruns: timing.clock.overruns,
-        max_consecutive_overruns: timing.clock.max_consecutive_overruns,
-        stopped_early,
-        wall_s,
-        wake_latency: timing.clock.wake_latency,
-        wake_latency_mean_ns: if wake.is_empty() { 0.0 } else { wake.mean() },
-        wake_latency_over_1ms: wake.count_between(1_000_001, HIST_HIGH_NS),
-        catch_up_ticks,
-        wake_latency_no_catch_up: percentiles_of(&first_hist, first_min, first_max),
-        exec: percentiles_of(&exec_hist, exec_min, exec_max),
-        exec_mean_ns: if exec_hist.is_empty() {
-            0.0
+
+    fn record(&mut self, t: &TickTiming) {
+        let total: u64 = t.wall.exec_ns.iter().sum();
+        self.exec_hist.saturating_record(total);
+        self.exec_min = self.exec_min.min(total);
+        self.exec_max = self.exec_max.max(total);
+        let latency = t.clock.wake_latency_ns;
+        self.worst.offer(t.clock.tick, latency);
+        if self.previous_overran {
+            self.catch_up_ticks += 1;
         } else {
-            exec_hist.mean()
-        },
-        tasks: timing.wall.tasks,
-        histogram: buckets_of(wake),
-        exec_histogram: buckets_of(&exec_hist),
-        worst_ticks: worst.sorted(),
-    })
+            self.first_hist.saturating_record(latency);
+            self.first_min = self.first_min.min(latency);
+            self.first_max = self.first_max.max(latency);
+        }
+        self.previous_overran = t.clock.overrun;
+    }
+
+    /// The run's report from these figures and the executor's.
+    fn into_report(
+        self,
+        opts: &Options,
+        setup: RtReport,
+        exec: &Executor<RealClock>,
+        wall_s: f64,
+        stopped_early: bool,
+    ) -> Report {
+        let timing = exec.report();
+        let wake = exec.wake_latency_histogram();
+        let degraded = is_degraded(opts, &setup);
+        let warnings = spin_throttle_warning(opts, &setup).into_iter().collect();
+        Report {
+            options: opts.clone(),
+            setup,
+            degraded,
+            warnings,
+            hog: None,
+            ticks: timing.clock.ticks,
+            overruns: timing.clock.overruns,
+            max_consecutive_overruns: timing.clock.max_consecutive_overruns,
+            stopped_early,
+            wall_s,
+            wake_latency: timing.clock.wake_latency,
+            wake_latency_mean_ns: if wake.is_empty() { 0.0 } else { wake.mean() },
+            wake_latency_over_1ms: wake.count_between(1_000_001, HIST_HIGH_NS),
+            catch_up_ticks: self.catch_up_ticks,
+            wake_latency_no_catch_up: percentiles_of(
+                &self.first_hist,
+                self.first_min,
+                self.first_max,
+            ),
+            exec: percentiles_of(&self.exec_hist, self.exec_min, self.exec_max),
+            exec_mean_ns: if self.exec_hist.is_empty() {
+                0.0
+            } else {
+                self.exec_hist.mean()
+            },
+            tasks: timing.wall.tasks,
+            histogram: buckets_of(wake),
+            exec_histogram: buckets_of(&self.exec_hist),
+            worst_ticks: self.worst.sorted(),
+        }
+    }
+}
+
+/// The caveat of spin mode under `SCHED_FIFO` while the kernel's real-time throttle is on.
+fn spin_throttle_warning(opts: &Options, setup: &RtReport) -> Option<String> {
+    if opts.mode != WaitMode::Spin || setup.policy != SchedPolicy::Fifo {
+        return None;
+    }
+    let (runtime_us, period_us) = rt_throttle()?;
+    Some(format!(
+        "spin mode under SCHED_FIFO is throttled by the kernel ({runtime_us} us of every \
+         {period_us} us, kernel.sched_rt_runtime_us): expect a stall of about {} ms a second",
+        period_us.saturating_sub(runtime_us) / 1000
+    ))
 }
 
 /// Whether the granted set-up falls short of the requested one.
@@ -1115,6 +1189,8 @@ mod tests {
             (" 3 s ", Duration::from_secs(3)),
             ("0.001s", Duration::from_millis(1)),
             ("0us", Duration::ZERO),
+            ("1m 30s", Duration::from_secs(90)),
+            ("1h", Duration::from_secs(3600)),
         ];
         for (text, want) in ok {
             assert_eq!(parse_duration(text).unwrap(), want, "{text:?}");
@@ -1124,13 +1200,13 @@ mod tests {
             "ms",
             "10",
             "-1ms",
-            "1h",
+            "3 fortnights",
             "1e3us",
             "1..2ms",
             ".ms",
             "nan s",
             "1 m s",
-            "99999999999s",
+            "1.5ns",
         ];
         for text in bad {
             assert!(
@@ -1147,11 +1223,14 @@ mod tests {
             Duration::from_micros(1500),
             Duration::from_secs(20),
             Duration::from_micros(37),
+            Duration::from_secs(3600),
+            Duration::from_nanos(1_000_000_007),
         ] {
             assert_eq!(parse_duration(&format_duration(d)).unwrap(), d);
         }
-        assert_eq!(format_duration(Duration::from_micros(1500)), "1500us");
+        assert_eq!(format_duration(Duration::from_micros(1500)), "1ms 500us");
         assert_eq!(format_duration(Duration::from_secs(3)), "3s");
+        assert_eq!(format_duration(Duration::ZERO), "0s");
     }
 
     #[test]
