@@ -1,6 +1,9 @@
 //! The in-process virtual CAN bus.
 
+use std::collections::VecDeque;
+
 use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::ring::Ring;
 use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 
@@ -61,14 +64,14 @@ impl VirtualBusConfig {
                 "must be at most 1000 ticks",
             ));
         }
-        if !(1..=65536).contains(&self.rx_capacity) {
+        if !(1..=MAX_QUEUE).contains(&self.rx_capacity) {
             return Err(invalid(
                 "rx_capacity",
                 self.rx_capacity,
                 "must be 1..=65536 frames",
             ));
         }
-        if !(1..=65536).contains(&self.in_flight_capacity) {
+        if !(1..=MAX_QUEUE).contains(&self.in_flight_capacity) {
             return Err(invalid(
                 "in_flight_capacity",
                 self.in_flight_capacity,
@@ -110,61 +113,92 @@ pub struct EndpointCounters {
     pub received: u64,
 }
 
-/// A fixed-capacity FIFO ring over a boxed slice; never reallocates.
+/// Largest receive or in-flight queue a bus can have, in frames.
+const MAX_QUEUE: usize = 65536;
+
+/// Deepest queue kept in the one [`Ring`] type. A ring is built on the stack before it is
+/// boxed, so its size is bounded by the stack of the thread that builds the bus: 4096 frames
+/// are 128 KiB, while 65536 frames (2 MiB) overflow a 2 MiB thread stack, even in a release
+/// build.
+const MAX_RING: usize = 4096;
+
+/// A queue whose depth is configured, allocated once when the bus is built and never grown.
+///
+/// Up to [`MAX_RING`] frames it is a boxed [`Ring`] limited to the depth, in the smaller of
+/// two capacities that holds it (one capacity for every depth would cost the default
+/// 64-frame queue 128 KiB). Deeper queues are a `VecDeque` reserved to the depth up front,
+/// which refuses values past it instead of growing.
 #[derive(Debug)]
-struct Ring<T> {
-    slots: Box<[Option<T>]>,
-    head: usize,
-    len: usize,
+enum Queue<T: Copy> {
+    Small(Box<Ring<T, 256>>),
+    Medium(Box<Ring<T, MAX_RING>>),
+    Large { values: VecDeque<T>, limit: usize },
 }
 
-impl<T: Copy> Ring<T> {
-    fn with_capacity(capacity: usize) -> Self {
-        Ring {
-            slots: vec![None; capacity].into_boxed_slice(),
-            head: 0,
-            len: 0,
+/// An empty boxed ring of `limit` values, in a function of its own so that a debug build does
+/// not reserve stack for every capacity in [`Queue::with_limit`].
+fn boxed_ring<T: Copy, const N: usize>(limit: usize) -> Box<Ring<T, N>> {
+    Box::new(Ring::with_limit(limit))
+}
+
+impl<T: Copy> Queue<T> {
+    /// An empty queue of `limit` values.
+    fn with_limit(limit: usize) -> Self {
+        match limit {
+            0..=256 => Queue::Small(boxed_ring(limit)),
+            257..=MAX_RING => Queue::Medium(boxed_ring(limit)),
+            _ => Queue::Large {
+                values: VecDeque::with_capacity(limit),
+                limit,
+            },
         }
     }
 
     fn capacity(&self) -> usize {
-        self.slots.len()
+        match self {
+            Queue::Small(r) => r.capacity(),
+            Queue::Medium(r) => r.capacity(),
+            Queue::Large { limit, .. } => *limit,
+        }
     }
 
     fn len(&self) -> usize {
-        self.len
-    }
-
-    fn is_full(&self) -> bool {
-        self.len == self.slots.len()
-    }
-
-    /// Append; gives the value back when full.
-    fn push(&mut self, value: T) -> Result<(), T> {
-        if self.is_full() {
-            return Err(value);
+        match self {
+            Queue::Small(r) => r.len(),
+            Queue::Medium(r) => r.len(),
+            Queue::Large { values, .. } => values.len(),
         }
-        let tail = (self.head + self.len) % self.slots.len();
-        self.slots[tail] = Some(value);
-        self.len += 1;
-        Ok(())
+    }
+
+    /// Appends `value`; false when full.
+    fn push(&mut self, value: T) -> bool {
+        match self {
+            Queue::Small(r) => r.push(value),
+            Queue::Medium(r) => r.push(value),
+            Queue::Large { values, limit } => {
+                let fits = values.len() < *limit;
+                if fits {
+                    values.push_back(value);
+                }
+                fits
+            }
+        }
     }
 
     fn peek(&self) -> Option<&T> {
-        if self.len == 0 {
-            return None;
+        match self {
+            Queue::Small(r) => r.peek(),
+            Queue::Medium(r) => r.peek(),
+            Queue::Large { values, .. } => values.front(),
         }
-        self.slots[self.head].as_ref()
     }
 
     fn pop(&mut self) -> Option<T> {
-        if self.len == 0 {
-            return None;
+        match self {
+            Queue::Small(r) => r.pop(),
+            Queue::Medium(r) => r.pop(),
+            Queue::Large { values, .. } => values.pop_front(),
         }
-        let value = self.slots[self.head].take();
-        self.head = (self.head + 1) % self.slots.len();
-        self.len -= 1;
-        value
     }
 }
 
@@ -178,7 +212,7 @@ struct InFlight {
 
 #[derive(Debug)]
 struct EndpointState {
-    rx: Ring<Received>,
+    rx: Queue<Received>,
     counters: EndpointCounters,
     own_echo: bool,
 }
@@ -217,7 +251,7 @@ struct EndpointState {
 #[derive(Debug)]
 pub struct VirtualBus {
     endpoints: Box<[EndpointState]>,
-    in_flight: Ring<InFlight>,
+    in_flight: Queue<InFlight>,
     latency_ticks: u64,
     tick: u64,
     now: SimTime,
@@ -230,14 +264,14 @@ impl VirtualBus {
         config.validate()?;
         let endpoints = (0..config.endpoints)
             .map(|_| EndpointState {
-                rx: Ring::with_capacity(config.rx_capacity),
+                rx: Queue::with_limit(config.rx_capacity),
                 counters: EndpointCounters::default(),
                 own_echo: config.own_echo,
             })
             .collect();
         Ok(VirtualBus {
             endpoints,
-            in_flight: Ring::with_capacity(config.in_flight_capacity),
+            in_flight: Queue::with_limit(config.in_flight_capacity),
             latency_ticks: u64::from(config.latency_ticks),
             tick: 0,
             now: SimTime::ZERO,
@@ -344,9 +378,10 @@ impl VirtualBus {
             if i == sender.index() && !e.own_echo {
                 continue;
             }
-            match e.rx.push(received) {
-                Ok(()) => e.counters.delivered += 1,
-                Err(_) => e.counters.rx_dropped += 1,
+            if e.rx.push(received) {
+                e.counters.delivered += 1;
+            } else {
+                e.counters.rx_dropped += 1;
             }
         }
     }
@@ -366,7 +401,7 @@ impl VirtualBus {
             sender: from,
             due_tick: self.tick + self.latency_ticks,
         };
-        if self.in_flight.push(pending).is_err() {
+        if !self.in_flight.push(pending) {
             self.endpoints[from.index()].counters.tx_rejected += 1;
             return Err(BusError::QueueFull {
                 capacity: self.in_flight.capacity(),
@@ -448,6 +483,32 @@ mod tests {
         let got: Vec<CanFrame> = drain(&mut b, D).iter().map(|r| r.frame).collect();
         assert_eq!(got, frames);
         assert!(drain(&mut b, C).is_empty(), "no own echo by default");
+    }
+
+    #[test]
+    fn every_queue_depth_holds_exactly_its_configured_frames() {
+        for depth in [1, 255, 256, 257, 4096, 4097, MAX_QUEUE] {
+            let mut b = VirtualBus::new(&VirtualBusConfig {
+                latency_ticks: 1,
+                rx_capacity: depth,
+                in_flight_capacity: depth,
+                ..VirtualBusConfig::default()
+            })
+            .unwrap();
+            for i in 0..depth {
+                b.endpoint(C).transmit(&frame(0x100, i as u8)).unwrap();
+            }
+            let over = b.endpoint(C).transmit(&frame(0x100, 0));
+            assert!(
+                matches!(over, Err(BusError::QueueFull { capacity }) if capacity == depth),
+                "{depth}: {over:?}"
+            );
+            b.endpoint(C).transmit(&frame(0x100, 0)).unwrap_err();
+            b.advance(SimTime::from_millis(1));
+            assert_eq!(b.pending(D), depth, "{depth}");
+            let c = b.counters(C).unwrap();
+            assert_eq!((c.sent, c.tx_rejected), (depth as u64, 2), "{depth}");
+        }
     }
 
     #[test]

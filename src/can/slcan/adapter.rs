@@ -2,10 +2,10 @@
 
 use super::codec::{Frame, decode_frame, encode_frame, parse_hex, timestamp_ms};
 use super::line::{LineEnd, LineReader};
-use super::ring::Ring;
 use super::timing::{BitrateCode, CustomTiming, S7, StatusFlags, Timing};
 use super::{BEL, CR, ConfigError, HEX_UPPER};
 use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::ring::Ring;
 use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 
@@ -368,7 +368,7 @@ impl Adapter {
 
     /// Copies pending reply bytes into `out`; returns how many.
     pub fn poll_reply(&mut self, out: &mut [u8]) -> usize {
-        self.replies.drain_into(out)
+        self.replies.pop_into(out)
     }
 
     /// The next frame the host asked to transmit on the bus.

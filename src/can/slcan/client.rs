@@ -2,10 +2,10 @@
 
 use super::codec::{decode_frame, encode_frame, hex_value};
 use super::line::{LineEnd, LineReader};
-use super::ring::Ring;
 use super::timing::{BitrateCode, S7, StatusFlags};
 use super::{ConfigError, Error, MAX_FRAME_LEN};
 use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::ring::Ring;
 use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 
@@ -272,7 +272,7 @@ impl Client {
 
     /// Copies queued bytes for the adapter into `out`; returns how many.
     pub fn poll_transmit(&mut self, out: &mut [u8]) -> usize {
-        self.tx.drain_into(out)
+        self.tx.pop_into(out)
     }
 
     /// Takes bytes read from the adapter.
@@ -413,7 +413,7 @@ impl Client {
 
     /// Commands sent whose replies have not arrived yet.
     pub fn replies_outstanding(&self) -> usize {
-        self.expect.len
+        self.expect.len()
     }
 
     /// Forgets unsent bytes and outstanding replies (e.g. after the port was reopened).

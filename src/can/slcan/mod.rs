@@ -52,7 +52,6 @@ mod adapter;
 mod client;
 mod codec;
 mod line;
-mod ring;
 mod timing;
 
 pub use adapter::{

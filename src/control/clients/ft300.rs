@@ -56,6 +56,7 @@ use core::time::Duration;
 
 use firmware_sim::ft::ft300;
 use firmware_sim::ft::ft300::MODBUS_RTU_MAX_FRAME;
+use firmware_sim::util::ring::Ring;
 use firmware_sim::util::spatial::Wrench;
 use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
@@ -222,9 +223,7 @@ pub struct Client {
     tool: ToolMap,
     state: FtClientState,
     error: Option<FtClientError>,
-    tx: [u8; TX_CAPACITY],
-    tx_head: usize,
-    tx_len: usize,
+    tx: Ring<u8, TX_CAPACITY>,
     rx: [u8; MODBUS_RTU_MAX_FRAME],
     rx_len: usize,
     attempts: u32,
@@ -254,9 +253,7 @@ impl Client {
             tool: ToolMap::new(&config.sensor_to_tool),
             state: FtClientState::Starting(FtStartupStep::StopStream),
             error: None,
-            tx: [0; TX_CAPACITY],
-            tx_head: 0,
-            tx_len: 0,
+            tx: Ring::new(),
             rx: [0; MODBUS_RTU_MAX_FRAME],
             rx_len: 0,
             attempts: 0,
@@ -379,18 +376,12 @@ impl Client {
 
     /// Bytes queued for the port and not yet taken by `poll_tx`.
     pub fn tx_pending(&self) -> usize {
-        self.tx_len
+        self.tx.len()
     }
 
     /// Copies up to `out.len()` queued bytes into `out`; returns how many.
     pub fn poll_tx(&mut self, out: &mut [u8]) -> usize {
-        let n = out.len().min(self.tx_len);
-        out[..n].copy_from_slice(&self.tx[self.tx_head..self.tx_head + n]);
-        self.tx_head += n;
-        self.tx_len -= n;
-        if self.tx_len == 0 {
-            self.tx_head = 0;
-        }
+        let n = self.tx.pop_into(out);
         self.counters.tx_bytes += n as u64;
         n
     }
@@ -490,23 +481,13 @@ impl Client {
         }
     }
 
-    /// Queues `bytes`; a fresh request (`replace`) drops unsent bytes of the one before.
+    /// Queues `bytes`; a fresh request (`replace`) drops unsent bytes of the one before, and
+    /// so does one that does not fit after them.
     fn queue(&mut self, bytes: &[u8], replace: bool) {
-        if replace || self.tx_head + self.tx_len + bytes.len() > TX_CAPACITY {
-            // Compact (or drop stale bytes when a fresh message replaces them).
-            if replace {
-                self.tx_len = 0;
-            }
-            self.tx
-                .copy_within(self.tx_head..self.tx_head + self.tx_len, 0);
-            self.tx_head = 0;
-            if self.tx_len + bytes.len() > TX_CAPACITY {
-                self.tx_len = 0;
-            }
+        if replace || !self.tx.push_all(bytes) {
+            self.tx.clear();
+            self.tx.push_all(bytes);
         }
-        let at = self.tx_head + self.tx_len;
-        self.tx[at..at + bytes.len()].copy_from_slice(bytes);
-        self.tx_len += bytes.len();
     }
 
     fn queue_jam(&mut self, replace: bool) {

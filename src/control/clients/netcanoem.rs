@@ -50,6 +50,7 @@ use core::time::Duration;
 use firmware_sim::ft::netcanoem;
 use firmware_sim::ft::sensor;
 use firmware_sim::util::frame::CanFrame;
+use firmware_sim::util::ring::Ring;
 use firmware_sim::util::spatial::Wrench;
 use firmware_sim::util::time::SimTime;
 use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
@@ -650,43 +651,8 @@ const FIRST_STEP: FtStartupStep = FtStartupStep::CalibrationRow { row: 0 };
 /// Most READ_SG requests ever outstanding (the bound of `max_in_flight`).
 const MAX_IN_FLIGHT: usize = 4;
 
-/// Send times of outstanding requests, oldest first: a fixed ring, no allocation.
-#[derive(Debug, Clone, Copy, Default)]
-struct InFlight {
-    at: [SimTime; MAX_IN_FLIGHT],
-    head: usize,
-    len: usize,
-}
-
-impl InFlight {
-    fn oldest(&self) -> Option<SimTime> {
-        (self.len > 0).then(|| self.at[self.head])
-    }
-
-    fn len(&self) -> usize {
-        self.len
-    }
-
-    /// Records a request sent at `t`; when full, the oldest is forgotten.
-    fn push(&mut self, t: SimTime) {
-        if self.len == MAX_IN_FLIGHT {
-            self.pop();
-        }
-        self.at[(self.head + self.len) % MAX_IN_FLIGHT] = t;
-        self.len += 1;
-    }
-
-    fn pop(&mut self) {
-        if self.len > 0 {
-            self.head = (self.head + 1) % MAX_IN_FLIGHT;
-            self.len -= 1;
-        }
-    }
-
-    fn clear(&mut self) {
-        self.len = 0;
-    }
-}
+/// Send times of outstanding READ_SG requests, oldest first.
+type InFlight = Ring<SimTime, MAX_IN_FLIGHT>;
 
 impl Client {
     /// A client in its first start-up step. Fails when the config is out of bounds.
@@ -704,7 +670,7 @@ impl Client {
             gauge_to_wrench: Matrix6::zeros(),
             identity: Identity::default(),
             sample_wanted: false,
-            sg_sent_at: InFlight::default(),
+            sg_sent_at: InFlight::new(),
             pending_a: None,
             tare: Tare::new(config.tare_samples, config.tare_at_start),
             latest: None,
@@ -805,7 +771,7 @@ impl Client {
         if !matches!(self.state, FtClientState::Taring | FtClientState::Running) {
             return false;
         }
-        if let Some(t) = self.sg_sent_at.oldest() {
+        if let Some(&t) = self.sg_sent_at.peek() {
             if now.saturating_since(t) >= ms(self.config.sample_timeout_ms) {
                 // The oldest went unanswered: give up on every outstanding one.
                 self.counters.timeouts += 1;
@@ -851,7 +817,11 @@ impl Client {
             }
             FtClientState::Taring | FtClientState::Running if self.sample_wanted => {
                 self.sample_wanted = false;
-                self.sg_sent_at.push(now);
+                if !self.sg_sent_at.push(now) {
+                    // Full (request_sample keeps it below): the oldest is forgotten.
+                    self.sg_sent_at.pop();
+                    self.sg_sent_at.push(now);
+                }
                 self.counters.requests_tx += 1;
                 Some(netcanoem::Request::ReadSg.to_frame(base))
             }
