@@ -1,4 +1,6 @@
-//! The deterministic fixed-step executor: schedule, timing, overrun policy.
+//! The deterministic fixed-step executor: schedule, clock, overrun policy and stepping. What it
+//! measures is kept and reported by [`crate::runtime::stats`]; the report types are re-exported
+//! here.
 
 use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -9,16 +11,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::runtime::clock::Clock;
 use crate::runtime::clock::monotonic_ns;
+pub use crate::runtime::stats::{
+    ClockReport, Percentiles, TaskClockReport, TaskWallReport, TimingReport, WallReport,
+};
+use crate::runtime::stats::{RunFigures, TimingStats};
 
 /// Most tasks a [`Schedule`] can hold (size of the per-tick arrays).
 pub const MAX_TASKS: usize = 16;
-
-/// Lowest value the histograms resolve, in ns (smaller values land in the lowest bucket).
-const HIST_LOW_NS: u64 = 1;
-/// Highest value the histograms track, in ns (1 s); larger values are saturated to it.
-const HIST_HIGH_NS: u64 = 1_000_000_000;
-/// Significant decimal digits of the histograms.
-const HIST_SIGFIG: u8 = 3;
 
 /// Errors building a [`Schedule`] or validating an [`ExecConfig`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -452,124 +451,6 @@ pub enum StopReason {
     Callback,
 }
 
-/// Summary of a histogram, in ns. All zero when nothing was recorded.
-///
-/// `count`, `min_ns` and `max_ns` are exact; the percentiles come from an HdrHistogram with
-/// 3 significant digits, so they are the upper edge of a bucket no wider than 0.1 % of the
-/// value. Samples above 1 s are counted as 1 s in the percentiles.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
-pub struct Percentiles {
-    /// Number of samples.
-    pub count: u64,
-    /// Smallest sample.
-    pub min_ns: u64,
-    /// Median.
-    pub p50_ns: u64,
-    /// 90th percentile.
-    pub p90_ns: u64,
-    /// 99th percentile.
-    pub p99_ns: u64,
-    /// 99.9th percentile.
-    pub p999_ns: u64,
-    /// Largest sample.
-    pub max_ns: u64,
-}
-
-impl Percentiles {
-    fn of(h: &Histogram<u64>, exact: &Extremes) -> Self {
-        if h.is_empty() {
-            return Self::default();
-        }
-        Percentiles {
-            count: h.len(),
-            min_ns: exact.min_ns,
-            p50_ns: h.value_at_quantile(0.5),
-            p90_ns: h.value_at_quantile(0.9),
-            p99_ns: h.value_at_quantile(0.99),
-            p999_ns: h.value_at_quantile(0.999),
-            max_ns: exact.max_ns,
-        }
-    }
-}
-
-/// Exact smallest and largest sample of a histogram (which only keeps them to 3 digits).
-#[derive(Debug, Clone, Copy)]
-struct Extremes {
-    min_ns: u64,
-    max_ns: u64,
-}
-
-impl Extremes {
-    const EMPTY: Extremes = Extremes {
-        min_ns: u64::MAX,
-        max_ns: 0,
-    };
-
-    fn record(&mut self, ns: u64) {
-        self.min_ns = self.min_ns.min(ns);
-        self.max_ns = self.max_ns.max(ns);
-    }
-}
-
-/// Per-task figures on the executor's clock.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct TaskClockReport {
-    /// Task name.
-    pub name: &'static str,
-    /// How many times it ran.
-    pub runs: u64,
-    /// Longest execution time on the executor's clock, ns.
-    pub max_exec_ns: u64,
-}
-
-/// Figures measured on the executor's clock; bit-exact on a simulated clock.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct ClockReport {
-    /// Base period, ns.
-    pub period_ns: u64,
-    /// Ticks completed (including a tick that halted on overrun or task error).
-    pub ticks: u64,
-    /// Ticks that overran, grace period included.
-    pub overruns: u64,
-    /// Of those, ticks in the grace period.
-    pub overruns_in_grace: u64,
-    /// Longest run of consecutive overruns.
-    pub max_consecutive_overruns: u64,
-    /// Wake-up latency (wake - deadline).
-    pub wake_latency: Percentiles,
-    /// Per task, in declaration order.
-    pub tasks: Vec<TaskClockReport>,
-    /// `Some(tick)` when the executor halted (overrun policy or task error).
-    pub halted_at_tick: Option<u64>,
-}
-
-/// Per-task wall-clock figures.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct TaskWallReport {
-    /// Task name.
-    pub name: &'static str,
-    /// Execution time measured with `CLOCK_MONOTONIC`.
-    pub exec: Percentiles,
-}
-
-/// Figures measured with the real `CLOCK_MONOTONIC`; differ between runs.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct WallReport {
-    /// Per task, in declaration order.
-    pub tasks: Vec<TaskWallReport>,
-}
-
-/// The run's timing, from [`Executor::report`].
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct TimingReport {
-    /// Whether the executor's clock was simulated (then `clock` is reproducible).
-    pub simulated_clock: bool,
-    /// On the executor's clock.
-    pub clock: ClockReport,
-    /// On the wall clock.
-    pub wall: WallReport,
-}
-
 /// The fixed-step executor.
 ///
 /// Time is cut into ticks of one base period (1 ms by default). Tick `k` is due at
@@ -672,32 +553,18 @@ pub struct Executor<C: Clock> {
     started: bool,
     next_tick: u64,
     halted_at: Option<u64>,
-    overruns: u64,
-    overruns_in_grace: u64,
+    /// Overruns in a row up to the last tick, for the [`OverrunPolicy`].
     consecutive: u64,
-    max_consecutive: u64,
-    task_runs: [u64; MAX_TASKS],
-    task_max_clock_ns: [u64; MAX_TASKS],
-    wake_latency: Histogram<u64>,
-    wake_extremes: Extremes,
-    task_wall: Vec<Histogram<u64>>,
-    task_wall_extremes: [Extremes; MAX_TASKS],
+    stats: TimingStats,
     last: Option<TickTiming>,
-}
-
-fn new_histogram() -> Histogram<u64> {
-    // The bounds are constants that hdrhistogram accepts (low >= 1, high >= 2 * low,
-    // sigfig <= 5), so this cannot fail.
-    Histogram::new_with_bounds(HIST_LOW_NS, HIST_HIGH_NS, HIST_SIGFIG)
-        .expect("constant histogram bounds are valid")
 }
 
 impl<C: Clock> Executor<C> {
     /// An executor over `clock` running `schedule`; allocates all histograms now.
     pub fn new(clock: C, schedule: Schedule, config: ExecConfig) -> Result<Self, ExecConfigError> {
         config.validate()?;
-        let task_wall = schedule.tasks.iter().map(|_| new_histogram()).collect();
         Ok(Executor {
+            stats: TimingStats::new(schedule.len()),
             clock,
             period_ns: config.period_ns(),
             schedule,
@@ -706,16 +573,7 @@ impl<C: Clock> Executor<C> {
             started: false,
             next_tick: 0,
             halted_at: None,
-            overruns: 0,
-            overruns_in_grace: 0,
             consecutive: 0,
-            max_consecutive: 0,
-            task_runs: [0; MAX_TASKS],
-            task_max_clock_ns: [0; MAX_TASKS],
-            wake_latency: new_histogram(),
-            wake_extremes: Extremes::EMPTY,
-            task_wall,
-            task_wall_extremes: [Extremes::EMPTY; MAX_TASKS],
             last: None,
         })
     }
@@ -780,14 +638,25 @@ impl<C: Clock> Executor<C> {
             self.start = self.clock.now();
             self.started = true;
         }
-        let tick = self.next_tick;
+        let mut timing = self.wake(self.next_tick);
+        if let Err(e) = self.run_due_tasks(sys, &mut timing) {
+            timing.clock.finish = self.clock.now();
+            self.last = Some(timing);
+            self.next_tick = timing.clock.tick + 1;
+            self.halted_at = Some(timing.clock.tick);
+            return Err(e);
+        }
+        self.finish_tick(timing)
+    }
+
+    /// Sleeps until the deadline of `tick` and records how late it woke; the tick's timing
+    /// so far.
+    fn wake(&mut self, tick: u64) -> TickTiming {
         let deadline = self.deadline(tick);
         let wake = self.clock.sleep_until(deadline);
         let wake_latency_ns = wake.as_nanos().saturating_sub(deadline.as_nanos());
-        self.wake_latency.saturating_record(wake_latency_ns);
-        self.wake_extremes.record(wake_latency_ns);
-
-        let mut timing = TickTiming {
+        self.stats.record_wake(wake_latency_ns);
+        TickTiming {
             clock: ClockTick {
                 tick,
                 deadline,
@@ -800,8 +669,17 @@ impl<C: Clock> Executor<C> {
                 exec_ns: [0; MAX_TASKS],
             },
             wall: WallTick::default(),
-        };
+        }
+    }
 
+    /// Runs the tasks due in the tick, in declaration order, measuring each; stops at the
+    /// first that fails.
+    fn run_due_tasks<S: System>(
+        &mut self,
+        sys: &mut S,
+        timing: &mut TickTiming,
+    ) -> Result<(), ExecError<S::Error>> {
+        let (tick, deadline) = (timing.clock.tick, timing.clock.deadline);
         for (i, spec) in self.schedule.tasks.iter().enumerate() {
             if !spec.is_due(tick) {
                 continue;
@@ -816,42 +694,37 @@ impl<C: Clock> Executor<C> {
                 .now()
                 .as_nanos()
                 .saturating_sub(clock_before.as_nanos());
-
             timing.clock.ran_mask |= 1 << i;
             timing.clock.exec_ns[i] = clock_ns;
             timing.wall.exec_ns[i] = wall_ns;
-            self.task_runs[i] += 1;
-            self.task_max_clock_ns[i] = self.task_max_clock_ns[i].max(clock_ns);
-            if let Some(h) = self.task_wall.get_mut(i) {
-                h.saturating_record(wall_ns);
-            }
-            self.task_wall_extremes[i].record(wall_ns);
-
-            if let Err(source) = result {
-                timing.clock.finish = self.clock.now();
-                self.last = Some(timing);
-                self.next_tick = tick + 1;
-                self.halted_at = Some(tick);
-                return Err(ExecError::Task {
-                    task: id,
-                    name: spec.name,
-                    tick,
-                    source,
-                });
-            }
+            self.stats.record_task(i, clock_ns, wall_ns);
+            result.map_err(|source| ExecError::Task {
+                task: id,
+                name: spec.name,
+                tick,
+                source,
+            })?;
         }
+        Ok(())
+    }
 
+    /// Ends a tick whose tasks all ran: detects an overrun and applies the overrun policy.
+    fn finish_tick<E: std::error::Error + 'static>(
+        &mut self,
+        mut timing: TickTiming,
+    ) -> Result<TickTiming, ExecError<E>> {
+        let tick = timing.clock.tick;
         let finish = self.clock.now();
-        let next_deadline = deadline.as_nanos().saturating_add(self.period_ns);
+        let next_deadline = timing
+            .clock
+            .deadline
+            .as_nanos()
+            .saturating_add(self.period_ns);
         let overrun = finish.as_nanos() > next_deadline;
         let in_grace = tick < self.config.grace_ticks;
         if overrun {
-            self.overruns += 1;
             self.consecutive += 1;
-            self.max_consecutive = self.max_consecutive.max(self.consecutive);
-            if in_grace {
-                self.overruns_in_grace += 1;
-            }
+            self.stats.record_overrun(self.consecutive, in_grace);
         } else {
             self.consecutive = 0;
         }
@@ -860,15 +733,7 @@ impl<C: Clock> Executor<C> {
         timing.clock.consecutive_overruns = self.consecutive;
         self.last = Some(timing);
         self.next_tick = tick + 1;
-
-        let halt = overrun
-            && !in_grace
-            && match self.config.overrun {
-                OverrunPolicy::HaltOnFirst => true,
-                OverrunPolicy::TolerateConsecutive(n) => self.consecutive > u64::from(n),
-                OverrunPolicy::LogOnly => false,
-            };
-        if halt {
+        if overrun && !in_grace && self.policy_halts() {
             self.halted_at = Some(tick);
             return Err(ExecError::Overrun {
                 tick,
@@ -877,6 +742,16 @@ impl<C: Clock> Executor<C> {
             });
         }
         Ok(timing)
+    }
+
+    /// Whether the overrun policy halts after an overrun outside the grace period, given the
+    /// overruns in a row so far.
+    fn policy_halts(&self) -> bool {
+        match self.config.overrun {
+            OverrunPolicy::HaltOnFirst => true,
+            OverrunPolicy::TolerateConsecutive(n) => self.consecutive > u64::from(n),
+            OverrunPolicy::LogOnly => false,
+        }
     }
 
     /// Run ticks until `stop` says so, `on_tick` returns `ControlFlow::Break(())`, or an error.
@@ -918,48 +793,23 @@ impl<C: Clock> Executor<C> {
 
     /// The timing so far. Allocates (call it after the run).
     pub fn report(&self) -> TimingReport {
-        let names = self.schedule.tasks.iter().map(|t| t.name);
-        TimingReport {
+        let run = RunFigures {
             simulated_clock: self.clock.is_simulated(),
-            clock: ClockReport {
-                period_ns: self.period_ns,
-                ticks: self.next_tick,
-                overruns: self.overruns,
-                overruns_in_grace: self.overruns_in_grace,
-                max_consecutive_overruns: self.max_consecutive,
-                wake_latency: Percentiles::of(&self.wake_latency, &self.wake_extremes),
-                tasks: names
-                    .clone()
-                    .enumerate()
-                    .map(|(i, name)| TaskClockReport {
-                        name,
-                        runs: self.task_runs[i],
-                        max_exec_ns: self.task_max_clock_ns[i],
-                    })
-                    .collect(),
-                halted_at_tick: self.halted_at,
-            },
-            wall: WallReport {
-                tasks: names
-                    .zip(&self.task_wall)
-                    .zip(&self.task_wall_extremes)
-                    .map(|((name, h), exact)| TaskWallReport {
-                        name,
-                        exec: Percentiles::of(h, exact),
-                    })
-                    .collect(),
-            },
-        }
+            period_ns: self.period_ns,
+            ticks: self.next_tick,
+            halted_at_tick: self.halted_at,
+        };
+        self.stats.report(&self.schedule, run)
     }
 
     /// The wake-up latency histogram (ns), for callers that want more than [`Percentiles`].
     pub fn wake_latency_histogram(&self) -> &Histogram<u64> {
-        &self.wake_latency
+        self.stats.wake_latency_histogram()
     }
 
     /// The wall-clock execution-time histogram (ns) of `task`.
     pub fn task_wall_histogram(&self, task: TaskId) -> Option<&Histogram<u64>> {
-        self.task_wall.get(task.index())
+        self.stats.task_wall_histogram(task.index())
     }
 }
 

@@ -5,3 +5,4 @@
 
 pub mod clock;
 pub mod exec;
+pub mod stats;
