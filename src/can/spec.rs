@@ -216,64 +216,8 @@ impl FromStr for BusSpec {
             return Err(err(spec, "unknown backend", EXPECT_ANY));
         };
         match scheme {
-            "socketcan" => {
-                let iface = rest;
-                if iface.is_empty() || iface.len() > IFACE_NAME_MAX {
-                    return Err(err(
-                        spec,
-                        format!("interface name is {} bytes long", iface.len()),
-                        EXPECT_SOCKETCAN,
-                    ));
-                }
-                if iface == "."
-                    || iface == ".."
-                    || !iface
-                        .bytes()
-                        .all(|b| b.is_ascii_graphic() && b != b'/' && b != b':')
-                {
-                    return Err(err(
-                        spec,
-                        format!("`{iface}` is not a valid interface name (no `/`, `:` or spaces)"),
-                        EXPECT_SOCKETCAN,
-                    ));
-                }
-                Ok(BusSpec::SocketCan {
-                    iface: iface.to_owned(),
-                })
-            }
-            "slcan" => {
-                let (port, baud) = match rest.rsplit_once('@') {
-                    Some((port, baud)) => {
-                        let value = baud
-                            .parse::<u32>()
-                            .ok()
-                            .filter(|b| (SLCAN_MIN_TTY_BAUD..=SLCAN_MAX_TTY_BAUD).contains(b));
-                        let Some(value) = value else {
-                            return Err(err(
-                                spec,
-                                format!("baud `{baud}` is not a number 1200..=4000000"),
-                                EXPECT_SLCAN,
-                            ));
-                        };
-                        (port, value)
-                    }
-                    None => (rest, SLCAN_DEFAULT_TTY_BAUD),
-                };
-                if port.is_empty() {
-                    return Err(err(spec, "the serial port is missing", EXPECT_SLCAN));
-                }
-                if port.chars().any(|c| c.is_whitespace() || c.is_control()) {
-                    return Err(err(
-                        spec,
-                        format!("serial port `{port}` contains whitespace"),
-                        EXPECT_SLCAN,
-                    ));
-                }
-                Ok(BusSpec::Slcan {
-                    port: port.to_owned(),
-                    baud,
-                })
-            }
+            "socketcan" => parse_socketcan(spec, rest),
+            "slcan" => parse_slcan(spec, rest),
             "slcan-tcp" => {
                 let (host, port) = host_port(spec, rest, EXPECT_SLCAN_TCP, "address")?;
                 Ok(BusSpec::SlcanTcp {
@@ -281,25 +225,89 @@ impl FromStr for BusSpec {
                     port,
                 })
             }
-            "cannelloni" => {
-                let Some((local, remote)) = rest.split_once('@') else {
-                    return Err(err(
-                        spec,
-                        "no `@` between the local port and the peer",
-                        EXPECT_CANNELLONI,
-                    ));
-                };
-                let local_port = parse_port(spec, local, EXPECT_CANNELLONI, "local")?;
-                let (host, remote_port) = host_port(spec, remote, EXPECT_CANNELLONI, "peer")?;
-                Ok(BusSpec::Cannelloni {
-                    local_port,
-                    remote_host: host.to_owned(),
-                    remote_port,
-                })
-            }
+            "cannelloni" => parse_cannelloni(spec, rest),
             other => Err(err(spec, format!("unknown backend `{other}`"), EXPECT_ANY)),
         }
     }
+}
+
+/// `socketcan:IFACE`, `iface` being what follows the colon of `spec`.
+fn parse_socketcan(spec: &str, iface: &str) -> Result<BusSpec, BusSpecError> {
+    if iface.is_empty() || iface.len() > IFACE_NAME_MAX {
+        return Err(err(
+            spec,
+            format!("interface name is {} bytes long", iface.len()),
+            EXPECT_SOCKETCAN,
+        ));
+    }
+    if iface == "."
+        || iface == ".."
+        || !iface
+            .bytes()
+            .all(|b| b.is_ascii_graphic() && b != b'/' && b != b':')
+    {
+        return Err(err(
+            spec,
+            format!("`{iface}` is not a valid interface name (no `/`, `:` or spaces)"),
+            EXPECT_SOCKETCAN,
+        ));
+    }
+    Ok(BusSpec::SocketCan {
+        iface: iface.to_owned(),
+    })
+}
+
+/// `slcan:PORT[@BAUD]`, `rest` being what follows the colon of `spec`.
+fn parse_slcan(spec: &str, rest: &str) -> Result<BusSpec, BusSpecError> {
+    let (port, baud) = match rest.rsplit_once('@') {
+        Some((port, baud)) => {
+            let value = baud
+                .parse::<u32>()
+                .ok()
+                .filter(|b| (SLCAN_MIN_TTY_BAUD..=SLCAN_MAX_TTY_BAUD).contains(b));
+            let Some(value) = value else {
+                return Err(err(
+                    spec,
+                    format!("baud `{baud}` is not a number 1200..=4000000"),
+                    EXPECT_SLCAN,
+                ));
+            };
+            (port, value)
+        }
+        None => (rest, SLCAN_DEFAULT_TTY_BAUD),
+    };
+    if port.is_empty() {
+        return Err(err(spec, "the serial port is missing", EXPECT_SLCAN));
+    }
+    if port.chars().any(|c| c.is_whitespace() || c.is_control()) {
+        return Err(err(
+            spec,
+            format!("serial port `{port}` contains whitespace"),
+            EXPECT_SLCAN,
+        ));
+    }
+    Ok(BusSpec::Slcan {
+        port: port.to_owned(),
+        baud,
+    })
+}
+
+/// `cannelloni:LOCALPORT@HOST:PORT`, `rest` being what follows the colon of `spec`.
+fn parse_cannelloni(spec: &str, rest: &str) -> Result<BusSpec, BusSpecError> {
+    let Some((local, remote)) = rest.split_once('@') else {
+        return Err(err(
+            spec,
+            "no `@` between the local port and the peer",
+            EXPECT_CANNELLONI,
+        ));
+    };
+    let local_port = parse_port(spec, local, EXPECT_CANNELLONI, "local")?;
+    let (host, remote_port) = host_port(spec, remote, EXPECT_CANNELLONI, "peer")?;
+    Ok(BusSpec::Cannelloni {
+        local_port,
+        remote_host: host.to_owned(),
+        remote_port,
+    })
 }
 
 fn write_host(f: &mut fmt::Formatter<'_>, host: &str) -> fmt::Result {

@@ -243,55 +243,55 @@ impl GainCheck {
                 expected,
             })
         };
-        let within = |x: f64, lo: f64, hi: f64| x.is_finite() && x >= lo && x <= hi;
-        if !within(self.contact_stiffness_npm, 0.0, 1e7) {
-            return bad(
+        let ticks = f64::from(self.command_every_ticks);
+        let bounds = [
+            (
                 "contact_stiffness_npm",
                 self.contact_stiffness_npm,
+                (0.0, 1e7),
                 "a stiffness in [0, 1e7] N/m",
-            );
-        }
-        if !within(self.lateral_stiffness_npm, 0.0, 1e7) {
-            return bad(
+            ),
+            (
                 "lateral_stiffness_npm",
                 self.lateral_stiffness_npm,
+                (0.0, 1e7),
                 "a stiffness in [0, 1e7] N/m",
-            );
-        }
-        if !within(self.rotational_stiffness_nmprad, 0.0, 1e5) {
-            return bad(
+            ),
+            (
                 "rotational_stiffness_nmprad",
                 self.rotational_stiffness_nmprad,
+                (0.0, 1e5),
                 "a stiffness in [0, 1e5] N m/rad",
-            );
-        }
-        if !within(self.controller_period_s, 1e-5, 0.1) {
-            return bad(
+            ),
+            (
                 "controller_period_s",
                 self.controller_period_s,
+                (1e-5, 0.1),
                 "a period in [1e-5, 0.1] s",
-            );
-        }
-        if !(1..=1000).contains(&self.command_every_ticks) {
-            return bad(
+            ),
+            (
                 "command_every_ticks",
-                f64::from(self.command_every_ticks),
+                ticks,
+                (1.0, 1000.0),
                 "a whole number of ticks in [1, 1000]",
-            );
-        }
-        if !within(self.arm_tau_s, 1e-4, 10.0) {
-            return bad(
+            ),
+            (
                 "arm_tau_s",
                 self.arm_tau_s,
+                (1e-4, 10.0),
                 "a time constant in [1e-4, 10] s",
-            );
-        }
-        if !within(self.arm_dsp_period_s, self.controller_period_s, 1.0) {
-            return bad(
+            ),
+            (
                 "arm_dsp_period_s",
                 self.arm_dsp_period_s,
+                (self.controller_period_s, 1.0),
                 "a period in [controller_period_s, 1] s",
-            );
+            ),
+        ];
+        for (field, value, (lo, hi), expected) in bounds {
+            if !(value.is_finite() && value >= lo && value <= hi) {
+                return bad(field, value, expected);
+            }
         }
         let ratio = self.arm_dsp_period_s / self.controller_period_s;
         if (ratio - ratio.round()).abs() > 1e-6 * ratio {
@@ -301,12 +301,10 @@ impl GainCheck {
                 "a whole multiple of controller_period_s",
             );
         }
-        let dsp = ratio.round() as u64;
-        let n = u64::from(self.command_every_ticks);
-        if n / gcd(n, dsp) * dsp > MAX_HYPERPERIOD_TICKS {
+        if self.schedule().1 > MAX_HYPERPERIOD_TICKS {
             return bad(
                 "command_every_ticks",
-                f64::from(self.command_every_ticks),
+                ticks,
                 "a decimation whose hyperperiod with the DSP period is at most 100000 ticks",
             );
         }

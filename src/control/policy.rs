@@ -202,136 +202,116 @@ const B_D_ANG: [&str; 3] = [
 const B_F_LIN: [&str; 3] = ["b_f_linear[0]", "b_f_linear[1]", "b_f_linear[2]"];
 const B_F_ANG: [&str; 3] = ["b_f_angular[0]", "b_f_angular[1]", "b_f_angular[2]"];
 
-/// Checks `lo <= value <= hi` (or `lo < value` when `lo_open`), rejecting NaN and infinities.
-fn check(
-    name: &'static str,
-    value: f64,
+/// Bounds of a parameter: `lo <= value <= hi` (`lo < value` when `lo_open`), never NaN or
+/// infinite, and how an error words them.
+struct Bounds {
     lo: f64,
     lo_open: bool,
     hi: f64,
     expected: &'static str,
-) -> Result<(), PolicyError> {
-    let above = if lo_open { value > lo } else { value >= lo };
-    if value.is_finite() && above && value <= hi {
-        Ok(())
-    } else {
-        Err(PolicyError::InvalidParameter {
-            name,
-            value,
+}
+
+impl Bounds {
+    /// `[lo, hi]`.
+    const fn closed(lo: f64, hi: f64, expected: &'static str) -> Self {
+        Bounds {
+            lo,
+            lo_open: false,
+            hi,
             expected,
-        })
+        }
     }
+
+    /// `(lo, hi]`.
+    const fn open_below(lo: f64, hi: f64, expected: &'static str) -> Self {
+        Bounds {
+            lo_open: true,
+            ..Self::closed(lo, hi, expected)
+        }
+    }
+
+    /// `Ok` when `value` is within, else the error naming the parameter `name`.
+    fn check(&self, name: &'static str, value: f64) -> Result<(), PolicyError> {
+        let above = if self.lo_open {
+            value > self.lo
+        } else {
+            value >= self.lo
+        };
+        if value.is_finite() && above && value <= self.hi {
+            Ok(())
+        } else {
+            Err(PolicyError::InvalidParameter {
+                name,
+                value,
+                expected: self.expected,
+            })
+        }
+    }
+}
+
+const MASS: Bounds = Bounds::closed(1e-3, 100.0, "a mass in [0.001, 100] kg");
+const INERTIA: Bounds = Bounds::closed(1e-5, 10.0, "an inertia in [1e-5, 10] kg m^2");
+const LINEAR_DAMPING: Bounds = Bounds::closed(1e-2, 1e4, "a damping in [0.01, 1e4] N s/m");
+const ANGULAR_DAMPING: Bounds = Bounds::closed(1e-4, 1e3, "a damping in [1e-4, 1e3] N m s/rad");
+const FORCE_GAIN: Bounds = Bounds::closed(0.0, 100.0, "a dimensionless gain in [0, 100]");
+
+/// The entry of `axis` in a pair of per-axis arrays, linear x, y, z and angular x, y, z.
+fn on_axis<'a, T>(linear: &'a [T; 3], angular: &'a [T; 3], axis: PolicyAxis) -> &'a T {
+    let i = axis.index();
+    if i < 3 { &linear[i] } else { &angular[i - 3] }
 }
 
 impl PolicyParams {
     /// Checks every field against its documented bounds; the error names the first bad field.
     pub fn validate(&self) -> Result<(), PolicyError> {
         for i in 0..3 {
-            check(
-                M_D_LIN[i],
-                self.m_d_linear_kg[i],
-                1e-3,
-                false,
-                100.0,
-                "a mass in [0.001, 100] kg",
-            )?;
-            check(
-                M_D_ANG[i],
-                self.m_d_angular_kgm2[i],
-                1e-5,
-                false,
-                10.0,
-                "an inertia in [1e-5, 10] kg m^2",
-            )?;
-            check(
-                B_D_LIN[i],
-                self.b_d_linear_nspm[i],
-                1e-2,
-                false,
-                1e4,
-                "a damping in [0.01, 1e4] N s/m",
-            )?;
-            check(
-                B_D_ANG[i],
-                self.b_d_angular_nmsprad[i],
-                1e-4,
-                false,
-                1e3,
-                "a damping in [1e-4, 1e3] N m s/rad",
-            )?;
-            check(
-                B_F_LIN[i],
-                self.b_f_linear[i],
-                0.0,
-                false,
-                100.0,
-                "a dimensionless gain in [0, 100]",
-            )?;
-            check(
-                B_F_ANG[i],
-                self.b_f_angular[i],
-                0.0,
-                false,
-                100.0,
-                "a dimensionless gain in [0, 100]",
-            )?;
+            MASS.check(M_D_LIN[i], self.m_d_linear_kg[i])?;
+            INERTIA.check(M_D_ANG[i], self.m_d_angular_kgm2[i])?;
+            LINEAR_DAMPING.check(B_D_LIN[i], self.b_d_linear_nspm[i])?;
+            ANGULAR_DAMPING.check(B_D_ANG[i], self.b_d_angular_nmsprad[i])?;
+            FORCE_GAIN.check(B_F_LIN[i], self.b_f_linear[i])?;
+            FORCE_GAIN.check(B_F_ANG[i], self.b_f_angular[i])?;
         }
-        check(
-            "f_dy_n",
-            self.f_dy_n,
-            -50.0,
-            false,
-            50.0,
-            "a force in [-50, 50] N",
-        )?;
-        check(
-            "f_dz_n",
-            self.f_dz_n,
-            0.0,
-            false,
-            50.0,
-            "a force in [0, 50] N",
-        )?;
-        check(
-            "alpha",
-            self.alpha,
-            0.0,
-            false,
-            1.0,
-            "a dimensionless gate strength in [0, 1]",
-        )?;
-        check(
-            "f_s_n",
-            self.f_s_n,
-            1e-3,
-            false,
-            100.0,
-            "a force scale in [0.001, 100] N",
-        )?;
-        check(
-            "max_linear_mps",
-            self.max_linear_mps,
-            0.0,
-            true,
-            0.2,
-            "a speed in (0, 0.2] m/s",
-        )?;
-        check(
-            "max_angular_radps",
-            self.max_angular_radps,
-            0.0,
-            true,
-            1.07,
-            "an angular speed in (0, 1.07] rad/s",
-        )?;
-        check(
-            "filter_cutoff_hz",
-            self.filter_cutoff_hz,
-            0.0,
-            false,
-            1000.0,
-            "a cutoff in [0, 1000] Hz (0 = filter off)",
-        )?;
+        let scalars = [
+            (
+                "f_dy_n",
+                self.f_dy_n,
+                Bounds::closed(-50.0, 50.0, "a force in [-50, 50] N"),
+            ),
+            (
+                "f_dz_n",
+                self.f_dz_n,
+                Bounds::closed(0.0, 50.0, "a force in [0, 50] N"),
+            ),
+            (
+                "alpha",
+                self.alpha,
+                Bounds::closed(0.0, 1.0, "a dimensionless gate strength in [0, 1]"),
+            ),
+            (
+                "f_s_n",
+                self.f_s_n,
+                Bounds::closed(1e-3, 100.0, "a force scale in [0.001, 100] N"),
+            ),
+            (
+                "max_linear_mps",
+                self.max_linear_mps,
+                Bounds::open_below(0.0, 0.2, "a speed in (0, 0.2] m/s"),
+            ),
+            (
+                "max_angular_radps",
+                self.max_angular_radps,
+                Bounds::open_below(0.0, 1.07, "an angular speed in (0, 1.07] rad/s"),
+            ),
+            (
+                "filter_cutoff_hz",
+                self.filter_cutoff_hz,
+                Bounds::closed(0.0, 1000.0, "a cutoff in [0, 1000] Hz (0 = filter off)"),
+            ),
+        ];
+        for (name, value, bounds) in scalars {
+            bounds.check(name, value)?;
+        }
         Ok(())
     }
 
@@ -378,32 +358,17 @@ impl PolicyParams {
 
     /// `M_d` of an axis (kg or kg m^2).
     pub fn m_d(&self, axis: PolicyAxis) -> f64 {
-        let i = axis.index();
-        if i < 3 {
-            self.m_d_linear_kg[i]
-        } else {
-            self.m_d_angular_kgm2[i - 3]
-        }
+        *on_axis(&self.m_d_linear_kg, &self.m_d_angular_kgm2, axis)
     }
 
     /// `B_d` of an axis (N s/m or N m s/rad).
     pub fn b_d(&self, axis: PolicyAxis) -> f64 {
-        let i = axis.index();
-        if i < 3 {
-            self.b_d_linear_nspm[i]
-        } else {
-            self.b_d_angular_nmsprad[i - 3]
-        }
+        *on_axis(&self.b_d_linear_nspm, &self.b_d_angular_nmsprad, axis)
     }
 
     /// `B_f` of an axis (dimensionless).
     pub fn b_f(&self, axis: PolicyAxis) -> f64 {
-        let i = axis.index();
-        if i < 3 {
-            self.b_f_linear[i]
-        } else {
-            self.b_f_angular[i - 3]
-        }
+        *on_axis(&self.b_f_linear, &self.b_f_angular, axis)
     }
 
     /// Sets `B_f` of an axis (not validated here).
@@ -418,8 +383,7 @@ impl PolicyParams {
 
     /// Configuration name of the `B_f` entry of an axis, e.g. `b_f_linear[2]`.
     pub fn b_f_field(axis: PolicyAxis) -> &'static str {
-        let i = axis.index();
-        if i < 3 { B_F_LIN[i] } else { B_F_ANG[i - 3] }
+        *on_axis(&B_F_LIN, &B_F_ANG, axis)
     }
 }
 

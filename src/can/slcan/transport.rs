@@ -275,6 +275,8 @@ fn take_frames(io: &mut IoSide, client: &mut Client, now_ns: u64) {
     }
 }
 
+/// The I/O thread's task for one adapter: opens the channel (answering `ready`), then moves
+/// frames both ways until stopped or the connection fails, and closes the channel.
 async fn run_client<S: AsyncRead + AsyncWrite + Unpin>(
     mut io: IoSide,
     ready: Ready<()>,
@@ -286,99 +288,33 @@ async fn run_client<S: AsyncRead + AsyncWrite + Unpin>(
         Ok(c) => c,
         Err(e) => return ready.send(Err(e.into())),
     };
-    let mut mirrors = Mirrors::default();
     let mut buf = vec![0u8; READ_BUF];
-
-    // Open sequence: C, S, (Z1), O; wait for the answer to O.
-    let opened = async {
-        client.open().map_err(|e| io::Error::other(e.to_string()))?;
-        flush_client(&mut stream, &mut client).await?;
-        // The first bytes, to tell a busy server's refusal from an adapter that hung up.
-        let mut head = BusyMatch::default();
-        loop {
-            let n = stream.read(&mut buf).await?;
-            if n == 0 {
-                if head.matched() {
-                    return Err(busy_error());
-                }
-                return Err(io::Error::new(
-                    io::ErrorKind::UnexpectedEof,
-                    "the port closed during the open sequence",
-                ));
-            }
-            head.feed(&buf[..n]);
-            if head.matched() {
-                return Err(busy_error());
-            }
-            let now = monotonic_ns();
-            client.handle_bytes(SimTime::from_nanos(now), &buf[..n]);
-            take_frames(&mut io, &mut client, now);
-            match client.state() {
-                ClientState::Open => return Ok(true),
-                ClientState::Closed => return Ok(false),
-                ClientState::Opening => {}
-            }
-        }
-    };
-    let timeout = Duration::from_millis(u64::from(config.open_timeout_ms));
-    match tokio::time::timeout(timeout, opened).await {
-        Ok(Ok(true)) => {}
-        Ok(Ok(false)) => return ready.send(Err(TransportError::OpenRefused { endpoint })),
-        Ok(Err(source)) => {
-            return ready.send(Err(TransportError::Connect {
-                what: "the SLCAN adapter",
-                addr: endpoint,
-                source,
-            }));
-        }
-        Err(_) => {
-            return ready.send(Err(TransportError::OpenTimeout {
-                endpoint,
-                timeout_ms: config.open_timeout_ms,
-            }));
-        }
+    let opened = open_client(
+        &mut io,
+        &mut stream,
+        &mut client,
+        &mut buf,
+        &config,
+        &endpoint,
+    );
+    if let Err(e) = opened.await {
+        return ready.send(Err(e));
     }
+    let mut mirrors = Mirrors::default();
     sync_client(&io, &client, &mut mirrors);
     add(&io.counters().connections, 1);
     io.shared.set_state(LinkState::Up);
     ready.send(Ok(()));
 
-    let poll_flags = config.flags_poll_ms > 0;
-    let mut flags_tick = tokio::time::interval(Duration::from_millis(u64::from(
-        config.flags_poll_ms.max(10),
-    )));
-    flags_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-
-    let failure = loop {
-        if io.stopping() {
-            break None;
-        }
-        tokio::select! {
-            r = stream.read(&mut buf) => match r {
-                Ok(0) => break Some(io::Error::new(
-                    io::ErrorKind::UnexpectedEof,
-                    "the adapter closed the connection (unplugged?)",
-                )),
-                Ok(n) => {
-                    let now = monotonic_ns();
-                    client.handle_bytes(SimTime::from_nanos(now), &buf[..n]);
-                    // Counters first: a frame seen on the real-time side implies them.
-                    sync_client(&io, &client, &mut mirrors);
-                    take_frames(&mut io, &mut client, now);
-                }
-                Err(e) => break Some(e),
-            },
-            r = io.kicked() => if let Err(e) = r { break Some(e) },
-            _ = flags_tick.tick(), if poll_flags => {
-                // Only a full queue refuses, and the pump below drains it.
-                let _ = client.request_flags();
-            }
-        }
-        if let Err(e) = pump_client_tx(&mut io, &mut stream, &mut client).await {
-            break Some(e);
-        }
-    };
-    if let Some(e) = failure {
+    let served = serve_client(
+        &mut io,
+        &mut stream,
+        &mut client,
+        &mut buf,
+        &mut mirrors,
+        &config,
+    );
+    if let Some(e) = served.await {
         add(&io.counters().io_errors, 1);
         io.shared.note_error(format!("{endpoint}: {e}"));
         io.shared.set_state(LinkState::Down);
@@ -386,6 +322,116 @@ async fn run_client<S: AsyncRead + AsyncWrite + Unpin>(
     // Closing the channel is a courtesy to the adapter; ignore failures on the way out.
     if client.close().is_ok() {
         let _ = flush_client(&mut stream, &mut client).await;
+    }
+}
+
+/// Runs the open sequence within the configured time; the error names `endpoint`.
+async fn open_client<S: AsyncRead + AsyncWrite + Unpin>(
+    io: &mut IoSide,
+    stream: &mut S,
+    client: &mut Client,
+    buf: &mut [u8],
+    config: &BusConfig,
+    endpoint: &str,
+) -> Result<(), TransportError> {
+    let timeout = Duration::from_millis(u64::from(config.open_timeout_ms));
+    let endpoint = endpoint.to_string();
+    match tokio::time::timeout(timeout, open_sequence(io, stream, client, buf)).await {
+        Ok(Ok(true)) => Ok(()),
+        Ok(Ok(false)) => Err(TransportError::OpenRefused { endpoint }),
+        Ok(Err(source)) => Err(TransportError::Connect {
+            what: "the SLCAN adapter",
+            addr: endpoint,
+            source,
+        }),
+        Err(_) => Err(TransportError::OpenTimeout {
+            endpoint,
+            timeout_ms: config.open_timeout_ms,
+        }),
+    }
+}
+
+/// Open sequence: C, S, (Z1), O; waits for the answer to O. True when the channel opened,
+/// false when the adapter refused it.
+async fn open_sequence<S: AsyncRead + AsyncWrite + Unpin>(
+    io: &mut IoSide,
+    stream: &mut S,
+    client: &mut Client,
+    buf: &mut [u8],
+) -> io::Result<bool> {
+    client.open().map_err(|e| io::Error::other(e.to_string()))?;
+    flush_client(stream, client).await?;
+    // The first bytes, to tell a busy server's refusal from an adapter that hung up.
+    let mut head = BusyMatch::default();
+    loop {
+        let n = stream.read(buf).await?;
+        if n == 0 {
+            if head.matched() {
+                return Err(busy_error());
+            }
+            return Err(io::Error::new(
+                io::ErrorKind::UnexpectedEof,
+                "the port closed during the open sequence",
+            ));
+        }
+        head.feed(&buf[..n]);
+        if head.matched() {
+            return Err(busy_error());
+        }
+        let now = monotonic_ns();
+        client.handle_bytes(SimTime::from_nanos(now), &buf[..n]);
+        take_frames(io, client, now);
+        match client.state() {
+            ClientState::Open => return Ok(true),
+            ClientState::Closed => return Ok(false),
+            ClientState::Opening => {}
+        }
+    }
+}
+
+/// Moves frames both ways over an open channel, asking for the flags when configured
+/// (`flags_poll_ms`), until the bench stops (`None`) or the connection fails (the error).
+async fn serve_client<S: AsyncRead + AsyncWrite + Unpin>(
+    io: &mut IoSide,
+    stream: &mut S,
+    client: &mut Client,
+    buf: &mut [u8],
+    mirrors: &mut Mirrors,
+    config: &BusConfig,
+) -> Option<io::Error> {
+    let poll_flags = config.flags_poll_ms > 0;
+    let mut flags_tick = tokio::time::interval(Duration::from_millis(u64::from(
+        config.flags_poll_ms.max(10),
+    )));
+    flags_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        if io.stopping() {
+            return None;
+        }
+        tokio::select! {
+            r = stream.read(buf) => match r {
+                Ok(0) => return Some(io::Error::new(
+                    io::ErrorKind::UnexpectedEof,
+                    "the adapter closed the connection (unplugged?)",
+                )),
+                Ok(n) => {
+                    let now = monotonic_ns();
+                    client.handle_bytes(SimTime::from_nanos(now), &buf[..n]);
+                    // Counters first: a frame seen on the real-time side implies them.
+                    sync_client(io, client, mirrors);
+                    take_frames(io, client, now);
+                }
+                Err(e) => return Some(e),
+            },
+            r = io.kicked() => if let Err(e) = r { return Some(e) },
+            _ = flags_tick.tick(), if poll_flags => {
+                // Only a full queue refuses, and the pump below drains it.
+                let _ = client.request_flags();
+            }
+        }
+        if let Err(e) = pump_client_tx(io, stream, client).await {
+            return Some(e);
+        }
     }
 }
 
