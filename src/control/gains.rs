@@ -329,6 +329,17 @@ impl GainCheck {
         (k > 0.0).then_some(k)
     }
 
+    /// [`GainCheck::loop_stiffness`] of `axis`, once both the settings and `params` are valid.
+    fn validated_loop(
+        &self,
+        params: &PolicyParams,
+        axis: PolicyAxis,
+    ) -> Result<Option<f64>, GainError> {
+        self.validate()?;
+        params.validate()?;
+        Ok(self.loop_stiffness(axis))
+    }
+
     /// Spectral radius with `B_f` of `axis` replaced by `b_f`, worst over schedule phases.
     fn radius_with(
         &self,
@@ -381,10 +392,9 @@ impl GainCheck {
         params: &PolicyParams,
         axis: PolicyAxis,
     ) -> Result<Option<f64>, GainError> {
-        self.validate()?;
-        params.validate()?;
+        let k = self.validated_loop(params, axis)?;
         let b_f = params.b_f(axis);
-        match self.loop_stiffness(axis) {
+        match k {
             Some(k) if b_f > 0.0 => self.radius_with(params, axis, k, b_f).map(Some),
             _ => Ok(None),
         }
@@ -398,9 +408,7 @@ impl GainCheck {
         params: &PolicyParams,
         axis: PolicyAxis,
     ) -> Result<Option<f64>, GainError> {
-        self.validate()?;
-        params.validate()?;
-        let Some(k) = self.loop_stiffness(axis) else {
+        let Some(k) = self.validated_loop(params, axis)? else {
             return Ok(None);
         };
         let stable = |b_f: f64| self.radius_with(params, axis, k, b_f).map(|r| r < 1.0);

@@ -61,16 +61,10 @@ use firmware_sim::util::spatial::Wrench;
 use firmware_sim::util::time::SimTime;
 use serde::{Deserialize, Serialize};
 
-use crate::control::clients::netcanoem::FtClientError;
-use crate::control::clients::netcanoem::FtClientState;
-use crate::control::clients::netcanoem::FtMeasurement;
-use crate::control::clients::netcanoem::FtStartupStep;
-use crate::control::clients::netcanoem::FtToolTransform;
-use crate::control::clients::netcanoem::Tare;
-use crate::control::clients::netcanoem::ToolMap;
-use crate::control::clients::netcanoem::check_u32;
-use crate::control::clients::netcanoem::invalid;
-use crate::control::clients::netcanoem::ms;
+use crate::control::clients::ft::{
+    FtClientError, FtClientState, FtMeasurement, FtStartupStep, FtToolTransform, Measurements,
+    check_u32, invalid, ms,
+};
 
 /// Capacity of the transmit buffer (bytes): the longest jam.
 const TX_CAPACITY: usize = 256;
@@ -220,7 +214,6 @@ pub struct ClientCounters {
 #[derive(Debug, Clone)]
 pub struct Client {
     config: ClientConfig,
-    tool: ToolMap,
     state: FtClientState,
     error: Option<FtClientError>,
     tx: Ring<u8, TX_CAPACITY>,
@@ -237,9 +230,7 @@ pub struct Client {
     stream_since: SimTime,
     last_frame: Option<SimTime>,
     lost: bool,
-    tare: Tare,
-    latest: Option<FtMeasurement>,
-    seq: u64,
+    measurements: Measurements,
     counters: ClientCounters,
 }
 
@@ -250,7 +241,6 @@ impl Client {
         config.validate()?;
         Ok(Client {
             config: config.clone(),
-            tool: ToolMap::new(&config.sensor_to_tool),
             state: FtClientState::Starting(FtStartupStep::StopStream),
             error: None,
             tx: Ring::new(),
@@ -266,9 +256,11 @@ impl Client {
             stream_since: SimTime::ZERO,
             last_frame: None,
             lost: false,
-            tare: Tare::new(config.tare_samples, config.tare_at_start),
-            latest: None,
-            seq: 0,
+            measurements: Measurements::new(
+                &config.sensor_to_tool,
+                config.tare_samples,
+                config.tare_at_start,
+            ),
             counters: ClientCounters::default(),
         })
     }
@@ -326,12 +318,12 @@ impl Client {
     /// The latest measurement; `None` until the first tare completes (or the first frame,
     /// with taring at start off).
     pub fn latest(&self) -> Option<&FtMeasurement> {
-        self.latest.as_ref()
+        self.measurements.latest()
     }
 
     /// Time since the latest measurement was received; `None` when there is none.
     pub fn age(&self, now: SimTime) -> Option<Duration> {
-        self.latest.map(|m| now.saturating_since(m.rx_time))
+        self.measurements.age(now)
     }
 
     /// True while no valid stream frame has come for [`ClientConfig::stream_loss_ms`]
@@ -342,27 +334,18 @@ impl Client {
 
     /// The current tare bias (sensor frame, N and N m); zero before the first tare.
     pub fn tare_bias(&self) -> Wrench {
-        Wrench::from_vector(self.tare.bias())
+        self.measurements.tare_bias()
     }
 
     /// True while a tare is averaging.
     pub fn tare_in_progress(&self) -> bool {
-        self.tare.active()
+        self.measurements.tare_in_progress()
     }
 
     /// Starts a tare over the next [`ClientConfig::tare_samples`] frames. Call it only
     /// while the tool is out of contact.
     pub fn begin_tare(&mut self) -> Result<(), FtClientError> {
-        match self.state {
-            FtClientState::Running | FtClientState::Taring => {
-                if !self.tare.begin() {
-                    return Err(FtClientError::TareDisabled);
-                }
-                self.state = FtClientState::Taring;
-                Ok(())
-            }
-            state => Err(FtClientError::NotReady { state }),
-        }
+        self.measurements.begin_tare(&mut self.state)
     }
 
     /// Stops the session: queues the 0xFF jam (after any unsent bytes) so the caller can
@@ -591,9 +574,8 @@ impl Client {
         let slave = self.config.slave_id;
         while self.rx_len > 0 {
             let buf = &self.rx[..self.rx_len];
-            if step == FtStartupStep::StartStream {
+            let stop = if step == FtStartupStep::StartStream {
                 match ft300::decode_fc16_echo(slave, buf) {
-                    Err(ft300::Error::Incomplete { .. }) => return,
                     Ok(_) => {
                         let exact =
                             buf[..8] == ft300::fc16_echo(slave, ft300::REG_SELECT_OUTPUT, 1);
@@ -603,44 +585,51 @@ impl Client {
                             return;
                         }
                         self.counters.bad_replies += 1;
+                        false
                     }
-                    Err(ft300::Error::Exception { code, .. }) => {
-                        self.consume(5);
-                        self.on_exception(now, step, code);
-                        return;
-                    }
-                    Err(_) => {
-                        self.counters.modbus_garbage_bytes += 1;
-                        self.consume(1);
-                    }
+                    Err(e) => self.on_not_a_reply(now, step, e),
                 }
-                continue;
-            }
-            let expected = match step {
-                FtStartupStep::Probe => 1,
-                FtStartupStep::FirmwareVersion => 3,
-                _ => 4,
+            } else {
+                let expected = match step {
+                    FtStartupStep::Probe => 1,
+                    FtStartupStep::FirmwareVersion => 3,
+                    _ => 4,
+                };
+                let mut regs = [0u16; 4];
+                match ft300::decode_fc03_response(slave, buf, &mut regs) {
+                    Ok(n) => {
+                        self.consume(5 + 2 * n);
+                        if n == expected {
+                            self.on_registers(now, step, &regs);
+                            return;
+                        }
+                        self.counters.bad_replies += 1;
+                        false
+                    }
+                    Err(e) => self.on_not_a_reply(now, step, e),
+                }
             };
-            let mut regs = [0u16; 4];
-            match ft300::decode_fc03_response(slave, buf, &mut regs) {
-                Err(ft300::Error::Incomplete { .. }) => return,
-                Ok(n) => {
-                    self.consume(5 + 2 * n);
-                    if n == expected {
-                        self.on_registers(now, step, &regs);
-                        return;
-                    }
-                    self.counters.bad_replies += 1;
-                }
-                Err(ft300::Error::Exception { code, .. }) => {
-                    self.consume(5);
-                    self.on_exception(now, step, code);
-                    return;
-                }
-                Err(_) => {
-                    self.counters.modbus_garbage_bytes += 1;
-                    self.consume(1);
-                }
+            if stop {
+                return;
+            }
+        }
+    }
+
+    /// Handles the head of the reply buffer when it is not the reply `step` waits for: an
+    /// incomplete reply waits for more bytes, an exception is consumed and answered, anything
+    /// else loses one byte as garbage. True when parsing stops here.
+    fn on_not_a_reply(&mut self, now: SimTime, step: FtStartupStep, e: ft300::Error) -> bool {
+        match e {
+            ft300::Error::Incomplete { .. } => true,
+            ft300::Error::Exception { code, .. } => {
+                self.consume(5);
+                self.on_exception(now, step, code);
+                true
+            }
+            _ => {
+                self.counters.modbus_garbage_bytes += 1;
+                self.consume(1);
+                false
             }
         }
     }
@@ -705,11 +694,7 @@ impl Client {
         self.stream_since = now;
         self.last_frame = None;
         self.lost = false;
-        self.state = if self.config.tare_at_start && self.tare.begin() {
-            FtClientState::Taring
-        } else {
-            FtClientState::Running
-        };
+        self.state = self.measurements.started(self.config.tare_at_start);
     }
 
     fn on_frame(&mut self, now: SimTime, counts: &[i16; 6]) {
@@ -719,21 +704,10 @@ impl Client {
             self.error = None;
         }
         let raw = ft300::wrench_from_counts(counts).to_vector();
-        if self.tare.offer(&raw, true) {
+        if self.measurements.offer(now, &raw, 0, true) {
             self.counters.tares += 1;
             self.state = FtClientState::Running;
         }
-        if !self.tare.established() {
-            return;
-        }
-        self.seq += 1;
-        self.latest = Some(FtMeasurement {
-            wrench_tool: self.tool.apply(&(raw - self.tare.bias())),
-            raw: Wrench::from_vector(&raw),
-            status_word: 0,
-            rx_time: now,
-            seq: self.seq,
-        });
     }
 }
 
