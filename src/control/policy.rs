@@ -383,7 +383,8 @@ impl PolicyParams {
 
     /// Configuration name of the `B_f` entry of an axis, e.g. `b_f_linear[2]`.
     pub fn b_f_field(axis: PolicyAxis) -> &'static str {
-        *on_axis(&B_F_LIN, &B_F_ANG, axis)
+        let name: &&'static str = on_axis(&B_F_LIN, &B_F_ANG, axis);
+        name
     }
 }
 
