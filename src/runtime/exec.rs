@@ -865,6 +865,15 @@ mod tests {
         }
     }
 
+    /// Runs `n` ticks (fewer on an error).
+    fn run_ticks<C: Clock, S: System>(
+        exec: &mut Executor<C>,
+        sys: &mut S,
+        n: u64,
+    ) -> Result<StopReason, ExecError<S::Error>> {
+        exec.run_until(sys, StopWhen::ticks(n), |_, _| ControlFlow::Continue(()))
+    }
+
     fn three_tasks() -> Schedule {
         Schedule::new()
             .with("every", 1, 0)
@@ -963,11 +972,7 @@ mod tests {
         let mut exec =
             Executor::new(clock, three_tasks(), cfg(OverrunPolicy::HaltOnFirst, 0)).unwrap();
         let mut sys = Tracer::slow(handle, Duration::from_micros(1001), 5..6);
-        let err = exec
-            .run_until(&mut sys, StopWhen::ticks(100), |_, _| {
-                ControlFlow::Continue(())
-            })
-            .unwrap_err();
+        let err = run_ticks(&mut exec, &mut sys, 100).unwrap_err();
         assert!(
             matches!(
                 err,
@@ -995,10 +1000,7 @@ mod tests {
         let mut exec =
             Executor::new(clock, three_tasks(), cfg(OverrunPolicy::HaltOnFirst, 0)).unwrap();
         let mut sys = Tracer::slow(handle, Duration::from_micros(1000), 0..50);
-        exec.run_until(&mut sys, StopWhen::ticks(50), |_, _| {
-            ControlFlow::Continue(())
-        })
-        .unwrap();
+        run_ticks(&mut exec, &mut sys, 50).unwrap();
         assert_eq!(exec.report().clock.overruns, 0);
     }
 
@@ -1013,10 +1015,7 @@ mod tests {
         // (> 12), 12 wakes and finishes at 14 (> 13), 13 finishes at 14 = its next deadline.
         // Three in a row, tolerated.
         let mut sys = Tracer::slow(handle.clone(), Duration::from_millis(2), 10..12);
-        exec.run_until(&mut sys, StopWhen::ticks(40), |_, _| {
-            ControlFlow::Continue(())
-        })
-        .unwrap();
+        run_ticks(&mut exec, &mut sys, 40).unwrap();
         let r = exec.report().clock;
         assert_eq!((r.overruns, r.max_consecutive_overruns), (3, 3));
 
@@ -1025,11 +1024,7 @@ mod tests {
         let (clock, handle) = SimClock::mock();
         let mut exec = Executor::new(clock, three_tasks(), cfg(policy, 0)).unwrap();
         let mut sys = Tracer::slow(handle, Duration::from_millis(2), 10..13);
-        let err = exec
-            .run_until(&mut sys, StopWhen::ticks(40), |_, _| {
-                ControlFlow::Continue(())
-            })
-            .unwrap_err();
+        let err = run_ticks(&mut exec, &mut sys, 40).unwrap_err();
         assert!(
             matches!(
                 err,
@@ -1070,10 +1065,7 @@ mod tests {
         let mut exec =
             Executor::new(clock, three_tasks(), cfg(OverrunPolicy::HaltOnFirst, 50)).unwrap();
         let mut sys = Tracer::slow(handle.clone(), Duration::from_millis(2), 0..3);
-        exec.run_until(&mut sys, StopWhen::ticks(50), |_, _| {
-            ControlFlow::Continue(())
-        })
-        .unwrap();
+        run_ticks(&mut exec, &mut sys, 50).unwrap();
         // Ticks 0..3 end at 6 ms; ticks 0..=4 finish after their next deadline.
         let r = exec.report().clock;
         assert_eq!(r.overruns, 5);
@@ -1082,11 +1074,7 @@ mod tests {
 
         // The same overrun after the grace period halts.
         sys.slow_ticks = 60..61;
-        let err = exec
-            .run_until(&mut sys, StopWhen::ticks(50), |_, _| {
-                ControlFlow::Continue(())
-            })
-            .unwrap_err();
+        let err = run_ticks(&mut exec, &mut sys, 50).unwrap_err();
         assert!(
             matches!(err, ExecError::Overrun { tick: 60, .. }),
             "{err:?}"
@@ -1172,11 +1160,7 @@ mod tests {
     fn a_task_error_halts_the_executor_and_names_the_task() {
         let (clock, _h) = SimClock::mock();
         let mut exec = Executor::new(clock, three_tasks(), ExecConfig::default()).unwrap();
-        let err = exec
-            .run_until(&mut FailsAt(3), StopWhen::ticks(10), |_, _| {
-                ControlFlow::Continue(())
-            })
-            .unwrap_err();
+        let err = run_ticks(&mut exec, &mut FailsAt(3), 10).unwrap_err();
         assert!(
             matches!(
                 err,

@@ -5,6 +5,7 @@ use super::split::{SplitError, io_off_rt_core, spec_err};
 use crate::can::BusError;
 use crate::can::CanBus;
 use crate::can::Received;
+use crate::can::bridge::TransportError;
 use crate::can::serial;
 use crate::can::slcan;
 use crate::can::spec::BusOptions;
@@ -136,6 +137,8 @@ fn is_loopback(host: &str) -> bool {
     matches!(host, "127.0.0.1" | "localhost" | "::1")
 }
 
+/// Opens the device side of `spec`: the bus itself, or the SLCAN adapter the emulator serves,
+/// and how the controller reaches it.
 fn open_device_bus(
     spec: &BusSpec,
     allow_remote: bool,
@@ -156,31 +159,14 @@ fn open_device_bus(
         )),
         BusSpec::SocketCan { iface } => {
             let bus = open_bus(spec, options, origin_ns).map_err(open_err)?;
-            Ok((
-                DeviceBus::Real(bus),
-                Endpoint {
-                    what: "CAN",
-                    address: format!("SocketCAN interface {iface}"),
-                    connect_with: format!("--can socketcan:{iface}"),
-                },
-            ))
+            let endpoint = can_endpoint(
+                format!("SocketCAN interface {iface}"),
+                format!("--can socketcan:{iface}"),
+            );
+            Ok((DeviceBus::Real(bus), endpoint))
         }
         BusSpec::Slcan { port, .. } if port == "pty" => {
-            let server =
-                slcan::transport::Server::pty(&slcan_server.adapter, &options.io, origin_ns)
-                    .map_err(open_err)?;
-            let path = server
-                .pty_path()
-                .map(|p| p.display().to_string())
-                .unwrap_or_default();
-            Ok((
-                DeviceBus::Slcan(server),
-                Endpoint {
-                    what: "CAN",
-                    address: format!("SLCAN adapter on pty {path}"),
-                    connect_with: format!("--can slcan:{path}"),
-                },
-            ))
+            serve_slcan_pty(slcan_server, options, origin_ns).map_err(open_err)
         }
         BusSpec::Slcan { port, .. } => Err(spec_err(
             spec,
@@ -191,21 +177,7 @@ fn open_device_bus(
             ),
         )),
         BusSpec::SlcanTcp { host, port } => {
-            let any = matches!(host.as_str(), "0.0.0.0" | "::");
-            if !is_loopback(host) && !any {
-                return Err(spec_err(
-                    spec,
-                    "the emulator listens on this machine: give 127.0.0.1 (or 0.0.0.0 with \
-                     --allow-remote)",
-                ));
-            }
-            if any && !allow_remote {
-                return Err(spec_err(
-                    spec,
-                    "listening on every interface exposes the emulator to the network: pass \
-                     --allow-remote, or use 127.0.0.1",
-                ));
-            }
+            let any = listens_on_every_interface(spec, host, allow_remote)?;
             let server = slcan::transport::Server::tcp_with(
                 *port,
                 any,
@@ -216,14 +188,11 @@ fn open_device_bus(
             .map_err(open_err)?;
             let spec = server.endpoint().client_spec();
             let addr = spec.strip_prefix("slcan-tcp:").unwrap_or(&spec).to_string();
-            Ok((
-                DeviceBus::Slcan(server),
-                Endpoint {
-                    what: "CAN",
-                    address: format!("SLCAN adapter on tcp {addr} (python-can: socket://{addr})"),
-                    connect_with: format!("--can {spec}"),
-                },
-            ))
+            let endpoint = can_endpoint(
+                format!("SLCAN adapter on tcp {addr} (python-can: socket://{addr})"),
+                format!("--can {spec}"),
+            );
+            Ok((DeviceBus::Slcan(server), endpoint))
         }
         BusSpec::Cannelloni {
             local_port,
@@ -233,16 +202,66 @@ fn open_device_bus(
             let mut options = options.clone();
             options.cannelloni.allow_remote |= allow_remote;
             let bus = open_bus(spec, &options, origin_ns).map_err(open_err)?;
-            Ok((
-                DeviceBus::Real(bus),
-                Endpoint {
-                    what: "CAN",
-                    address: format!("cannelloni peer {remote_host}:{remote_port}"),
-                    connect_with: format!("--can cannelloni:{remote_port}@THIS_HOST:{local_port}"),
-                },
-            ))
+            let endpoint = can_endpoint(
+                format!("cannelloni peer {remote_host}:{remote_port}"),
+                format!("--can cannelloni:{remote_port}@THIS_HOST:{local_port}"),
+            );
+            Ok((DeviceBus::Real(bus), endpoint))
         }
     }
+}
+
+/// Serves the SLCAN adapter on a new pseudo-terminal.
+fn serve_slcan_pty(
+    slcan_server: &slcan::transport::ServerConfig,
+    options: &BusOptions,
+    origin_ns: u64,
+) -> Result<(DeviceBus, Endpoint), TransportError> {
+    let server = slcan::transport::Server::pty(&slcan_server.adapter, &options.io, origin_ns)?;
+    let path = server
+        .pty_path()
+        .map(|p| p.display().to_string())
+        .unwrap_or_default();
+    let endpoint = can_endpoint(
+        format!("SLCAN adapter on pty {path}"),
+        format!("--can slcan:{path}"),
+    );
+    Ok((DeviceBus::Slcan(server), endpoint))
+}
+
+/// The emulator's CAN endpoint at `address`, reached with `connect_with`.
+fn can_endpoint(address: String, connect_with: String) -> Endpoint {
+    Endpoint {
+        what: "CAN",
+        address,
+        connect_with,
+    }
+}
+
+/// Whether the SLCAN TCP server of `spec` listens on every interface (`0.0.0.0` or `::`, only
+/// with `allow_remote`) rather than on this machine's loopback `host`; any other host is an
+/// error.
+fn listens_on_every_interface(
+    spec: &BusSpec,
+    host: &str,
+    allow_remote: bool,
+) -> Result<bool, SplitError> {
+    let any = matches!(host, "0.0.0.0" | "::");
+    if !is_loopback(host) && !any {
+        return Err(spec_err(
+            spec,
+            "the emulator listens on this machine: give 127.0.0.1 (or 0.0.0.0 with \
+             --allow-remote)",
+        ));
+    }
+    if any && !allow_remote {
+        return Err(spec_err(
+            spec,
+            "listening on every interface exposes the emulator to the network: pass \
+             --allow-remote, or use 127.0.0.1",
+        ));
+    }
+    Ok(any)
 }
 
 /// Counters of the emulator's device task.
