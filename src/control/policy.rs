@@ -383,7 +383,7 @@ impl PolicyParams {
 
     /// Configuration name of the `B_f` entry of an axis, e.g. `b_f_linear[2]`.
     pub fn b_f_field(axis: PolicyAxis) -> &'static str {
-        *on_axis(&B_F_LIN, &B_F_ANG, axis)
+        on_axis::<&str>(&B_F_LIN, &B_F_ANG, axis)
     }
 }
 

@@ -1,6 +1,6 @@
 //! What both force-torque clients share: the measurement they deliver, the sensor-to-tool
 //! transform, the tare, the start-up steps, states and errors, the config-bounds helpers, and
-//! [`Measurements`], which turns a raw reading into the published measurement. The clients
+//! the step that turns a raw reading into the published measurement. The clients
 //! themselves are [`netcanoem`](super::netcanoem) (ATI NETCANOEM on CAN) and
 //! [`ft300`](super::ft300) (Robotiq FT 300 on a serial link).
 
