@@ -28,6 +28,7 @@
 //! Only `GraspPolicy`'s gains are checked against the discrete closed loop at load
 //! ([`GainCheck`](crate::control::gains::GainCheck)); a user's law is the user's to make stable.
 
+use firmware_sim::util::bounds::{OutOfRange, check};
 use firmware_sim::{Twist, Wrench};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -128,34 +129,41 @@ pub struct AdmittanceError {
     pub max: f64,
 }
 
+impl OutOfRange for AdmittanceError {
+    fn out_of_range(name: &'static str, value: f64, min: f64, max: f64) -> Self {
+        AdmittanceError {
+            name,
+            value,
+            min,
+            max,
+        }
+    }
+}
+
 impl AdmittanceParams {
-    /// Checks every parameter against its bounds.
+    /// Checks every parameter against its bounds (the speed limits must be above zero).
     pub fn validate(&self) -> Result<(), AdmittanceError> {
-        let check = |name, value: f64, min, max, open_min: bool| {
-            let ok =
-                value.is_finite() && value <= max && (value > min || !open_min && value == min);
-            if ok {
-                Ok(())
-            } else {
-                Err(AdmittanceError {
-                    name,
-                    value,
-                    min,
-                    max,
-                })
-            }
-        };
         for v in self.f_d_n {
-            check("f_d_n", v, -50.0, 50.0, false)?;
+            check("f_d_n", v, -50.0, 50.0)?;
         }
         for v in self.k_force_mps_per_n {
-            check("k_force_mps_per_n", v, 0.0, 0.1, false)?;
+            check("k_force_mps_per_n", v, 0.0, 0.1)?;
         }
         for v in self.k_torque_radps_per_nm {
-            check("k_torque_radps_per_nm", v, 0.0, 100.0, false)?;
+            check("k_torque_radps_per_nm", v, 0.0, 100.0)?;
         }
-        check("max_linear_mps", self.max_linear_mps, 0.0, 0.5, true)?;
-        check("max_angular_radps", self.max_angular_radps, 0.0, 3.0, true)
+        check(
+            "max_linear_mps",
+            self.max_linear_mps,
+            f64::MIN_POSITIVE,
+            0.5,
+        )?;
+        check(
+            "max_angular_radps",
+            self.max_angular_radps,
+            f64::MIN_POSITIVE,
+            3.0,
+        )
     }
 }
 

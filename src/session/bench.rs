@@ -506,27 +506,27 @@ pub(crate) fn observe_tick(
         );
         e.in_contact = view.in_contact;
     }
-    if aligned != e.aligned {
-        ev(
-            if aligned {
-                EventKind::Aligned
-            } else {
-                EventKind::Misaligned
-            },
+    // (was, now, event when it turns on, event when it turns off, value)
+    for (state, now_on, on, off, value) in [
+        (
+            &mut e.aligned,
+            aligned,
+            EventKind::Aligned,
+            EventKind::Misaligned,
             view.misalignment_rad,
-        );
-        e.aligned = aligned;
-    }
-    if gated != e.gated {
-        ev(
-            if gated {
-                EventKind::Gated
-            } else {
-                EventKind::Ungated
-            },
+        ),
+        (
+            &mut e.gated,
+            gated,
+            EventKind::Gated,
+            EventKind::Ungated,
             gate,
-        );
-        e.gated = gated;
+        ),
+    ] {
+        if *state != now_on {
+            ev(if now_on { on } else { off }, value);
+            *state = now_on;
+        }
     }
     if let (Some(f), false) = (fault, e.faulted) {
         sink.push(
@@ -562,16 +562,8 @@ impl Loop {
 }
 
 impl Stoppable for Loop {
-    fn begin_stop(&mut self) {
-        self.stopping = true;
-    }
-
-    fn sink(&mut self) -> Option<&mut RecordSink> {
-        self.sink.as_mut()
-    }
-
-    fn take_sink(&mut self) -> Option<RecordSink> {
-        self.sink.take()
+    fn stop_parts(&mut self) -> Option<(&mut bool, &mut Option<RecordSink>)> {
+        Some((&mut self.stopping, &mut self.sink))
     }
 
     fn record_tick(&mut self, t: &TickTiming) {
@@ -611,6 +603,14 @@ pub(crate) fn record_timing(sink: Option<&mut RecordSink>, t: &TickTiming, tasks
     }
 }
 
+/// A scenario error of `loaded` (its origin and a message).
+fn scenario_error(loaded: &LoadedScenario) -> impl Fn(String) -> BenchError + '_ {
+    |message| BenchError::Scenario {
+        origin: loaded.origin.clone(),
+        message,
+    }
+}
+
 /// Everything [`Bench::new`] builds before the clock is chosen.
 struct Parts {
     sys: Loop,
@@ -629,11 +629,7 @@ pub(crate) fn controller_for(
     law: Option<Box<dyn ControlLaw>>,
 ) -> Result<Controller, BenchError> {
     let sc = &loaded.scenario;
-    let origin = loaded.origin.clone();
-    let scenario_err = |message: String| BenchError::Scenario {
-        origin: origin.clone(),
-        message,
-    };
+    let scenario_err = scenario_error(loaded);
     let period = Duration::from_micros(sc.executor.period_us);
     let mut cfg = sc.controller.clone();
     if let Some(k) = sensor {
@@ -644,7 +640,7 @@ pub(crate) fn controller_for(
         // closed-loop model to check).
         return Controller::new(&cfg, law, &sc.supervisor, period).map_err(|source| {
             BenchError::Controller {
-                origin: origin.clone(),
+                origin: loaded.origin.clone(),
                 source,
             }
         });
@@ -665,7 +661,7 @@ pub(crate) fn controller_for(
     let policy =
         GraspPolicy::new(sc.policy.clone()).map_err(|e| scenario_err(format!("policy: {e}")))?;
     Controller::new(&cfg, policy, &sc.supervisor, period).map_err(|source| BenchError::Controller {
-        origin: origin.clone(),
+        origin: loaded.origin.clone(),
         source,
     })
 }
@@ -769,14 +765,10 @@ fn build(
     law: Option<Box<dyn ControlLaw>>,
 ) -> Result<Parts, BenchError> {
     let sc = &loaded.scenario;
-    let origin = loaded.origin.clone();
-    let scenario_err = |message: String| BenchError::Scenario {
-        origin: origin.clone(),
-        message,
-    };
+    let scenario_err = scenario_error(loaded);
     let seed = opts.seed.unwrap_or(sc.seed);
     let duration_s = opts.duration_s.unwrap_or(sc.duration_s);
-    let rig_cfg = sc.rig_config().map_err(scenario_err)?;
+    let rig_cfg = sc.rig_config().map_err(&scenario_err)?;
     let rig = Rig::new(&rig_cfg, seed).map_err(|e| scenario_err(e.to_string()))?;
     let law_name = law.as_ref().map(|l| l.name());
     let ctrl = controller_for(loaded, None, law)?;

@@ -493,16 +493,8 @@ fn open_loop(
 }
 
 impl Stoppable for ControlLoop {
-    fn begin_stop(&mut self) {
-        self.stopping = true;
-    }
-
-    fn sink(&mut self) -> Option<&mut RecordSink> {
-        self.sink.as_mut()
-    }
-
-    fn take_sink(&mut self) -> Option<RecordSink> {
-        self.sink.take()
+    fn stop_parts(&mut self) -> Option<(&mut bool, &mut Option<RecordSink>)> {
+        Some((&mut self.stopping, &mut self.sink))
     }
 
     fn record_tick(&mut self, t: &TickTiming) {

@@ -402,15 +402,9 @@ impl System for EmuLoop {
 }
 
 impl Stoppable for EmuLoop {
-    /// The device has no arm command to stop: the emulated arm stops on its own watchdog
-    /// when the controller's commands stop.
-    fn begin_stop(&mut self) {}
-
-    fn sink(&mut self) -> Option<&mut RecordSink> {
-        None
-    }
-
-    fn take_sink(&mut self) -> Option<RecordSink> {
+    /// The device has no arm command to stop (the emulated arm stops on its own watchdog
+    /// when the controller's commands stop) and no recording.
+    fn stop_parts(&mut self) -> Option<(&mut bool, &mut Option<RecordSink>)> {
         None
     }
 

@@ -36,18 +36,29 @@ use crate::session::bench::record_run_end;
 
 /// What a session's loop gives the stop path.
 pub(crate) trait Stoppable: System<Error = BusError> {
-    /// From now on every controller tick commands zero velocity (a device-only loop has
-    /// nothing to stop).
-    fn begin_stop(&mut self);
-    /// The recording sink, while the run records.
-    fn sink(&mut self) -> Option<&mut RecordSink>;
-    /// Takes the sink (it must be dropped before the recording is finished).
-    fn take_sink(&mut self) -> Option<RecordSink>;
+    /// The loop's stop flag (once set, every controller tick commands zero velocity) and its
+    /// recording sink; `None` for a loop with neither (the emulator).
+    fn stop_parts(&mut self) -> Option<(&mut bool, &mut Option<RecordSink>)>;
     /// Records one tick's timing.
     fn record_tick(&mut self, t: &TickTiming);
     /// After the stop window: lets the links drain. What could not be done goes into
     /// `problems`.
     fn drain(&mut self, _now: SimTime, _problems: &mut Vec<String>) {}
+
+    /// From now on every controller tick commands zero velocity.
+    fn begin_stop(&mut self) {
+        if let Some((stopping, _)) = self.stop_parts() {
+            *stopping = true;
+        }
+    }
+    /// The recording sink, while the run records.
+    fn sink(&mut self) -> Option<&mut RecordSink> {
+        self.stop_parts().and_then(|(_, sink)| sink.as_mut())
+    }
+    /// Takes the sink (it must be dropped before the recording is finished).
+    fn take_sink(&mut self) -> Option<RecordSink> {
+        self.stop_parts().and_then(|(_, sink)| sink.take())
+    }
 }
 
 /// What the stop path leaves for the report.

@@ -537,6 +537,28 @@ impl Measurements {
     }
 }
 
+/// The accessors both F/T clients have over their `config`, `state` and `error` fields:
+/// `config()`, `state()` and `error()` (documented by `$error_doc`).
+macro_rules! client_accessors {
+    ($config:ty, $error_doc:literal) => {
+        /// The configuration.
+        pub fn config(&self) -> &$config {
+            &self.config
+        }
+
+        /// Where the client stands.
+        pub fn state(&self) -> FtClientState {
+            self.state
+        }
+
+        #[doc = $error_doc]
+        pub fn error(&self) -> Option<&FtClientError> {
+            self.error.as_ref()
+        }
+    };
+}
+pub(crate) use client_accessors;
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -281,20 +281,10 @@ impl Client {
         };
     }
 
-    /// The configuration.
-    pub fn config(&self) -> &ClientConfig {
-        &self.config
-    }
-
-    /// Where the client stands.
-    pub fn state(&self) -> FtClientState {
-        self.state
-    }
-
-    /// Why start-up failed, or [`FtClientError::StreamLost`] while the stream is lost.
-    pub fn error(&self) -> Option<&FtClientError> {
-        self.error.as_ref()
-    }
+    super::ft::client_accessors!(
+        ClientConfig,
+        "Why start-up failed, or [`FtClientError::StreamLost`] while the stream is lost."
+    );
 
     /// The counters (stream counters include those of the stream decoder).
     pub fn counters(&self) -> ClientCounters {

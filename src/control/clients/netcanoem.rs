@@ -265,20 +265,10 @@ impl Client {
         };
     }
 
-    /// The configuration.
-    pub fn config(&self) -> &ClientConfig {
-        &self.config
-    }
-
-    /// Where the client stands.
-    pub fn state(&self) -> FtClientState {
-        self.state
-    }
-
-    /// Why start-up failed (state [`FtClientState::Failed`]).
-    pub fn error(&self) -> Option<&FtClientError> {
-        self.error.as_ref()
-    }
+    super::ft::client_accessors!(
+        ClientConfig,
+        "Why start-up failed (state [`FtClientState::Failed`])."
+    );
 
     /// The counters.
     pub fn counters(&self) -> &FtClientCounters {
