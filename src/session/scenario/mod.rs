@@ -5,10 +5,12 @@
 //! seed, and the acceptance criteria the run is judged by. Every table is optional and every
 //! key has a documented default (see `hil/scenarios/README.md` for the full schema), so a
 //! scenario writes only what it changes. Unknown keys and out-of-bounds values are errors
-//! that name the file, the line and the key.
+//! that name the file, the line and column of the value (from the toml crate's spans) and
+//! the key. A scenario file is at most [`MAX_SCENARIO_BYTES`] long.
 
 mod span;
 
+use std::io::Read;
 use std::path::Path;
 
 use firmware_sim::arm::chain::Chain;
@@ -177,6 +179,11 @@ impl Default for Scenario {
     }
 }
 
+/// The largest scenario file [`Scenario::load`] reads: 4 MiB. A scenario is a few kilobytes
+/// of TOML; anything this long is the wrong file (a recording, a device such as `/dev/zero`,
+/// a pipe that never ends), refused before it can fill the memory.
+pub const MAX_SCENARIO_BYTES: u64 = 4 * 1024 * 1024;
+
 /// A scenario that cannot be read or used.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -190,24 +197,46 @@ pub enum ScenarioError {
         #[source]
         source: std::io::Error,
     },
+    /// The file is longer than [`MAX_SCENARIO_BYTES`].
+    #[error(
+        "{path}: {} than a scenario file may be ({limit} bytes, 4 MiB): a scenario is a few \
+         kilobytes of TOML, so check that this is the scenario and not a recording, a device \
+         or an endless pipe",
+        size.map_or("longer".to_string(), |n| format!("{n} bytes, longer"))
+    )]
+    TooLarge {
+        /// The path given.
+        path: String,
+        /// The file's size when the file system says it (a regular file); `None` for a
+        /// device or a pipe, read up to the limit.
+        size: Option<u64>,
+        /// [`MAX_SCENARIO_BYTES`].
+        limit: u64,
+    },
     /// Not valid TOML, an unknown key or a value of the wrong type.
-    #[error("{origin}:{line}: {message}")]
+    #[error("{}: {message}", place(origin, *line, *column))]
     Parse {
         /// File path or `builtin:NAME`.
         origin: String,
         /// 1-based line (0 when unknown).
         line: usize,
-        /// What the TOML reader said.
+        /// 1-based column in characters (0 when unknown).
+        column: usize,
+        /// What the TOML reader said, after the key it is about when the reader's position
+        /// names one.
         message: String,
     },
     /// A value out of its bounds, or an inconsistent combination.
-    #[error("{origin}:{line}: {key}: {message}")]
+    #[error("{}: {key}: {message}", place(origin, *line, *column))]
     Invalid {
         /// File path or `builtin:NAME`.
         origin: String,
-        /// 1-based line of the key (or of its table when the key is a default; 0 when unknown).
+        /// 1-based line of the value (or of its table when the key is a default; 0 when
+        /// unknown).
         line: usize,
-        /// Dotted key, e.g. `contact.stiffness_n_per_m`.
+        /// 1-based column in characters of the value (0 when unknown).
+        column: usize,
+        /// Dotted key, e.g. `contact.stiffness_n_per_m` (array indices are in the message).
         key: String,
         /// What is wrong and what is allowed.
         message: String,
@@ -215,6 +244,15 @@ pub enum ScenarioError {
     /// Neither a built-in name nor an existing file.
     #[error("no scenario named '{0}': give a built-in name ({names}) or a path to a .toml file", names = builtin_names().join(", "))]
     Unknown(String),
+}
+
+/// `origin:line:column`, as compilers write a position, leaving out what is unknown.
+fn place(origin: &str, line: usize, column: usize) -> String {
+    match (line, column) {
+        (0, _) => origin.to_string(),
+        (l, 0) => format!("{origin}:{l}"),
+        (l, c) => format!("{origin}:{l}:{c}"),
+    }
 }
 
 /// The names of the built-in scenarios.
@@ -246,32 +284,19 @@ impl Scenario {
         Err(ScenarioError::Unknown(name_or_path.to_string()))
     }
 
-    /// Reads a scenario file.
+    /// Reads a scenario file, refusing one longer than [`MAX_SCENARIO_BYTES`] (read with a
+    /// bounded reader, so a device or a pipe is safe too).
     pub fn load(path: &Path) -> Result<LoadedScenario, ScenarioError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let text = read_bounded(path, MAX_SCENARIO_BYTES)?;
         Scenario::from_toml_str(&text, &path.display().to_string())
     }
 
     /// Parses and validates scenario text; `origin` names it in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<LoadedScenario, ScenarioError> {
-        let scenario: Scenario = toml::from_str(text).map_err(|e| {
-            let line = e.span().map_or(0, |s| {
-                text.as_bytes()[..s.start.min(text.len())]
-                    .iter()
-                    .filter(|&&b| b == b'\n')
-                    .count()
-                    + 1
-            });
-            ScenarioError::Parse {
-                origin: origin.to_string(),
-                line,
-                message: e.message().trim().to_string(),
-            }
-        })?;
-        scenario.validate(text, origin)?;
+        let scenario: Scenario = toml::from_str(text).map_err(|e| parse_error(text, origin, &e))?;
+        scenario
+            .validate()
+            .map_err(|problem| problem.place(text, origin))?;
         Ok(LoadedScenario {
             scenario,
             origin: origin.to_string(),
@@ -285,171 +310,15 @@ impl Scenario {
         toml::to_string(self).unwrap_or_else(|e| format!("# cannot serialise scenario: {e}\n"))
     }
 
-    fn validate(&self, text: &str, origin: &str) -> Result<(), ScenarioError> {
-        let invalid = |key: String, message: String| {
-            let path: Vec<&str> = key
-                .split('.')
-                .map(|p| p.split('[').next().unwrap_or(p))
-                .collect();
-            ScenarioError::Invalid {
-                origin: origin.to_string(),
-                line: span::locate(text, &path).unwrap_or(0),
-                key,
-                message,
-            }
-        };
-        let field = |table: &str, f: &str| {
-            let f = f.split('[').next().unwrap_or(f);
-            let f = f
-                .strip_prefix(table)
-                .and_then(|r| r.strip_prefix('.'))
-                .unwrap_or(f);
-            format!("{table}.{f}")
-        };
-        let in_range = |key: &str, v: f64, lo: f64, hi: f64| {
-            if v.is_finite() && v >= lo && v <= hi {
-                Ok(())
-            } else {
-                Err(invalid(
-                    key.to_string(),
-                    format!("{v} is out of bounds: expected a value in [{lo}, {hi}]"),
-                ))
-            }
-        };
-        if self.name.is_empty()
-            || !self
-                .name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-        {
-            return Err(invalid(
-                "name".into(),
-                format!(
-                    "'{}' must be non-empty letters, digits, '-' or '_'",
-                    self.name
-                ),
-            ));
-        }
-        in_range("duration_s", self.duration_s, 1e-3, 3600.0)?;
-        for (i, t) in self.start.tilt_deg.iter().enumerate() {
-            in_range(&format!("start.tilt_deg[{i}]"), *t, -45.0, 45.0)
-                .map_err(|e| retag(e, "start.tilt_deg"))?;
-        }
-        for o in &self.start.offset_m {
-            in_range("start.offset_m", *o, -0.2, 0.2)?;
-        }
-        if let Some(q) = self.start.q0_deg {
-            for v in q {
-                in_range("start.q0_deg", v, -720.0, 720.0)?;
-            }
-        }
-        if self.arm.q0_rad != firmware::Config::default().q0_rad {
-            return Err(invalid(
-                "arm.q0_rad".into(),
-                "the initial joint angles come from [start]: use start.tilt_deg / start.offset_m or start.q0_deg".into(),
-            ));
-        }
-        firmware_sim::plant::surface::Surface::from_config(&self.surface).map_err(|e| {
-            let f = match &e {
-                firmware_sim::plant::surface::Error::OutOfRange { field: f, .. } => {
-                    field("surface.shape", f.trim_start_matches("shape."))
-                }
-                firmware_sim::plant::surface::Error::NonFinitePose { field: f, .. } => {
-                    field("surface.pose", f.trim_start_matches("pose."))
-                }
-                _ => "surface".to_string(),
-            };
-            invalid(f, e.to_string())
-        })?;
-        self.contact.validate().map_err(|e| {
-            let firmware_sim::plant::contact::Error::OutOfRange { field: f, .. } = &e else {
-                return invalid("contact".into(), e.to_string());
-            };
-            invalid(field("contact", f), e.to_string())
-        })?;
-        self.sensor.validate().map_err(|e| match &e {
-            firmware_sim::ft::sensor::ConfigError::OutOfBounds { field: f, .. } => {
-                invalid(field("sensor", f), e.to_string())
-            }
-            _ => invalid("sensor".into(), e.to_string()),
-        })?;
-        let mut arm = self.arm.clone();
-        arm.q0_rad = MICO_READY_Q;
-        arm.validate().map_err(|e| match &e {
-            firmware_sim::arm::firmware::ConfigError::OutOfBounds { field: f, .. } => {
-                invalid(field("arm", f), e.to_string())
-            }
-            #[allow(unreachable_patterns)]
-            _ => invalid("arm".into(), e.to_string()),
-        })?;
-        self.policy.validate().map_err(|e| match &e {
-            crate::control::policy::PolicyError::InvalidParameter { name, .. } => {
-                invalid(field("policy", name), e.to_string())
-            }
-            #[allow(unreachable_patterns)]
-            _ => invalid("policy".into(), e.to_string()),
-        })?;
-        self.executor.validate().map_err(|e| match &e {
-            crate::runtime::exec::ExecConfigError::InvalidConfig { field: f, .. } => {
-                invalid(field("executor", f), e.to_string())
-            }
-            _ => invalid("executor".into(), e.to_string()),
-        })?;
-        let period = core::time::Duration::from_micros(self.executor.period_us);
-        self.controller
-            .ft
-            .validate()
-            .map_err(|e| invalid("controller.ft".into(), e.to_string()))?;
-        self.controller
-            .arm
-            .validate(period)
-            .map_err(|e| invalid("controller.arm".into(), e.to_string()))?;
-        self.supervisor
-            .validate()
-            .map_err(|e| invalid("supervisor".into(), e.to_string()))?;
-        in_range(
-            "bus.latency_ticks",
-            f64::from(self.bus.latency_ticks),
-            0.0,
-            100.0,
-        )?;
-        in_range(
-            "bus.queue_capacity",
-            self.bus.queue_capacity as f64,
-            8.0,
-            65536.0,
-        )?;
-        let a = &self.acceptance;
-        in_range(
-            "acceptance.aligned_below_deg",
-            a.aligned_below_deg,
-            0.0,
-            90.0,
-        )?;
-        for (k, v) in [
-            ("acceptance.contact_within_s", a.contact_within_s),
-            ("acceptance.aligned_within_s", a.aligned_within_s),
-            ("acceptance.final_torque_below_nm", a.final_torque_below_nm),
-            ("acceptance.final_fz_error_below", a.final_fz_error_below),
-            (
-                "acceptance.max_vy_while_gated_mps",
-                a.max_vy_while_gated_mps,
-            ),
-            (
-                "acceptance.max_y_travel_while_gated_m",
-                a.max_y_travel_while_gated_m,
-            ),
-            ("acceptance.min_y_travel_m", a.min_y_travel_m),
-        ] {
-            if let Some(v) = v {
-                in_range(k, v, 0.0, 1e6)?;
-            }
-        }
-        // The start pose must be reachable.
-        self.initial_q().map_err(|m| invalid("start".into(), m))?;
-        Ok(())
+    /// Every bound and every consistency rule, in file order (the first problem is reported).
+    fn validate(&self) -> Result<(), Problem> {
+        self.check_identity()?;
+        self.check_start()?;
+        self.check_plant()?;
+        self.check_control()?;
+        self.check_bus_and_acceptance()?;
+        self.check_start_pose()
     }
-
     /// The initial joint angles (rad): `start.q0_deg`, or the ready pose rotated by
     /// `start.tilt_deg` and shifted by `start.offset_m`, solved by inverse kinematics.
     pub fn initial_q(&self) -> Result<[f64; 6], String> {
@@ -497,20 +366,433 @@ impl Scenario {
     }
 }
 
-fn retag(e: ScenarioError, key: &str) -> ScenarioError {
-    match e {
+/// Reads at most `limit` bytes of `path` as UTF-8 text; a longer file is an error, found
+/// from its size when the file system knows it, else by reading one byte past the limit.
+fn read_bounded(path: &Path, limit: u64) -> Result<String, ScenarioError> {
+    let shown = path.display().to_string();
+    let io = |source| ScenarioError::Io {
+        path: shown.clone(),
+        source,
+    };
+    let too_large = |size| ScenarioError::TooLarge {
+        path: shown.clone(),
+        size,
+        limit,
+    };
+    let file = std::fs::File::open(path).map_err(io)?;
+    if let Ok(meta) = file.metadata() {
+        if meta.is_file() && meta.len() > limit {
+            return Err(too_large(Some(meta.len())));
+        }
+    }
+    let mut bytes = Vec::new();
+    file.take(limit.saturating_add(1))
+        .read_to_end(&mut bytes)
+        .map_err(io)?;
+    if bytes.len() as u64 > limit {
+        return Err(too_large(None));
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        io(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("not UTF-8 text ({e}); a scenario is a TOML file"),
+        ))
+    })
+}
+
+/// The TOML reader's error placed in the file, with the key it is about when the reader's
+/// span is a key's or a value's, and a plain range for integers out of range.
+fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> ScenarioError {
+    let reader = e.message().trim();
+    let (location, message) = match e.span() {
+        None => (span::Location::default(), reader.to_string()),
+        Some(s) => {
+            let literal = text.get(s.clone()).unwrap_or("");
+            let message = explain_integer(reader, literal).unwrap_or_else(|| reader.to_string());
+            let message = match span::Document::parse(text).path_at(s.clone()) {
+                Some(steps) => format!("{}: {message}", span::path_of(&steps)),
+                None => message,
+            };
+            (span::Location::of_offset(text, s.start), message)
+        }
+    };
+    ScenarioError::Parse {
+        origin: origin.to_string(),
+        line: location.line,
+        column: location.column,
+        message: escape_controls(&message),
+    }
+}
+
+/// For the reader's "expected u64" (and the other unsigned integers): what is allowed, as a
+/// range, instead of the reader's type names (`i128`, `u64`).
+fn explain_integer(reader: &str, literal: &str) -> Option<String> {
+    let expected = reader.rsplit_once("expected ")?.1.trim();
+    let max = match expected {
+        "u8" => u64::from(u8::MAX),
+        "u16" => u64::from(u16::MAX),
+        "u32" => u64::from(u32::MAX),
+        "u64" => u64::MAX,
+        "usize" => usize::MAX as u64,
+        _ => return None,
+    };
+    let mut shown: String = literal.chars().take(40).collect();
+    if shown.len() < literal.len() {
+        shown.push_str("...");
+    }
+    Some(format!(
+        "{shown} is not allowed: expected a whole number in 0..={max}; write one in that \
+         range, or remove the key to use the default"
+    ))
+}
+
+/// `s` with every control character escaped (`\u{1b}`, `\0`...), so that text from a file
+/// never reaches a terminal raw; newlines and tabs stay.
+fn escape_controls(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for c in s.chars() {
+        if c.is_control() && c != '\n' && c != '\t' {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// A number as an error message shows it: shortest round-trip digits, in exponent form when
+/// it is very large or very small (`1e300`, not 301 digits).
+fn num(v: f64) -> String {
+    let a = v.abs();
+    if a.is_finite() && a != 0.0 && !(1e-5..1e15).contains(&a) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
+    }
+}
+
+/// `v` to six decimals, so that a limit set in degrees and kept in radians reads as it was
+/// set (`50`, not `50.00000000000001`).
+fn rounded(v: f64) -> f64 {
+    (v * 1e6).round() / 1e6
+}
+
+/// A library's message with `value` as [`num`] writes it (the libraries print `{}`, which
+/// writes every digit of a huge number).
+fn shorten(message: String, value: f64) -> String {
+    let (long, short) = (format!("{value}"), num(value));
+    if long == short {
+        message
+    } else {
+        message.replace(&long, &short)
+    }
+}
+
+/// A check that failed, before it is placed in the file: the path of the offending value
+/// (`start.tilt_deg[1]`, array indices included) and what is wrong.
+#[derive(Debug)]
+struct Problem {
+    path: String,
+    message: String,
+}
+
+impl Problem {
+    fn new(path: impl Into<String>, message: impl Into<String>) -> Problem {
+        Problem {
+            path: path.into(),
+            message: message.into(),
+        }
+    }
+
+    /// `field`'s value in `table`, for a library error that names its field (with or
+    /// without the table in front).
+    fn field(table: &str, field: &str, message: impl Into<String>) -> Problem {
+        let field = field
+            .strip_prefix(table)
+            .and_then(|f| f.strip_prefix('.'))
+            .unwrap_or(field);
+        Problem::new(format!("{table}.{field}"), message)
+    }
+
+    /// The error naming the file, the line and column of the value and its key.
+    fn place(self, text: &str, origin: &str) -> ScenarioError {
+        let steps = span::parse_path(&self.path);
+        let at = span::Document::parse(text).locate(&steps);
         ScenarioError::Invalid {
-            origin,
-            line,
-            message,
+            origin: origin.to_string(),
+            line: at.line,
+            column: at.column,
+            key: span::key_of(&steps),
+            message: escape_controls(&self.message),
+        }
+    }
+}
+
+/// `key` (or element `index` of it) must lie in `[lo, hi]`.
+fn in_range(key: &str, index: Option<usize>, v: f64, lo: f64, hi: f64) -> Result<(), Problem> {
+    if v.is_finite() && v >= lo && v <= hi {
+        return Ok(());
+    }
+    let (path, element) = match index {
+        Some(i) => (format!("{key}[{i}]"), format!(" (element [{i}])")),
+        None => (key.to_string(), String::new()),
+    };
+    Err(Problem::new(
+        path,
+        format!(
+            "{}{element} is out of bounds: expected a value in [{}, {}]",
+            num(v),
+            num(lo),
+            num(hi)
+        ),
+    ))
+}
+
+/// Each check of [`Scenario::validate`], one table or concern each; library errors are mapped
+/// to the scenario's own keys.
+impl Scenario {
+    fn check_identity(&self) -> Result<(), Problem> {
+        let ok = !self.name.is_empty()
+            && self
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+        if !ok {
+            return Err(Problem::new(
+                "name",
+                format!(
+                    "{:?} must be non-empty letters, digits, '-' or '_'",
+                    self.name
+                ),
+            ));
+        }
+        in_range("duration_s", None, self.duration_s, 1e-3, 3600.0)
+    }
+
+    fn check_start(&self) -> Result<(), Problem> {
+        for (i, t) in self.start.tilt_deg.iter().enumerate() {
+            in_range("start.tilt_deg", Some(i), *t, -45.0, 45.0)?;
+        }
+        for (i, o) in self.start.offset_m.iter().enumerate() {
+            in_range("start.offset_m", Some(i), *o, -0.2, 0.2)?;
+        }
+        for (i, q) in self.start.q0_deg.iter().flatten().enumerate() {
+            in_range("start.q0_deg", Some(i), *q, -720.0, 720.0)?;
+        }
+        if self.arm.q0_rad != firmware::Config::default().q0_rad {
+            return Err(Problem::new(
+                "arm.q0_rad",
+                "the initial joint angles come from [start]: use start.tilt_deg / \
+                 start.offset_m or start.q0_deg",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The device side: surface, contact, sensor, arm firmware.
+    fn check_plant(&self) -> Result<(), Problem> {
+        use firmware_sim::plant::surface::{Error as SurfaceError, Surface};
+        Surface::from_config(&self.surface).map_err(|e| match &e {
+            SurfaceError::OutOfRange { field, value, .. }
+            | SurfaceError::NonFinitePose { field, value } => {
+                Problem::field("surface", field, shorten(e.to_string(), *value))
+            }
+            _ => Problem::new("surface", e.to_string()),
+        })?;
+        self.contact.validate().map_err(|e| match &e {
+            contact::Error::OutOfRange { field, value, .. } => {
+                Problem::field("contact", field, shorten(e.to_string(), *value))
+            }
+            _ => Problem::new("contact", e.to_string()),
+        })?;
+        self.sensor.validate().map_err(|e| match &e {
+            sensor::ConfigError::OutOfBounds { field, .. } => {
+                Problem::field("sensor", field, e.to_string())
+            }
+            _ => Problem::new("sensor", e.to_string()),
+        })?;
+        // The start pose is checked against the joint limits once it is solved.
+        let mut arm = self.arm.clone();
+        arm.q0_rad = MICO_READY_Q;
+        arm.validate().map_err(|e| match &e {
+            firmware::ConfigError::OutOfBounds { field, value, .. } => {
+                Problem::field("arm", field, shorten(e.to_string(), *value))
+            }
+            #[allow(unreachable_patterns)]
+            _ => Problem::new("arm", e.to_string()),
+        })
+    }
+
+    /// The bench side: policy, executor, controller clients, supervisor.
+    fn check_control(&self) -> Result<(), Problem> {
+        use crate::control::clients::netcanoem::FtClientError;
+        use crate::control::policy::PolicyError;
+        use crate::control::supervisor::SupervisorError;
+        use crate::runtime::exec::ExecConfigError;
+        self.policy.validate().map_err(|e| match &e {
+            PolicyError::InvalidParameter { name, value, .. } => {
+                Problem::field("policy", name, shorten(e.to_string(), *value))
+            }
+            #[allow(unreachable_patterns)]
+            _ => Problem::new("policy", e.to_string()),
+        })?;
+        self.executor.validate().map_err(|e| match &e {
+            ExecConfigError::InvalidConfig { field, .. } => {
+                Problem::field("executor", field, e.to_string())
+            }
+            _ => Problem::new("executor", e.to_string()),
+        })?;
+        self.controller.ft.validate().map_err(|e| match &e {
+            FtClientError::InvalidConfig { field, .. } => {
+                Problem::field("controller.ft", field, e.to_string())
+            }
+            _ => Problem::new("controller.ft", e.to_string()),
+        })?;
+        let period = core::time::Duration::from_micros(self.executor.period_us);
+        self.controller
+            .arm
+            .validate(period)
+            .map_err(|e| arm_client_problem(&e))?;
+        self.supervisor.validate().map_err(|e| match &e {
+            SupervisorError::OutOfBounds { field, value, .. } => {
+                Problem::field("supervisor", field, shorten(e.to_string(), *value))
+            }
+            #[allow(unreachable_patterns)]
+            _ => Problem::new("supervisor", e.to_string()),
+        })?;
+        Ok(())
+    }
+
+    fn check_bus_and_acceptance(&self) -> Result<(), Problem> {
+        let b = &self.bus;
+        in_range(
+            "bus.latency_ticks",
+            None,
+            f64::from(b.latency_ticks),
+            0.0,
+            100.0,
+        )?;
+        in_range(
+            "bus.queue_capacity",
+            None,
+            b.queue_capacity as f64,
+            8.0,
+            65536.0,
+        )?;
+        let a = &self.acceptance;
+        in_range(
+            "acceptance.aligned_below_deg",
+            None,
+            a.aligned_below_deg,
+            0.0,
+            90.0,
+        )?;
+        for (k, v) in [
+            ("contact_within_s", a.contact_within_s),
+            ("aligned_within_s", a.aligned_within_s),
+            ("final_torque_below_nm", a.final_torque_below_nm),
+            ("final_fz_error_below", a.final_fz_error_below),
+            ("max_vy_while_gated_mps", a.max_vy_while_gated_mps),
+            ("max_y_travel_while_gated_m", a.max_y_travel_while_gated_m),
+            ("min_y_travel_m", a.min_y_travel_m),
+        ] {
+            if let Some(v) = v {
+                in_range(&format!("acceptance.{k}"), None, v, 0.0, 1e6)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The start pose must be reachable, and its joint angles within the arm's limits (the
+    /// firmware's own check, whose `q0_rad` is the scenario's `start`).
+    fn check_start_pose(&self) -> Result<(), Problem> {
+        let q0 = self.initial_q().map_err(|m| Problem::new("start", m))?;
+        let mut arm = self.arm.clone();
+        arm.q0_rad = q0;
+        arm.validate().map_err(|e| self.start_joint_problem(&e))
+    }
+
+    /// A joint limit the start pose breaks, said of `start.q0_deg[i]` (or of `start` when
+    /// the angles come from the tilt and offset) in degrees.
+    fn start_joint_problem(&self, e: &firmware::ConfigError) -> Problem {
+        #[allow(unreachable_patterns)]
+        let (field, value) = match e {
+            firmware::ConfigError::OutOfBounds { field, value, .. } => (field.as_str(), *value),
+            _ => return Problem::new("start", e.to_string()),
+        };
+        let Some(i) = field
+            .strip_prefix("q0_rad[")
+            .and_then(|r| r.strip_suffix(']'))
+            .and_then(|n| n.parse::<usize>().ok())
+        else {
+            return Problem::new("start", e.to_string());
+        };
+        let limits = match i {
+            1 => Some(self.arm.joint2_limits_rad),
+            2 => Some(self.arm.joint3_limits_rad),
+            _ => None,
+        };
+        let within = limits.map_or(String::new(), |[lo, hi]| {
+            format!(
+                " [{}, {}] deg (arm.joint{}_limits_rad)",
+                num(rounded(lo.to_degrees())),
+                num(rounded(hi.to_degrees())),
+                i + 1
+            )
+        });
+        match self.start.q0_deg {
+            Some(q) => Problem::new(
+                format!("start.q0_deg[{i}]"),
+                format!(
+                    "{} (element [{i}]) puts joint {} outside its position limits{within}; \
+                     give an angle within them",
+                    num(q[i]),
+                    i + 1
+                ),
+            ),
+            None => Problem::new(
+                "start",
+                format!(
+                    "the start pose needs joint {} at {} deg, outside its position \
+                     limits{within}; change start.tilt_deg or start.offset_m, or give \
+                     start.q0_deg",
+                    i + 1,
+                    num(value.to_degrees())
+                ),
+            ),
+        }
+    }
+}
+
+/// The arm client's errors, said of `[controller.arm]` (its own text names a table that
+/// scenarios do not have).
+fn arm_client_problem(e: &crate::control::clients::arm::ClientError) -> Problem {
+    use crate::control::clients::arm::ClientError;
+    match e {
+        ClientError::OutOfBounds {
+            field: "base_period",
             ..
-        } => ScenarioError::Invalid {
-            origin,
-            line,
-            key: key.to_string(),
-            message,
-        },
-        other => other,
+        } => Problem::new(
+            "executor.period_us",
+            format!("the executor's period must be above zero for the arm client: {e}"),
+        ),
+        ClientError::OutOfBounds {
+            field,
+            value,
+            bounds,
+        } => Problem::field(
+            "controller.arm",
+            field,
+            format!(
+                "{} is out of bounds: expected {bounds}; fix it in the [controller.arm] table",
+                num(*value)
+            ),
+        ),
+        ClientError::RateNotDivisor { rate_hz, .. } => Problem::new(
+            "controller.arm.command_rate_hz",
+            shorten(e.to_string(), *rate_hz),
+        ),
+        _ => Problem::new("controller.arm", e.to_string()),
     }
 }
 
@@ -593,6 +875,240 @@ mod tests {
                 other => panic!("{text}: expected an Invalid error for {key}, got {other:?}"),
             }
         }
+    }
+
+    /// (scenario text, dotted key, line, column) of the value an error must point at, for
+    /// layouts a line-by-line search got wrong: keys inside multi-line strings, inline and
+    /// multi-line inline tables, dotted keys at the top level, array elements on their own
+    /// line, and the same key name in two tables.
+    #[test]
+    fn errors_point_at_the_exact_line_and_column_of_the_value() {
+        let cases: &[(&str, &str, usize, usize)] = &[
+            (
+                "name = \"t\"\ncontact.stiffness_n_per_m = -5\n",
+                "contact.stiffness_n_per_m",
+                2,
+                29,
+            ),
+            (
+                "name = \"t\"\ncontact = { model = \"physical\", stiffness_n_per_m = -5 }\n",
+                "contact.stiffness_n_per_m",
+                2,
+                53,
+            ),
+            (
+                "name = \"t\"\ncontact = {\n  model = \"physical\",\n  stiffness_n_per_m = -5,\n}\n",
+                "contact.stiffness_n_per_m",
+                4,
+                23,
+            ),
+            (
+                "description = \"\"\"\n[contact]\nstiffness_n_per_m = 3000\n\"\"\"\n\
+                 name = \"t\"\n[policy]\nalpha = 0.5\n[contact]\nstiffness_n_per_m = -5\n",
+                "contact.stiffness_n_per_m",
+                9,
+                21,
+            ),
+            (
+                "name = \"t\"\n[start]\ntilt_deg = [\n  0.0,\n  80.0,\n]\n",
+                "start.tilt_deg",
+                5,
+                3,
+            ),
+            (
+                "name = \"t\"\n[start]\noffset_m = [0.0, 0.0, 0.0]\n\
+                 [controller.ft.sensor_to_tool]\noffset_m = [0.0, 0.0, 5.0]\n",
+                "controller.ft.sensor_to_tool.offset_m",
+                5,
+                12,
+            ),
+            (
+                "name = \"t\"\n[controller.ft]\nsensor_to_tool = { offset_m = [0, 0, 5] }\n\
+                 [start]\noffset_m = [0.0, 0.0, 0.0]\n",
+                "controller.ft.sensor_to_tool.offset_m",
+                3,
+                31,
+            ),
+            (
+                "name = \"t\"\n[controller.arm]\nstatus_timeout_s = 0.05\ncommand_rate_hz = 5000\n",
+                "controller.arm.command_rate_hz",
+                4,
+                19,
+            ),
+            (
+                "name = \"t\"\ncontroller.arm.command_rate_hz = 5000\n",
+                "controller.arm.command_rate_hz",
+                2,
+                34,
+            ),
+            (
+                "name = \"t\"\n[surface]\nshape = { type = \"sphere\", radius_m = -1.0 }\n",
+                "surface.shape.radius_m",
+                3,
+                39,
+            ),
+            (
+                "name = \"t\"\n[start]\nq0_deg = [0, 200, 0, 0, 0, 0]\n",
+                "start.q0_deg",
+                3,
+                19,
+            ),
+        ];
+        for (text, key, line, column) in cases {
+            match Scenario::from_toml_str(text, "x.toml") {
+                Err(ScenarioError::Invalid {
+                    key: k,
+                    line: l,
+                    column: c,
+                    ..
+                }) => assert_eq!((k.as_str(), l, c), (*key, *line, *column), "{text}"),
+                other => panic!("{text}: expected an Invalid error for {key}, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn type_errors_name_the_key_and_the_allowed_range() {
+        let cases: &[(&str, &str, usize, &[&str])] = &[
+            (
+                "name = \"t\"\nseed = -1\n",
+                "x.toml:2:8: seed: -1 ",
+                2,
+                &["0..=18446744073709551615", "remove the key"],
+            ),
+            (
+                "name = \"t\"\nseed = 18446744073709551616\n",
+                "x.toml:2:8: seed: 18446744073709551616 ",
+                2,
+                &["0..=18446744073709551615"],
+            ),
+            (
+                "[bus]\nlatency_ticks = 1.5\n",
+                "x.toml:2:17: bus.latency_ticks: 1.5 ",
+                2,
+                &["0..=4294967295"],
+            ),
+            (
+                "contact = { stifness_n_per_m = 5 }\n",
+                "x.toml:1:13: contact.stifness_n_per_m: unknown field",
+                1,
+                &[],
+            ),
+            (
+                "[start]\ntilt_deg = [0.0, \"a\"]\n",
+                "x.toml:2:18: start.tilt_deg[1]: invalid type",
+                2,
+                &[],
+            ),
+        ];
+        for (text, starts, line, contains) in cases {
+            let e = Scenario::from_toml_str(text, "x.toml").unwrap_err();
+            assert!(
+                matches!(e, ScenarioError::Parse { line: l, .. } if l == *line),
+                "{e:?}"
+            );
+            let e = e.to_string();
+            assert!(e.starts_with(starts), "{text}: {e}");
+            assert!(!e.contains("i128") && !e.contains("u64"), "{e}");
+            for c in *contains {
+                assert!(e.contains(c), "{text}: {e}");
+            }
+        }
+    }
+
+    #[test]
+    fn huge_numbers_are_printed_short() {
+        for text in [
+            "name = \"t\"\nduration_s = 1e300\n",
+            "name = \"t\"\n[contact]\nstiffness_n_per_m = 1e300\n",
+            "name = \"t\"\n[policy]\nalpha = 1e300\n",
+            "name = \"t\"\n[controller.arm]\ncommand_rate_hz = 1e300\n",
+            "name = \"t\"\n[supervisor]\nforce_limit_n = -1e300\n",
+            "name = \"t\"\n[arm]\ndsp_period_s = 1e300\n",
+        ] {
+            let e = Scenario::from_toml_str(text, "x.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("1e300"), "{text}: {e}");
+            assert!(!e.contains("0000000000"), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_arm_client_is_named_by_its_scenario_table() {
+        let text = "name = \"t\"\n[controller.arm]\ncommand_rate_hz = 5000\n";
+        let e = Scenario::from_toml_str(text, "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("x.toml:3:19: controller.arm.command_rate_hz: 5000 "),
+            "{e}"
+        );
+        assert!(
+            e.contains("[controller.arm]") && !e.contains("arm_client"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_start_angle_outside_a_joint_limit_is_said_of_start_q0_deg_in_degrees() {
+        let text = "name = \"t\"\n[start]\nq0_deg = [0, 200, 10, 0, 0, 0]\n";
+        let e = Scenario::from_toml_str(text, "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("x.toml:3:19: start.q0_deg: 10 (element [2])"),
+            "{e}"
+        );
+        assert!(e.contains("joint 3") && e.contains("[35, 325] deg"), "{e}");
+        assert!(!e.contains("q0_rad") && !e.contains("rad]"), "{e}");
+    }
+
+    #[test]
+    fn control_characters_in_the_name_are_escaped() {
+        let text = "name = \"t\\u0000x\\u001b[31m\"\n";
+        let e = Scenario::from_toml_str(text, "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(!e.chars().any(char::is_control), "{e:?}");
+        assert!(e.contains(r"\0") && e.contains(r"\u{1b}[31m"), "{e}");
+    }
+
+    #[test]
+    fn scenario_files_above_the_limit_are_refused_naming_file_and_limit() {
+        let dir = std::env::temp_dir().join(format!("hilbench-scenario-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let big = dir.join("big.toml");
+        let mut text = String::from("name = \"big\"\n");
+        while text.len() <= 5_000_000 {
+            text.push_str("# padding padding padding padding padding padding padding\n");
+        }
+        std::fs::write(&big, &text).unwrap();
+        let mut cases = vec![(big.clone(), Some(text.len() as u64))];
+        if cfg!(unix) {
+            cases.push((std::path::PathBuf::from("/dev/zero"), None));
+        }
+        for (path, size) in cases {
+            match Scenario::load(&path) {
+                Err(e @ ScenarioError::TooLarge { .. }) => {
+                    let ScenarioError::TooLarge { size: s, limit, .. } = &e else {
+                        unreachable!()
+                    };
+                    assert_eq!((*s, *limit), (size, MAX_SCENARIO_BYTES));
+                    let m = e.to_string();
+                    assert!(m.starts_with(&format!("{}: ", path.display())), "{m}");
+                    assert!(m.contains("4194304 bytes, 4 MiB"), "{m}");
+                }
+                other => panic!("{}: {other:?}", path.display()),
+            }
+        }
+        // At the limit exactly, the file is read (and here is valid TOML).
+        text.truncate(MAX_SCENARIO_BYTES as usize - 1);
+        text.push('\n');
+        std::fs::write(&big, &text).unwrap();
+        let r = Scenario::load(&big);
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(r.unwrap().scenario.name, "big");
     }
 
     #[test]
