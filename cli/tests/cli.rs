@@ -144,7 +144,7 @@ fn sigterm_stops_hilbench_control_which_finishes_its_recording() {
     // It handled the signal (not killed by it) and judged the short run: failed, exit 1.
     assert_eq!(status.code(), Some(1), "{status:?}\n{stdout}\n{stderr}");
     assert!(
-        stdout.contains("ended by stop requested (signal)"),
+        stdout.contains("ended by stop requested (SIGTERM)"),
         "{stdout}\n{stderr}"
     );
     assert!(stdout.trim_end().ends_with("FAIL"), "{stdout}");

@@ -1,0 +1,188 @@
+//! The end-of-run summary of `run` and `control`, and the link line `emulate` shares.
+
+use std::time::Instant;
+
+use anyhow::Context;
+use hilbench::RunReport;
+
+use crate::output::{escape_controls, outln};
+
+/// Prints the summary (and the JSON object with `--json`); true when every criterion passed.
+/// The summary's "ended by" names the stop signal that came, if one did.
+pub fn report_and_verdict(
+    loaded: &hilbench::LoadedScenario,
+    report: &mut RunReport,
+    wall: Instant,
+    json: bool,
+) -> anyhow::Result<bool> {
+    report.ended_by = crate::signals::ended_by(report.ended_by);
+    let text = summary(&loaded.origin, report, wall.elapsed().as_secs_f64());
+    crate::output::human(json, format_args!("{text}"));
+    if json {
+        outln!(
+            "{}",
+            serde_json::to_string(report).context("serialising the summary")?
+        );
+    }
+    Ok(report.summary.passed)
+}
+
+/// The human summary, one line per figure, ending with the verdict.
+fn summary(origin: &str, r: &RunReport, wall_s: f64) -> String {
+    let mut out = header(origin, r, wall_s);
+    out.push_str(&figures(r));
+    out.push_str(&counts(r));
+    out.push_str(&recording_and_setup(r));
+    out.push_str(&criteria(r));
+    out
+}
+
+fn header(origin: &str, r: &RunReport, wall_s: f64) -> String {
+    let sim = r.summary.duration_s;
+    format!(
+        "hilbench run {} ({}), seed {}: {sim:.2} s {} in {wall_s:.2} s wall ({:.0}x real time), ended by {}\n",
+        r.scenario,
+        escape_controls(origin),
+        r.seed,
+        if r.timing.simulated_clock {
+            "simulated"
+        } else {
+            "on the real-time clock"
+        },
+        sim / wall_s.max(1e-9),
+        r.ended_by,
+    )
+}
+
+/// What the run achieved: contact, alignment, the final wrench, the gated motion.
+fn figures(r: &RunReport) -> String {
+    let s = &r.summary;
+    let f =
+        |v: Option<f64>, unit: &str| v.map_or("never".to_string(), |v| format!("{v:.3} {unit}"));
+    let mut out = String::new();
+    out.push_str(&format!(
+        "  time to contact          {}\n",
+        f(s.time_to_contact_s, "s")
+    ));
+    out.push_str(&format!(
+        "  time to alignment        {}\n",
+        f(s.time_to_alignment_s, "s")
+    ));
+    if let Some(m) = s.final_misalignment_deg {
+        out.push_str(&format!("  final misalignment       {m:.3} deg\n"));
+    }
+    out.push_str(&format!(
+        "  final |tau_x|, |tau_y|   {:.4}, {:.4} N m\n",
+        s.final_abs_tau_x_nm, s.final_abs_tau_y_nm
+    ));
+    out.push_str(&format!(
+        "  final F_z error          {:.1} % (F_z {:.2} N)\n",
+        s.final_fz_error * 100.0,
+        s.final_fz_n
+    ));
+    out.push_str(&format!(
+        "  max |v_y| while gated    {:.3} mm/s; y travel while gated {:.2} mm, over the run {:.2} mm\n",
+        s.max_vy_while_gated_mps * 1e3,
+        s.y_travel_while_gated_m * 1e3,
+        s.y_travel_total_m * 1e3
+    ));
+    out
+}
+
+/// What was counted: frames, overruns, faults, the real link and the FT 300 client.
+fn counts(r: &RunReport) -> String {
+    let c = &r.summary.counts;
+    let mut out = format!(
+        "  frames sent/received/rejected/dropped  {}/{}/{}/{}\n",
+        c.frames_sent, c.frames_received, c.frames_rejected, c.frames_dropped
+    );
+    out.push_str(&format!(
+        "  overruns {} (policy {}), faults {}, arm speed after stop {:.2e} rad/s\n",
+        c.overruns, r.overrun_policy, c.faults, r.final_joint_speed_radps
+    ));
+    if let Some(l) = &r.link {
+        out.push_str(&format!("  {}\n", link_line(l)));
+    }
+    if let Some(c) = &r.ft300 {
+        out.push_str(&format!(
+            "  FT 300: {} stream frames, {} bad CRC, {} garbage bytes, {} stream losses\n",
+            c.stream_frames, c.bad_crc_frames, c.stream_garbage_bytes, c.losses
+        ));
+    }
+    if let Some(f) = &r.fault {
+        out.push_str(&format!(
+            "  fault                    {} at {:.3} s\n",
+            f.cause,
+            f.at.as_secs_f64()
+        ));
+    }
+    out
+}
+
+/// Where the recording went, what real-time set-up the run got, and the run's errors.
+fn recording_and_setup(r: &RunReport) -> String {
+    let mut out = String::new();
+    if let Some(p) = &r.recording {
+        let (n, d) = r
+            .record_stats
+            .as_ref()
+            .map_or((0, 0), |st| (st.records_written, st.dropped_records));
+        out.push_str(&format!(
+            "  recording                {} ({n} records, {d} dropped)\n",
+            escape_controls(&p.display().to_string())
+        ));
+    }
+    if let Some(rt) = &r.realtime {
+        out.push_str(&format!(
+            "  real-time set-up         {:?} prio {} cpu {:?} mlocked {} dma_latency {}\n",
+            rt.policy, rt.priority, rt.cpu, rt.mlocked, rt.dma_latency_held
+        ));
+        for w in &rt.warnings {
+            out.push_str(&format!("  warning: {w}\n"));
+        }
+    }
+    for e in &r.errors {
+        out.push_str(&format!("  error: {}\n", escape_controls(e)));
+    }
+    out
+}
+
+/// Each criterion with its value and limit, then the verdict.
+fn criteria(r: &RunReport) -> String {
+    let s = &r.summary;
+    let mut out = String::from("  criteria:\n");
+    for cr in &s.criteria {
+        out.push_str(&format!(
+            "    {} {:<28} {:.4} (limit {})\n",
+            if cr.pass { "PASS" } else { "FAIL" },
+            cr.name,
+            cr.value,
+            cr.limit
+        ));
+    }
+    out.push_str(if s.passed { "PASS\n" } else { "FAIL\n" });
+    out
+}
+
+/// One summary line of a CAN link's state and counters, for `control` and `emulate` alike.
+pub fn link_line(l: &hilbench::can::bridge::LinkStatus) -> String {
+    let k = &l.counters;
+    format!(
+        "link {}: {:?}, bus {:?}; frames out/in {}/{}, receive ring overflows {}, transmit ring \
+         full {}, not sent {}, garbage bytes {}, bad lines {}, bad packets {}, error frames {}, \
+         I/O errors {}",
+        l.name,
+        l.state,
+        l.bus_state,
+        k.frames_sent,
+        k.frames_received,
+        k.rx_ring_overflows,
+        k.tx_ring_full,
+        k.tx_dropped,
+        k.garbage_bytes,
+        k.bad_lines,
+        k.bad_packets,
+        k.error_frames,
+        k.io_errors
+    )
+}
