@@ -295,7 +295,8 @@ impl Scenario {
     pub fn from_toml_str(text: &str, origin: &str) -> Result<LoadedScenario, ScenarioError> {
         let scenario: Scenario = toml::from_str(text).map_err(|e| parse_error(text, origin, &e))?;
         scenario
-            .validate()
+            .check_array_lengths(text)
+            .and_then(|()| scenario.validate())
             .map_err(|problem| problem.place(text, origin))?;
         Ok(LoadedScenario {
             scenario,
@@ -551,6 +552,40 @@ fn in_range(key: &str, index: Option<usize>, v: f64, lo: f64, hi: f64) -> Result
 /// Each check of [`Scenario::validate`], one table or concern each; library errors are mapped
 /// to the scenario's own keys.
 impl Scenario {
+    /// serde fills a fixed-size array (`tilt_deg: [f64; 2]`) from the first elements of a
+    /// longer TOML array and drops the rest without a word: every array written in `text`
+    /// must have as many elements as the scenario holds there.
+    fn check_array_lengths(&self, text: &str) -> Result<(), Problem> {
+        // A scenario TOML cannot hold (a seed above i64::MAX) is left to the other checks.
+        let Ok(held) = toml::Value::try_from(self) else {
+            return Ok(());
+        };
+        for (steps, written) in span::Document::parse(text).arrays() {
+            let mut at = Some(&held);
+            for step in &steps {
+                at = at.and_then(|v| match step {
+                    span::Step::Key(k) => v.as_table().and_then(|t| t.get(k)),
+                    span::Step::Index(i) => v.as_array().and_then(|a| a.get(*i)),
+                });
+            }
+            let Some(expected) = at.and_then(toml::Value::as_array).map(Vec::len) else {
+                continue;
+            };
+            if written > expected {
+                let mut extra = steps.clone();
+                extra.push(span::Step::Index(expected));
+                return Err(Problem::new(
+                    span::path_of(&extra),
+                    format!(
+                        "{written} elements where {expected} are expected (element [{expected}] \
+                         and after would be ignored); remove the extra ones"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     fn check_identity(&self) -> Result<(), Problem> {
         let ok = !self.name.is_empty()
             && self
@@ -964,6 +999,49 @@ mod tests {
                 }) => assert_eq!((k.as_str(), l, c), (*key, *line, *column), "{text}"),
                 other => panic!("{text}: expected an Invalid error for {key}, got {other:?}"),
             }
+        }
+    }
+
+    #[test]
+    fn arrays_longer_than_the_scenario_holds_are_refused_at_the_first_extra_element() {
+        let cases: &[(&str, &str, usize, usize)] = &[
+            (
+                "name = \"t\"\n[start]\ntilt_deg = [0.0, 0.0, 30.0]\n",
+                "start.tilt_deg",
+                3,
+                23,
+            ),
+            (
+                "name = \"t\"\nstart = { offset_m = [0, 0, 0, 0] }\n",
+                "start.offset_m",
+                2,
+                32,
+            ),
+            (
+                "name = \"t\"\n[surface]\npose = { position_m = [\n  0.5,\n  0.0,\n  0.1,\n  9.0,\n] }\n",
+                "surface.pose.position_m",
+                7,
+                3,
+            ),
+        ];
+        for (text, key, line, column) in cases {
+            match Scenario::from_toml_str(text, "x.toml") {
+                Err(ScenarioError::Invalid {
+                    key: k,
+                    line: l,
+                    column: c,
+                    message,
+                    ..
+                }) => {
+                    assert_eq!((k.as_str(), l, c), (*key, *line, *column), "{text}");
+                    assert!(message.contains("remove the extra ones"), "{message}");
+                }
+                other => panic!("{text}: expected an Invalid error for {key}, got {other:?}"),
+            }
+        }
+        // The built-in scenarios write every array at its length.
+        for name in builtin_names() {
+            Scenario::resolve(name).unwrap();
         }
     }
 

@@ -163,6 +163,41 @@ impl<'i> Document<'i> {
     }
 }
 
+impl Document<'_> {
+    /// Every array written in the document, as (path, number of elements), outer arrays
+    /// before the arrays inside them.
+    pub fn arrays(&self) -> Vec<(Vec<Step>, usize)> {
+        let mut found = Vec::new();
+        if let Some(root) = &self.root {
+            arrays_in_table(root.get_ref(), &mut Vec::new(), &mut found);
+        }
+        found
+    }
+}
+
+fn arrays_in_table(t: &DeTable<'_>, steps: &mut Vec<Step>, found: &mut Vec<(Vec<Step>, usize)>) {
+    for (key, v) in t.iter() {
+        steps.push(Step::Key(key.get_ref().to_string()));
+        arrays_in(v.get_ref(), steps, found);
+        steps.pop();
+    }
+}
+
+fn arrays_in(value: &DeValue<'_>, steps: &mut Vec<Step>, found: &mut Vec<(Vec<Step>, usize)>) {
+    match value {
+        DeValue::Table(t) => arrays_in_table(t, steps, found),
+        DeValue::Array(a) => {
+            found.push((steps.clone(), a.len()));
+            for (i, element) in a.iter().enumerate() {
+                steps.push(Step::Index(i));
+                arrays_in(element.get_ref(), steps, found);
+                steps.pop();
+            }
+        }
+        _ => {}
+    }
+}
+
 fn find_in_table(
     table: &DeTable<'_>,
     span: &Range<usize>,
@@ -270,6 +305,22 @@ mod tests {
         assert_eq!(find("2", 0).as_deref(), Some("policy.m_d.y"));
         assert_eq!(find("0.05", 0).as_deref(), Some("policy.arm.tau_s"));
         assert_eq!(find("nowhere", 0), None);
+    }
+
+    #[test]
+    fn every_array_is_listed_with_its_length() {
+        let arrays: Vec<(String, usize)> = Document::parse(DOC)
+            .arrays()
+            .into_iter()
+            .map(|(steps, n)| (path_of(&steps), n))
+            .collect();
+        let want = [
+            ("probe", 2),
+            ("probe[1].list", 2),
+            ("surface.pose.position_m", 3),
+        ];
+        let want: Vec<(String, usize)> = want.iter().map(|(p, n)| (p.to_string(), *n)).collect();
+        assert_eq!(arrays, want);
     }
 
     #[test]
