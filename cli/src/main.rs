@@ -84,7 +84,8 @@ impl RunCommon {
         if let Some(d) = self.duration {
             anyhow::ensure!(
                 d.is_finite() && d > 0.0 && d <= 3600.0,
-                "--duration {d:?}: expected seconds in (0, 3600]"
+                "--duration {}: expected seconds in (0, 3600]",
+                short(d)
             );
         }
         let out = (!self.no_record).then(|| {
@@ -119,6 +120,17 @@ struct RunArgs {
     /// Print the summary as one JSON object on stdout (human text goes to stderr).
     #[arg(long)]
     json: bool,
+}
+
+/// `v` as `{}` writes it, or in exponent form where that would be long (`1e300`, not 301
+/// digits).
+fn short(v: f64) -> String {
+    let plain = format!("{v}");
+    if plain.len() > 20 {
+        format!("{v:e}")
+    } else {
+        plain
+    }
 }
 
 /// A CPU index, or `None` for `any`.

@@ -141,6 +141,8 @@ fn scenario_errors_name_the_key_its_position_and_what_is_allowed() {
 
 #[test]
 fn a_huge_duration_override_is_printed_short() {
-    let line = one_line(&["run", "bottle", "--no-record", "--duration", "1e300"]);
-    assert!(line.contains("--duration 1e300"), "{line}");
+    for (given, shown) in [("1e300", "--duration 1e300:"), ("5000", "--duration 5000:")] {
+        let line = one_line(&["run", "bottle", "--no-record", "--duration", given]);
+        assert!(line.contains(shown), "{line}");
+    }
 }
