@@ -157,7 +157,9 @@ impl Builder {
     pub fn build(self) -> Result<LoadedScenario, ScenarioError> {
         let origin = format!("builder:{}", self.scenario.name);
         // No source text: errors name the key, with no line.
-        self.scenario.validate("", &origin)?;
+        self.scenario
+            .validate()
+            .map_err(|problem| problem.place("", &origin))?;
         Ok(LoadedScenario {
             text: self.scenario.to_toml(),
             scenario: self.scenario,
