@@ -30,7 +30,7 @@ struct Cli {
 /// What the exit status says, for `--help`.
 const EXIT_STATUS: &str = "\
 Exit status: 0 the run passed (or the command did its job); 1 the run was judged and failed;
-2 an error (arguments, scenario, bus, recording), or standard output could not be written
+3 a stop signal interrupted the run (INTERRUPTED: never a pass, whatever its criteria); 2 an error (arguments, scenario, bus, recording), or standard output could not be written
 (a full disk: said once on stderr; a failed run stays 1). A reader that closes standard
 output early (`| head`) is not an error: the output stops and the status is the run's.
 SIGINT, SIGTERM, SIGHUP and SIGQUIT stop a run through its stop path (zero velocity, the
@@ -174,14 +174,13 @@ fn dispatch(command: Command) -> u8 {
             scenarios(template);
             return 0;
         }
-        Command::Jitter(args) => ("hilbench jitter", jitter::jitter(&args).map(|()| true)),
-        Command::Emulate(args) => ("hilbench emulate", split::emulate(&args).map(|()| true)),
+        Command::Jitter(args) => ("hilbench jitter", jitter::jitter(&args).map(|()| 0)),
+        Command::Emulate(args) => ("hilbench emulate", split::emulate(&args).map(|()| 0)),
         Command::Control(args) => ("hilbench control", split::control(&args)),
         Command::Run(args) => ("hilbench", run(&args)),
     };
     match result {
-        Ok(true) => 0,
-        Ok(false) => 1,
+        Ok(code) => code,
         Err(e) => {
             errln!("{name}: {}", output::error_line(&e));
             2
@@ -202,7 +201,7 @@ fn scenarios(template: bool) {
     }
 }
 
-fn run(args: &RunArgs) -> anyhow::Result<bool> {
+fn run(args: &RunArgs) -> anyhow::Result<u8> {
     let loaded = Scenario::resolve(&args.scenario)?;
     let mut opts = args.common.options(&loaded)?;
     opts.realtime = args

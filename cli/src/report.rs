@@ -4,17 +4,19 @@ use std::time::Instant;
 
 use anyhow::Context;
 use hilbench::RunReport;
+use hilbench::session::summary::RunVerdict;
 
 use crate::output::{escape_controls, outln};
 
-/// Prints the summary (and the JSON object with `--json`); true when every criterion passed.
-/// The summary's "ended by" names the stop signal that came, if one did.
+/// Prints the summary (and the JSON object with `--json`) and returns the exit status of the
+/// verdict: 0 PASS, 1 FAIL, 3 INTERRUPTED. The summary's "ended by" names the stop signal
+/// that came, if one did.
 pub fn report_and_verdict(
     loaded: &hilbench::LoadedScenario,
     report: &mut RunReport,
     wall: Instant,
     json: bool,
-) -> anyhow::Result<bool> {
+) -> anyhow::Result<u8> {
     report.ended_by = crate::signals::ended_by(report.ended_by);
     let text = summary(&loaded.origin, report, wall.elapsed().as_secs_f64());
     crate::output::human(json, format_args!("{text}"));
@@ -24,7 +26,11 @@ pub fn report_and_verdict(
             serde_json::to_string(report).context("serialising the summary")?
         );
     }
-    Ok(report.summary.passed)
+    Ok(match report.summary.verdict {
+        RunVerdict::Pass => 0,
+        RunVerdict::Fail => 1,
+        RunVerdict::Interrupted => 3,
+    })
 }
 
 /// The human summary, one line per figure, ending with the verdict.
@@ -160,7 +166,7 @@ fn criteria(r: &RunReport) -> String {
             cr.limit
         ));
     }
-    out.push_str(if s.passed { "PASS\n" } else { "FAIL\n" });
+    out.push_str(&format!("{}\n", s.verdict));
     out
 }
 

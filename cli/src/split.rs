@@ -256,7 +256,7 @@ fn emulate_summary(report: &hilbench::session::emulate::Report) -> Vec<String> {
     lines
 }
 
-pub fn control(args: &ControlArgs) -> anyhow::Result<bool> {
+pub fn control(args: &ControlArgs) -> anyhow::Result<u8> {
     let spec = parse_spec(&args.can)?;
     let ft300_port = match args.ft.as_deref() {
         None => None,

@@ -141,13 +141,13 @@ fn sigterm_stops_hilbench_control_which_finishes_its_recording() {
         .read_to_string(&mut stderr)
         .unwrap();
     let emu = emu.finish();
-    // It handled the signal (not killed by it) and judged the short run: failed, exit 1.
-    assert_eq!(status.code(), Some(1), "{status:?}\n{stdout}\n{stderr}");
+    // It handled the signal (not killed by it) and judged the short run: interrupted, exit 3.
+    assert_eq!(status.code(), Some(3), "{status:?}\n{stdout}\n{stderr}");
     assert!(
         stdout.contains("ended by stop requested (SIGTERM)"),
         "{stdout}\n{stderr}"
     );
-    assert!(stdout.trim_end().ends_with("FAIL"), "{stdout}");
+    assert!(stdout.trim_end().ends_with("INTERRUPTED"), "{stdout}");
     let rec = Recording::read(&out);
     assert!(
         rec.metadata.contains_key(TRAILER_METADATA),

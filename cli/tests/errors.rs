@@ -74,7 +74,7 @@ fn each_cause_of_an_error_is_printed_once() {
         (
             &["run", "bottle", "--out", "/nonexistent/dir/x.mcap"],
             &[
-                "cannot create recording /nonexistent/dir/x.mcap",
+                "cannot record to /nonexistent/dir/x.mcap",
                 "No such file or directory",
             ],
         ),

@@ -4,9 +4,10 @@
 //! Each test starts `hilbench run bottle --duration 3600 --out DIR/run.mcap` on the simulated
 //! clock (an hour of simulated time: far more than the test lets it run), waits until the
 //! partial file holds [`CHUNKS_BEFORE_KILL`] complete chunks of messages, and sends a signal
-//! whose default action ends the process at once (SIGKILL, SIGHUP, SIGUSR1: `hilbench`
-//! handles only SIGINT and SIGTERM). What is left is `DIR/.run.mcap.<pid>.partial`
-//! ([`hilbench::partial_path`]); `run.mcap` itself must not exist.
+//! whose default action ends the process at once (SIGKILL, SIGUSR1: `hilbench` handles
+//! SIGINT, SIGTERM, SIGHUP and SIGQUIT through its stop path, `tests/signals.rs`). What is
+//! left is `DIR/.run.mcap.<pid>.partial` ([`hilbench::record::partial_path`]); `run.mcap`
+//! itself must not exist.
 //!
 //! # What "readable up to its last second" means, and what is asserted
 //!
@@ -275,13 +276,6 @@ fn sigkill_leaves_every_complete_chunk_readable_and_identical_to_a_clean_run() {
     let stats = summary.stats.expect("statistics");
     assert_eq!(stats.message_count, rec.messages);
     let _ = std::fs::remove_dir_all(&dir);
-}
-
-#[test]
-fn sighup_leaves_every_complete_chunk_readable() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let (partial, _, _) = kill_mid_run(libc::SIGHUP, "hup");
-    let _ = std::fs::remove_dir_all(partial.parent().expect("dir"));
 }
 
 #[test]

@@ -113,9 +113,15 @@ fn finish(mut child: Child, what: &str) -> (ExitStatus, String, String) {
 /// verdict, the summary names the signal, and the recording is finished and ends the run
 /// once, before the scenario's hour was up.
 fn assert_stopped_by(name: &str, status: ExitStatus, stdout: &str, stderr: &str, out: &Path) {
-    assert!(
-        matches!(status.code(), Some(0 | 1)),
+    // Interrupted: exit 3 and the INTERRUPTED verdict, never PASS.
+    assert_eq!(
+        status.code(),
+        Some(3),
         "{name}: {status:?}\n{stdout}\n{stderr}"
+    );
+    assert!(
+        stdout.trim_end().ends_with("INTERRUPTED"),
+        "{name}: {stdout}\n{stderr}"
     );
     assert!(
         stdout.contains(&format!("ended by stop requested ({name})")),
@@ -164,9 +170,10 @@ fn each_stop_signal_ends_a_running_run_through_the_stop_path() {
             signal,
             Start::Default,
         );
-        // Running: the recording is being written.
+        // Running: the recording is being written (to its partial file until it is finished).
+        let partial = hilbench::record::partial_path(&out, child.id());
         let start = Instant::now();
-        while std::fs::metadata(&out).map_or(0, |m| m.len()) == 0 {
+        while std::fs::metadata(&partial).map_or(0, |m| m.len()) == 0 {
             assert!(start.elapsed() < PATIENCE, "{name}: no recording appeared");
             std::thread::sleep(Duration::from_millis(5));
         }
