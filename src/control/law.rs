@@ -33,7 +33,7 @@ use firmware_sim::{Twist, Wrench};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use crate::control::policy::{GraspPolicy, PolicyFault, PolicyOutput, WRENCH_CLAMP};
+use crate::control::policy::{GraspPolicy, PolicyFault, PolicyOutput, clamp_wrench};
 
 /// A control law the controller can run. See the module docs.
 ///
@@ -207,14 +207,7 @@ impl ControlLaw for Admittance {
             return faulted(PolicyFault::NonFiniteWrench);
         }
         let p = &self.params;
-        let w = Wrench {
-            force_n: wrench_tool
-                .force_n
-                .map(|x| x.clamp(-WRENCH_CLAMP, WRENCH_CLAMP)),
-            torque_nm: wrench_tool
-                .torque_nm
-                .map(|x| x.clamp(-WRENCH_CLAMP, WRENCH_CLAMP)),
-        };
+        let w = clamp_wrench(wrench_tool);
         let applied = -w.force_n;
         let error_y_n = p.f_d_n[0] - applied.y;
         let error_z_n = p.f_d_n[1] - applied.z;
@@ -239,19 +232,16 @@ impl ControlLaw for Admittance {
                 saturated = true;
             }
         }
-        PolicyOutput {
-            twist_tool: Twist {
+        PolicyOutput::command(
+            Twist {
                 linear_mps: linear,
                 angular_radps: angular,
             },
-            gate: 1.0,
-            error_y_n,
-            error_z_n,
-            torque_used_nm: [w.torque_nm.x, w.torque_nm.y],
-            wrench_filtered: w,
+            1.0,
+            [error_y_n, error_z_n],
+            w,
             saturated,
-            fault: None,
-        }
+        )
     }
 
     fn reset(&mut self) {}

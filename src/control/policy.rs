@@ -534,14 +534,7 @@ impl GraspPolicy {
         self.refresh_coefficients(dt_s);
         let p = &self.params;
 
-        let clamped = Wrench {
-            force_n: wrench_tool
-                .force_n
-                .map(|x| x.clamp(-WRENCH_CLAMP, WRENCH_CLAMP)),
-            torque_nm: wrench_tool
-                .torque_nm
-                .map(|x| x.clamp(-WRENCH_CLAMP, WRENCH_CLAMP)),
-        };
+        let clamped = clamp_wrench(wrench_tool);
         if self.primed {
             let k = self.filter_gain;
             self.filtered.force_n += (clamped.force_n - self.filtered.force_n) * k;
@@ -580,16 +573,13 @@ impl GraspPolicy {
             saturated = true;
         }
 
-        PolicyOutput {
-            twist_tool: Twist::from_vector(&self.velocity),
+        PolicyOutput::command(
+            Twist::from_vector(&self.velocity),
             gate,
-            error_y_n,
-            error_z_n,
-            torque_used_nm: [w.torque_nm.x, w.torque_nm.y],
-            wrench_filtered: w,
+            [error_y_n, error_z_n],
+            w,
             saturated,
-            fault: None,
-        }
+        )
     }
 
     /// The flagged zero output; the velocity state follows the zero command.
@@ -613,6 +603,39 @@ impl GraspPolicy {
         }
         self.filter_gain = filter_gain(self.params.filter_cutoff_hz, dt_s);
         self.coeff_dt_s = dt_s;
+    }
+}
+
+/// A finite reading clamped to `±WRENCH_CLAMP` on every axis, so nothing downstream can
+/// overflow.
+pub(crate) fn clamp_wrench(w: &Wrench) -> Wrench {
+    Wrench {
+        force_n: w.force_n.map(|x| x.clamp(-WRENCH_CLAMP, WRENCH_CLAMP)),
+        torque_nm: w.torque_nm.map(|x| x.clamp(-WRENCH_CLAMP, WRENCH_CLAMP)),
+    }
+}
+
+impl PolicyOutput {
+    /// A command (no fault): the twist, the gate, the force errors `[e_y, e_z]`, the wrench
+    /// the law used (whose x and y torques are the ones it commanded), and whether the
+    /// twist was saturated.
+    pub fn command(
+        twist_tool: Twist,
+        gate: f64,
+        [error_y_n, error_z_n]: [f64; 2],
+        wrench_used: Wrench,
+        saturated: bool,
+    ) -> Self {
+        PolicyOutput {
+            twist_tool,
+            gate,
+            error_y_n,
+            error_z_n,
+            torque_used_nm: [wrench_used.torque_nm.x, wrench_used.torque_nm.y],
+            wrench_filtered: wrench_used,
+            saturated,
+            fault: None,
+        }
     }
 }
 

@@ -620,6 +620,31 @@ struct Parts {
     seed: u64,
 }
 
+impl Parts {
+    /// The bench, with the executor `make_exec` builds from the schedule (and, on the
+    /// real-time clock, the session holding its real-time guards).
+    fn into_bench<C: Clock>(
+        self,
+        make_exec: impl FnOnce(
+            Schedule,
+        ) -> Result<
+            (Executor<C>, Option<crate::runtime::clock::RtSession>),
+            BenchError,
+        >,
+    ) -> Result<Bench<C>, BenchError> {
+        let (exec, session) = make_exec(self.schedule)?;
+        Ok(Bench {
+            exec,
+            sys: self.sys,
+            handle: self.handle,
+            end: self.end,
+            seed: self.seed,
+            realtime: session.as_ref().map(|s| s.report().clone()),
+            _session: session,
+        })
+    }
+}
+
 /// The scenario's controller (gains checked against the scenario's contact), reading the
 /// sensor `sensor` names (`None`: the scenario's `controller.sensor`), running `law` (`None`:
 /// the scenario's grasping policy).
@@ -857,18 +882,12 @@ impl Bench<SimClock> {
         opts: &RunOptions<'_>,
         law: Option<Box<dyn ControlLaw>>,
     ) -> Result<Self, BenchError> {
-        let p = build(loaded, opts, false, law)?;
-        let (clock, _handle) = SimClock::mock();
-        let exec = Executor::new(clock, p.schedule, opts.exec_config(&loaded.scenario))
-            .map_err(|e| BenchError::Exec(e.to_string()))?;
-        Ok(Bench {
-            exec,
-            sys: p.sys,
-            handle: p.handle,
-            end: p.end,
-            seed: p.seed,
-            realtime: None,
-            _session: None,
+        let config = opts.exec_config(&loaded.scenario);
+        build(loaded, opts, false, law)?.into_bench(|schedule| {
+            let (clock, _handle) = SimClock::mock();
+            let exec = Executor::new(clock, schedule, config)
+                .map_err(|e| BenchError::Exec(e.to_string()))?;
+            Ok((exec, None))
         })
     }
 }
@@ -900,18 +919,10 @@ impl Bench<RealClock> {
         setup: &RtSetup,
         clock: &RealClockConfig,
     ) -> Result<Self, BenchError> {
-        let p = build(loaded, opts, true, None)?;
-        let (exec, session) =
-            realtime_executor(setup, clock, p.schedule, opts.exec_config(&loaded.scenario))?;
-        let report = session.report().clone();
-        Ok(Bench {
-            exec,
-            sys: p.sys,
-            handle: p.handle,
-            end: p.end,
-            seed: p.seed,
-            realtime: Some(report),
-            _session: Some(session),
+        let config = opts.exec_config(&loaded.scenario);
+        build(loaded, opts, true, None)?.into_bench(|schedule| {
+            let (exec, session) = realtime_executor(setup, clock, schedule, config)?;
+            Ok((exec, Some(session)))
         })
     }
 }
