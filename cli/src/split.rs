@@ -71,8 +71,8 @@ pub struct EmulateArgs {
     #[arg(long, value_name = "N")]
     seed: Option<u64>,
     /// Keep the rig's state (arm pose, contact, sensor drift) from one controller session to
-    /// the next, instead of starting each session from the scenario's start. A new session is
-    /// a frame after 1 s of silence, or a new SLCAN TCP host.
+    /// the next, instead of starting each session from the scenario's start (which happens
+    /// after 1 s of silence from the controller, or when a new SLCAN TCP host connects).
     #[arg(long)]
     keep_state: bool,
     #[command(flatten)]

@@ -424,6 +424,13 @@ pub(crate) fn observe_tick(
     let Some(sink) = sink else {
         return;
     };
+    record_state(now, t, view, sink);
+    record_events(now, view, gate, fault, events, sink);
+}
+
+/// Records one tick's state: the measured and true wrench, the command, the policy's terms,
+/// the pose, the joints and the contact (truth or estimate).
+fn record_state(now: SimTime, t: &ControllerTick, view: &TickView, sink: &mut RecordSink) {
     if let (true, Some(meas)) = (t.fresh_measurement, t.measurement) {
         sink.push(
             now,
@@ -480,6 +487,18 @@ pub(crate) fn observe_tick(
             Record::Contact(contact)
         },
     );
+}
+
+/// Records the events of one tick: contact, alignment and gate transitions, and the first
+/// fault.
+fn record_events(
+    now: SimTime,
+    view: &TickView,
+    gate: f64,
+    fault: Option<crate::control::supervisor::Fault>,
+    events: &mut EventState,
+    sink: &mut RecordSink,
+) {
     // Events on transitions.
     let aligned = view.in_contact && view.misalignment_rad < 1f64.to_radians();
     let gated = gate < crate::session::summary::GATED_BELOW;

@@ -353,7 +353,7 @@ pub fn run(loaded: &LoadedScenario, opts: &Options<'_>) -> Result<RunReport, Spl
             why.as_deref().unwrap_or("the writer stopped")
         ));
     }
-    let stopped = stop(
+    let mut stopped = stop(
         &mut exec,
         &mut sys,
         handle,
@@ -361,51 +361,86 @@ pub fn run(loaded: &LoadedScenario, opts: &Options<'_>) -> Result<RunReport, Spl
         ended_by,
         STOP_WINDOW_S,
     );
-    errors.extend(stopped.problems);
+    errors.append(&mut stopped.problems);
     if let Some(failure) = startup_failure {
         return Err(sys.startup_error(failure, spec, opts.ft300_port.as_deref()));
     }
-    let cc = *sys.ctrl.counters();
-    let a = sys.ctrl.arm().counters();
-    let link = sys.status.snapshot();
-    let counts = RunCounts {
-        frames_sent: cc.frames_sent,
-        frames_received: cc.frames_received,
-        frames_rejected: sys.ctrl.ft_rejected() + a.bad_crc + a.bad_format,
-        frames_dropped: link.counters.tx_ring_full
-            + link.counters.rx_ring_overflows
-            + link.counters.tx_dropped
-            + cc.transmit_errors,
-        overruns: stopped.timing.clock.overruns,
-        faults: u64::from(sys.ctrl.fault().is_some()),
-        dropped_records: stopped
-            .record_stats
-            .as_ref()
-            .map_or(0, |s| s.dropped_records),
-        errors: errors.len() as u64,
-    };
-    let mut summary = sys.summary.finish(sc.policy.f_dz_n, counts);
-    summary.judge(&sc.acceptance);
-    if ended_by == ENDED_BY_SIGNAL {
-        summary.mark_interrupted();
-    }
-    Ok(RunReport {
-        scenario: sc.name.clone(),
+    Ok(sys.report(
+        loaded,
         seed,
-        summary,
-        timing: stopped.timing,
-        realtime: Some(realtime),
-        recording: opts.run.out.clone(),
-        record_stats: stopped.record_stats,
-        final_joint_speed_radps: sys.ctrl.arm().state().qdot_radps.amax(),
-        fault: sys.ctrl.fault(),
-        ft300: sys.ctrl.ft300().map(|c| c.counters()),
-        serial: sys.serial.as_ref().map(|l| l.counters()),
-        link: Some(link),
-        ended_by,
-        overrun_policy: exec.config().overrun,
+        stopped,
         errors,
-    })
+        RunEnd {
+            ended_by,
+            realtime,
+            overrun_policy: exec.config().overrun,
+            recording: opts.run.out.clone(),
+        },
+    ))
+}
+
+/// How a controller run ended, for its report.
+struct RunEnd {
+    ended_by: &'static str,
+    realtime: crate::runtime::clock::RtReport,
+    overrun_policy: crate::runtime::exec::OverrunPolicy,
+    recording: Option<std::path::PathBuf>,
+}
+
+impl ControlLoop {
+    /// The run's report: counters, the summary judged by the scenario's criteria, the
+    /// verdict, and everything the stop path left.
+    fn report(
+        &mut self,
+        loaded: &LoadedScenario,
+        seed: u64,
+        stopped: crate::session::stop::Stopped,
+        errors: Vec<String>,
+        end: RunEnd,
+    ) -> RunReport {
+        let sc = &loaded.scenario;
+        let cc = *self.ctrl.counters();
+        let a = self.ctrl.arm().counters();
+        let link = self.status.snapshot();
+        let counts = RunCounts {
+            frames_sent: cc.frames_sent,
+            frames_received: cc.frames_received,
+            frames_rejected: self.ctrl.ft_rejected() + a.bad_crc + a.bad_format,
+            frames_dropped: link.counters.tx_ring_full
+                + link.counters.rx_ring_overflows
+                + link.counters.tx_dropped
+                + cc.transmit_errors,
+            overruns: stopped.timing.clock.overruns,
+            faults: u64::from(self.ctrl.fault().is_some()),
+            dropped_records: stopped
+                .record_stats
+                .as_ref()
+                .map_or(0, |s| s.dropped_records),
+            errors: errors.len() as u64,
+        };
+        let mut summary = self.summary.finish(sc.policy.f_dz_n, counts);
+        summary.judge(&sc.acceptance);
+        if end.ended_by == ENDED_BY_SIGNAL {
+            summary.mark_interrupted();
+        }
+        RunReport {
+            scenario: sc.name.clone(),
+            seed,
+            summary,
+            timing: stopped.timing,
+            realtime: Some(end.realtime),
+            recording: end.recording,
+            record_stats: stopped.record_stats,
+            final_joint_speed_radps: self.ctrl.arm().state().qdot_radps.amax(),
+            fault: self.ctrl.fault(),
+            ft300: self.ctrl.ft300().map(|c| c.counters()),
+            serial: self.serial.as_ref().map(|l| l.counters()),
+            link: Some(link),
+            ended_by: end.ended_by,
+            overrun_policy: end.overrun_policy,
+            errors,
+        }
+    }
 }
 
 /// Everything the controller process opens before its loop starts: the controller, the

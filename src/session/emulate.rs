@@ -325,21 +325,28 @@ impl EmuLoop {
 }
 
 impl EmuLoop {
-    /// A frame from the host at `now`: after [`SESSION_GAP_S`] of silence, or from a new
-    /// SLCAN TCP host, a new controller session begins, and the rig starts again from the
-    /// scenario's start (unless told to keep its state). Starting the rig again allocates;
-    /// it happens between sessions, while no controller is running.
-    fn watch_session(&mut self, now: SimTime) {
+    /// Called every tick, `frame` when a frame from the host arrived. A controller session
+    /// ends after [`SESSION_GAP_S`] of silence from the host, or when a new SLCAN TCP host
+    /// connects while one was active; the rig then starts again from the scenario's start at
+    /// once (unless told to keep its state), so the next controller finds it there before its
+    /// first status frame. Starting the rig again allocates; it happens between sessions,
+    /// while no controller is running.
+    fn watch_session(&mut self, now: SimTime, frame: bool) {
         let hosts = self.bus.host_counters().map_or(0, |c| c.hosts_served);
-        let new_host = hosts > self.hosts_seen && self.hosts_seen > 0;
+        let new_host = hosts > self.hosts_seen && self.hosts_seen > 0 && self.last_rx.is_some();
         self.hosts_seen = hosts;
-        let gap = self
-            .last_rx
-            .is_some_and(|t| now.as_secs_f64() - t.as_secs_f64() > SESSION_GAP_S);
-        self.last_rx = Some(now);
-        if !(gap || new_host) {
+        let silent = !frame
+            && self
+                .last_rx
+                .is_some_and(|t| now.as_secs_f64() - t.as_secs_f64() > SESSION_GAP_S);
+        if frame {
+            self.last_rx = Some(now);
+        }
+        if !(silent || new_host) {
             return;
         }
+        // Once per session: the next session's first frame starts the watch again.
+        self.last_rx = None;
         self.counters.sessions += 1;
         if !self.reset_between_sessions {
             return;
@@ -367,7 +374,7 @@ impl System for EmuLoop {
             match self.bus.receive() {
                 Ok(Some(rx)) => {
                     self.counters.frames_received += 1;
-                    self.watch_session(now);
+                    self.watch_session(now, true);
                     let at = SimTime::from_nanos(
                         rx.timestamp
                             .min(now)
@@ -388,6 +395,7 @@ impl System for EmuLoop {
                 }
             }
         }
+        self.watch_session(now, false);
         let now = SimTime::from_nanos(now.saturating_since(self.origin).as_nanos() as u64);
         if let Some(link) = self.serial.as_mut() {
             ft300_receive(&mut self.rig, link, now);
