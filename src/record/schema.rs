@@ -62,7 +62,27 @@ fn object(title: &str, desc: &str, properties: Value) -> Value {
 
 /// The schema name and JSON Schema text of a topic.
 pub(crate) fn schema_for(topic: Topic) -> (&'static str, Vec<u8>) {
+    // Exhaustive: a new topic must be given a schema here.
     let (name, schema) = match topic {
+        Topic::FtMeasured
+        | Topic::FtTrue
+        | Topic::CmdTwist
+        | Topic::ToolPose
+        | Topic::JointState
+        | Topic::PolicyTerms
+        | Topic::Contact
+        | Topic::ContactEstimate => state_schema(topic),
+        Topic::Timing | Topic::CanRx | Topic::CanTx | Topic::Events | Topic::Stats => {
+            run_schema(topic)
+        }
+    };
+    // Serialising a Value into a Vec cannot fail.
+    (name, serde_json::to_vec(&schema).unwrap_or_default())
+}
+
+/// The schemas of the run's state: wrenches, twists, pose, joints, policy terms, contact.
+fn state_schema(topic: Topic) -> (&'static str, Value) {
+    match topic {
         Topic::FtMeasured | Topic::FtTrue => (
             "hilbench.WrenchStamped",
             object(
@@ -178,6 +198,14 @@ pub(crate) fn schema_for(topic: Topic) -> (&'static str, Vec<u8>) {
                 }),
             ),
         ),
+        // Not reached: `schema_for` sends every topic to its group.
+        _ => ("hilbench.Unknown", json!({})),
+    }
+}
+
+/// The schemas of how the run went: timing, CAN frames, events and the recorder's counters.
+fn run_schema(topic: Topic) -> (&'static str, Value) {
+    match topic {
         Topic::Timing => (
             "hilbench.ExecTiming",
             object(
@@ -249,9 +277,9 @@ pub(crate) fn schema_for(topic: Topic) -> (&'static str, Vec<u8>) {
                 ),
             )
         }
-    };
-    // Serialising a Value into a Vec cannot fail.
-    (name, serde_json::to_vec(&schema).unwrap_or_default())
+        // Not reached: `schema_for` sends every topic to its group.
+        _ => ("hilbench.Unknown", json!({})),
+    }
 }
 
 #[cfg(test)]
