@@ -145,6 +145,24 @@ impl Recovery {
     }
 }
 
+impl Recovery {
+    /// Nothing read yet of a file of `total_bytes`: just past the magic.
+    fn empty(total_bytes: u64) -> Self {
+        Recovery {
+            header: None,
+            channels: BTreeMap::new(),
+            metadata: Vec::new(),
+            chunks: Vec::new(),
+            messages: 0,
+            per_topic: BTreeMap::new(),
+            end_time: None,
+            readable_bytes: mcap::MAGIC.len() as u64,
+            total_bytes,
+            tail: RecordingTail::BetweenRecords,
+        }
+    }
+}
+
 /// Reads `bytes`, an MCAP recording finished or not, up to its last complete chunk, calling
 /// `on_message` for every message read, in file order. Stops at the first record that is cut
 /// short or damaged and says so in [`Recovery::tail`]; a damaged chunk gives no messages at
@@ -162,18 +180,7 @@ pub fn scan_recording(
         });
     }
     let mut acc = ChannelAccumulator::<'static>::default();
-    let mut rec = Recovery {
-        header: None,
-        channels: BTreeMap::new(),
-        metadata: Vec::new(),
-        chunks: Vec::new(),
-        messages: 0,
-        per_topic: BTreeMap::new(),
-        end_time: None,
-        readable_bytes: mcap::MAGIC.len() as u64,
-        total_bytes: bytes.len() as u64,
-        tail: RecordingTail::BetweenRecords,
-    };
+    let mut rec = Recovery::empty(bytes.len() as u64);
     let mut chunk_messages = Vec::new();
     let mut pos = mcap::MAGIC.len();
     loop {
@@ -181,32 +188,17 @@ pub fn scan_recording(
             rec.tail = RecordingTail::BetweenRecords;
             break;
         }
-        let rest = &bytes[pos..];
         let damaged = |reason: String| RecordingTail::Damaged {
             offset: pos as u64,
             reason,
         };
-        let Some((opcode, declared)) = prefix(rest) else {
-            rec.tail = RecordingTail::Truncated {
-                offset: pos as u64,
-                opcode: None,
-                declared: None,
-                available: 0,
-            };
-            break;
+        let (opcode, end) = match next_record(bytes, pos) {
+            Ok(next) => next,
+            Err(tail) => {
+                rec.tail = tail;
+                break;
+            }
         };
-        let available = (rest.len() - RECORD_PREFIX) as u64;
-        if declared > available {
-            rec.tail = RecordingTail::Truncated {
-                offset: pos as u64,
-                opcode: Some(opcode),
-                declared: Some(declared),
-                available,
-            };
-            break;
-        }
-        // declared <= available < usize::MAX, so this fits.
-        let end = pos + RECORD_PREFIX + declared as usize;
         let body = &bytes[pos + RECORD_PREFIX..end];
         let record = match mcap::parse_record(opcode, body) {
             Ok(r) => r,
@@ -224,14 +216,10 @@ pub fn scan_recording(
                 .add_schema(header, Cow::Owned(data.into_owned()))
                 .map_err(|e| e.to_string()),
             Record::Channel(c) => add_channel(&mut acc, &mut rec, c),
-            Record::Message { header, data } => match message(&acc, header, data) {
-                Ok(m) => {
-                    count(&mut rec, &m);
-                    on_message(&m);
-                    Ok(())
-                }
-                Err(e) => Err(e),
-            },
+            Record::Message { header, data } => message(&acc, header, data).map(|m| {
+                count(&mut rec, &m);
+                on_message(&m);
+            }),
             Record::Chunk { header, data } => {
                 let span = ChunkSpan {
                     offset: pos as u64,
@@ -242,8 +230,8 @@ pub fn scan_recording(
                     uncompressed_size: header.uncompressed_size,
                 };
                 chunk_messages.clear();
-                match read_chunk(&mut acc, &mut rec, header, &data, &mut chunk_messages) {
-                    Ok(()) => {
+                read_chunk(&mut acc, &mut rec, header, &data, &mut chunk_messages)
+                    .map(|()| {
                         rec.chunks.push(ChunkSpan {
                             messages: chunk_messages.len() as u64,
                             ..span
@@ -252,10 +240,8 @@ pub fn scan_recording(
                             count(&mut rec, m);
                             on_message(m);
                         }
-                        Ok(())
-                    }
-                    Err(e) => Err(format!("chunk: {e}")),
-                }
+                    })
+                    .map_err(|e| format!("chunk: {e}"))
             }
             Record::Metadata(m) => {
                 rec.metadata.push(m);
@@ -402,6 +388,30 @@ fn unfinished(plan: &super::OutputPlan, e: RecordError) -> RecordError {
 }
 
 /// Opcode and declared body length at the start of `rest`, if the prefix is all there.
+/// The opcode and the end offset of the record at `pos`, or how the file is cut short there.
+fn next_record(bytes: &[u8], pos: usize) -> Result<(u8, usize), RecordingTail> {
+    let rest = &bytes[pos..];
+    let Some((opcode, declared)) = prefix(rest) else {
+        return Err(RecordingTail::Truncated {
+            offset: pos as u64,
+            opcode: None,
+            declared: None,
+            available: 0,
+        });
+    };
+    let available = (rest.len() - RECORD_PREFIX) as u64;
+    if declared > available {
+        return Err(RecordingTail::Truncated {
+            offset: pos as u64,
+            opcode: Some(opcode),
+            declared: Some(declared),
+            available,
+        });
+    }
+    // declared <= available < usize::MAX, so this fits.
+    Ok((opcode, pos + RECORD_PREFIX + declared as usize))
+}
+
 fn prefix(rest: &[u8]) -> Option<(u8, u64)> {
     let p = rest.get(..RECORD_PREFIX)?;
     let mut len = [0u8; 8];
