@@ -152,39 +152,7 @@ fn state_schema(topic: Topic) -> (&'static str, Value) {
                 }),
             ),
         ),
-        Topic::PolicyTerms => (
-            "hilbench.PolicyTerms",
-            object(
-                "hilbench.PolicyTerms",
-                "Intermediate terms of the grasping policy (eq. 22), tool frame",
-                json!({
-                    "timestamp": time(),
-                    "gate": num("gate on the y force term, 1 - alpha tanh(F_ye) (-)"),
-                    "force_error_y_n": num("F_ye - F_dye (N)"),
-                    "force_error_z_n": num("F_ze - F_dze (N)"),
-                    "tau_x_nm": num("moment about tool x (N m)"),
-                    "tau_y_nm": num("moment about tool y (N m)"),
-                    "wrench": {
-                        "type": "object",
-                        "description": "policy wrench F_e^e",
-                        "properties": {
-                            "force": vec3("force", "N"),
-                            "torque": vec3("moment", "N m"),
-                        },
-                        "required": ["force", "torque"],
-                    },
-                    "twist": {
-                        "type": "object",
-                        "description": "twist requested by the policy",
-                        "properties": {
-                            "linear": vec3("linear velocity", "m/s"),
-                            "angular": vec3("angular velocity", "rad/s"),
-                        },
-                        "required": ["linear", "angular"],
-                    },
-                }),
-            ),
-        ),
+        Topic::PolicyTerms => policy_terms_schema(),
         Topic::Contact | Topic::ContactEstimate => (
             "hilbench.Contact",
             object(
@@ -201,6 +169,43 @@ fn state_schema(topic: Topic) -> (&'static str, Value) {
         // Not reached: `schema_for` sends every topic to its group.
         _ => ("hilbench.Unknown", json!({})),
     }
+}
+
+/// The schema of the policy's terms.
+fn policy_terms_schema() -> (&'static str, Value) {
+    (
+        "hilbench.PolicyTerms",
+        object(
+            "hilbench.PolicyTerms",
+            "Intermediate terms of the grasping policy (eq. 22), tool frame",
+            json!({
+                "timestamp": time(),
+                "gate": num("gate on the y force term, 1 - alpha tanh(F_ye) (-)"),
+                "force_error_y_n": num("F_ye - F_dye (N)"),
+                "force_error_z_n": num("F_ze - F_dze (N)"),
+                "tau_x_nm": num("moment about tool x (N m)"),
+                "tau_y_nm": num("moment about tool y (N m)"),
+                "wrench": {
+                    "type": "object",
+                    "description": "policy wrench F_e^e",
+                    "properties": {
+                        "force": vec3("force", "N"),
+                        "torque": vec3("moment", "N m"),
+                    },
+                    "required": ["force", "torque"],
+                },
+                "twist": {
+                    "type": "object",
+                    "description": "twist requested by the policy",
+                    "properties": {
+                        "linear": vec3("linear velocity", "m/s"),
+                        "angular": vec3("angular velocity", "rad/s"),
+                    },
+                    "required": ["linear", "angular"],
+                },
+            }),
+        ),
+    )
 }
 
 /// The schemas of how the run went: timing, CAN frames, events and the recorder's counters.
