@@ -93,6 +93,18 @@ impl RunCommon {
                 hilbench::session::bench::default_recording_path(&loaded.scenario.name)
             })
         });
+        if let Some(path) = &out {
+            // Never record over the scenario file itself (or through a symlink, or into a
+            // device); say when an existing recording is replaced.
+            let scenario = std::path::Path::new(&loaded.origin);
+            let inputs: Vec<&std::path::Path> =
+                scenario.is_file().then_some(scenario).into_iter().collect();
+            let plan = hilbench::record::prepare_output(path, &inputs)
+                .map_err(|e| anyhow::anyhow!("--out {}: {e}", path.display()))?;
+            if plan.replaces_existing() {
+                errln!("hilbench: replacing the existing {}", path.display());
+            }
+        }
         Ok(RunOptions {
             out,
             seed: self.seed,

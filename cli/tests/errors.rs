@@ -146,3 +146,39 @@ fn a_huge_duration_override_is_printed_short() {
         assert!(line.contains(shown), "{line}");
     }
 }
+
+#[test]
+fn out_may_not_be_the_scenario_file_and_a_replaced_recording_is_announced() {
+    let dir = std::env::temp_dir().join(format!("hilbench-out-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let scenario = dir.join("mine.toml");
+    std::fs::write(&scenario, "name = \"mine\"\nduration_s = 0.2\n").unwrap();
+    let path = scenario.to_str().unwrap();
+    let run = |out: &str| {
+        Command::new(env!("CARGO_BIN_EXE_hilbench"))
+            .args(["run", path, "--out", out])
+            .stdin(Stdio::null())
+            .output()
+            .unwrap()
+    };
+    let same = run(path);
+    let stderr = String::from_utf8_lossy(&same.stderr);
+    assert_eq!(same.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains(&format!("--out {path}")), "{stderr}");
+    assert_eq!(
+        std::fs::read_to_string(&scenario).unwrap(),
+        "name = \"mine\"\nduration_s = 0.2\n",
+        "the scenario file is untouched"
+    );
+    let out = dir.join("mine.mcap");
+    let out = out.to_str().unwrap();
+    let first = run(out);
+    assert!(!String::from_utf8_lossy(&first.stderr).contains("replacing"));
+    let second = run(out);
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        stderr.contains(&format!("replacing the existing {out}")),
+        "{stderr}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
