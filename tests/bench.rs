@@ -300,9 +300,14 @@ fn an_interrupted_run_is_not_a_pass_even_when_its_criteria_hold() {
 }
 
 #[test]
-fn a_start_up_tare_over_no_samples_is_refused_before_the_run() {
+fn a_start_up_tare_over_no_samples_is_refused_at_load() {
     for ft300 in [false, true] {
-        let loaded = Scenario::builder()
+        let table = if ft300 {
+            "controller.ft300"
+        } else {
+            "controller.ft"
+        };
+        let e = Scenario::builder()
             .edit(|s| {
                 if ft300 {
                     s.controller.sensor = hilbench::control::controller::FtSensorKind::Ft300;
@@ -312,17 +317,22 @@ fn a_start_up_tare_over_no_samples_is_refused_before_the_run() {
                 }
             })
             .build()
-            .unwrap();
-        let e = run(&loaded, &RunOptions::default()).expect_err("an empty tare");
-        let table = if ft300 {
-            "controller.ft300"
-        } else {
-            "controller.ft"
-        };
+            .expect_err("an empty tare");
         assert!(
-            e.to_string().contains(&format!("{table}.tare_samples = 0")),
+            e.to_string().contains(&format!("{table}.tare_samples")),
             "{e}"
         );
+        // In a file, the error names its line and column.
+        let text = format!(
+            "[{table}]\ntare_samples = 0\n{}",
+            if ft300 {
+                "[controller]\nsensor = \"ft300\"\n"
+            } else {
+                ""
+            }
+        );
+        let e = Scenario::from_toml_str(&text, "t.toml").expect_err("an empty tare");
+        assert!(e.to_string().starts_with("t.toml:2:"), "{e}");
     }
 }
 

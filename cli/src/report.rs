@@ -77,15 +77,20 @@ fn figures(r: &RunReport) -> String {
     if let Some(m) = s.final_misalignment_deg {
         out.push_str(&format!("  final misalignment       {m:.3} deg\n"));
     }
-    out.push_str(&format!(
-        "  final |tau_x|, |tau_y|   {:.4}, {:.4} N m\n",
-        s.final_abs_tau_x_nm, s.final_abs_tau_y_nm
-    ));
-    out.push_str(&format!(
-        "  final F_z error          {:.1} % (F_z {:.2} N)\n",
-        s.final_fz_error * 100.0,
-        s.final_fz_n
-    ));
+    if s.final_fz_n.is_nan() {
+        // No fresh F/T sample in the final window: figures from held data are not shown.
+        out.push_str("  final |tau|, F_z         unavailable (no fresh F/T data at the end)\n");
+    } else {
+        out.push_str(&format!(
+            "  final |tau_x|, |tau_y|   {:.4}, {:.4} N m\n",
+            s.final_abs_tau_x_nm, s.final_abs_tau_y_nm
+        ));
+        out.push_str(&format!(
+            "  final F_z error          {:.1} % (F_z {:.2} N)\n",
+            s.final_fz_error * 100.0,
+            s.final_fz_n
+        ));
+    }
     out.push_str(&format!(
         "  max |v_y| while gated    {:.3} mm/s; y travel while gated {:.2} mm, over the run {:.2} mm\n",
         s.max_vy_while_gated_mps * 1e3,

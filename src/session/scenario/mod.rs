@@ -698,6 +698,26 @@ impl Scenario {
             #[allow(unreachable_patterns)]
             _ => Problem::new("supervisor", e.to_string()),
         })?;
+        // A start-up tare over no samples (the client the scenario reads).
+        let (table, samples, at_start) = match self.controller.sensor {
+            crate::control::controller::FtSensorKind::Ft300 => (
+                "controller.ft300",
+                self.controller.ft300.tare_samples,
+                self.controller.ft300.tare_at_start,
+            ),
+            _ => (
+                "controller.ft",
+                self.controller.ft.tare_samples,
+                self.controller.ft.tare_at_start,
+            ),
+        };
+        if at_start && samples == 0 {
+            return Err(Problem::new(
+                format!("{table}.tare_samples"),
+                "0 with tare_at_start = true: the start-up tare would average no samples; set \
+                 tare_samples to 1 or more, or tare_at_start = false",
+            ));
+        }
         Ok(())
     }
 
