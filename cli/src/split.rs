@@ -72,7 +72,7 @@ pub struct EmulateArgs {
     seed: Option<u64>,
     /// Keep the rig's state (arm pose, contact, sensor drift) from one controller session to
     /// the next, instead of starting each session from the scenario's start (which happens
-    /// after 1 s of silence from the controller, or when a new SLCAN TCP host connects).
+    /// when a new SLCAN TCP host connects, or at a frame after 1 s of silence).
     #[arg(long)]
     keep_state: bool,
     #[command(flatten)]

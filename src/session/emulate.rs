@@ -325,28 +325,32 @@ impl EmuLoop {
 }
 
 impl EmuLoop {
-    /// Called every tick, `frame` when a frame from the host arrived. A controller session
-    /// ends after [`SESSION_GAP_S`] of silence from the host, or when a new SLCAN TCP host
-    /// connects while one was active; the rig then starts again from the scenario's start at
-    /// once (unless told to keep its state), so the next controller finds it there before its
-    /// first status frame. Starting the rig again allocates; it happens between sessions,
-    /// while no controller is running.
+    /// Called every tick, `frame` when a frame from the host arrived. A new controller
+    /// session is a frame after [`SESSION_GAP_S`] of silence from the host, or a new SLCAN TCP
+    /// host (seen at once, before its first frame); the rig then starts again from the
+    /// scenario's start (unless told to keep its state). Starting the rig again allocates; it
+    /// happens between sessions. After a silence on SocketCAN or cannelloni the new
+    /// controller may see one status frame of the old rig before its first frame arrives.
     fn watch_session(&mut self, now: SimTime, frame: bool) {
         let hosts = self.bus.host_counters().map_or(0, |c| c.hosts_served);
         let new_host = hosts > self.hosts_seen && self.hosts_seen > 0 && self.last_rx.is_some();
         self.hosts_seen = hosts;
-        let silent = !frame
+        // A frame after a silence starts a new session (a stall of the controller shorter
+        // than the gap does not); a new SLCAN host does at once, before its first frame.
+        let after_gap = frame
             && self
                 .last_rx
                 .is_some_and(|t| now.as_secs_f64() - t.as_secs_f64() > SESSION_GAP_S);
         if frame {
             self.last_rx = Some(now);
         }
-        if !(silent || new_host) {
+        if !(after_gap || new_host) {
             return;
         }
-        // Once per session: the next session's first frame starts the watch again.
-        self.last_rx = None;
+        // A new host's session starts its watch with its first frame.
+        if new_host {
+            self.last_rx = None;
+        }
         self.counters.sessions += 1;
         if !self.reset_between_sessions {
             return;
