@@ -161,18 +161,39 @@ fn recording_and_setup(r: &RunReport) -> String {
 /// Each criterion with its value and limit, then the verdict.
 fn criteria(r: &RunReport) -> String {
     let s = &r.summary;
-    let mut out = String::from("  criteria:\n");
+    let mut out = String::from("  criteria (value, limit; * = default limit):\n");
     for cr in &s.criteria {
+        let limit = if cr.compare == "never" {
+            "never".to_string()
+        } else {
+            format!("{} {}", cr.compare, number(cr.limit))
+        };
         out.push_str(&format!(
-            "    {} {:<28} {:.4} (limit {})\n",
+            "    {} {:<26} {:>10} {:<12}{} {}\n",
             if cr.pass { "PASS" } else { "FAIL" },
             cr.name,
-            cr.value,
-            cr.limit
+            number(cr.value),
+            limit,
+            if cr.default { "*" } else { " " },
+            cr.what
         ));
     }
     out.push_str(&format!("{}\n", s.verdict));
     out
+}
+
+/// A figure with four significant digits, whole numbers as such, NaN as `none`.
+fn number(x: f64) -> String {
+    if x.is_nan() {
+        "none".to_string()
+    } else if x == x.trunc() && x.abs() < 1e9 {
+        format!("{x:.0}")
+    } else if x.abs() >= 1e-3 && x.abs() < 1e6 {
+        let digits = (3 - x.abs().log10().floor() as i32).max(0) as usize;
+        format!("{x:.digits$}")
+    } else {
+        format!("{x:.3e}")
+    }
 }
 
 /// One summary line of a CAN link's state and counters, for `control` and `emulate` alike.

@@ -160,6 +160,13 @@ pub struct PolicyParams {
     /// Cutoff of the first-order low-pass on the measured wrench (Hz); 0 turns the filter off.
     /// Default 0 (the policy's own `M_d / B_d` lag already smooths sensor noise); in `[0, 1000]`.
     pub filter_cutoff_hz: f64,
+    /// Cutoff of the first-order low-pass on the lateral force the gate reads (Hz), after the
+    /// wrench filter; 0 feeds the gate the (wrench-filtered) `F_y` directly, as eq. 22 does.
+    /// Default 10; in `[0, 1000]`. A deviation from the paper, for a gate that does not
+    /// chatter: the gate is steepest near `F_y = 0` (slope `alpha / F_s`), so the raw sensor
+    /// noise (0.1 N) swings it by tenths and it toggles on noise; 10 Hz leaves 0.18 of the
+    /// noise at 1 kHz and reacts to a real change of `F_y` within about 16 ms (`1 / (2 pi f_c)`).
+    pub gate_filter_cutoff_hz: f64,
 }
 
 impl Default for PolicyParams {
@@ -178,6 +185,7 @@ impl Default for PolicyParams {
             max_linear_mps: 0.05,
             max_angular_radps: 0.3,
             filter_cutoff_hz: 0.0,
+            gate_filter_cutoff_hz: 10.0,
         }
     }
 }
@@ -306,6 +314,11 @@ impl PolicyParams {
             (
                 "filter_cutoff_hz",
                 self.filter_cutoff_hz,
+                Bounds::closed(0.0, 1000.0, "a cutoff in [0, 1000] Hz (0 = filter off)"),
+            ),
+            (
+                "gate_filter_cutoff_hz",
+                self.gate_filter_cutoff_hz,
                 Bounds::closed(0.0, 1000.0, "a cutoff in [0, 1000] Hz (0 = filter off)"),
             ),
         ];
@@ -449,6 +462,14 @@ pub struct PolicyOutput {
 ///   `1 - alpha tanh(|F_y| / F_s)` with the measured (filtered) lateral force. The paper's form is
 ///   the special case `F_s = 1 N` for `F_y >= 0`. See [`PolicyParams::gate_leak_fraction`] for how
 ///   small `F_s` must be for the gate to close.
+/// - **Gate filter.** The gate reads `F_y` through its own first-order low-pass
+///   (`gate_filter_cutoff_hz`, default 10 Hz, same discretisation as the wrench filter, primed
+///   with the first sample), while the error `F_dy - f_c,y` it multiplies uses the wrench as the
+///   rest of the law does. Fed the raw reading, the gate swings by tenths on the sensor's noise
+///   (its slope is `alpha / F_s` at `F_y = 0`) and toggles between gated and open hundreds of
+///   times a run; filtered, it follows the contact, not the noise. The linearised loop the gain
+///   check uses is unchanged: at the lateral equilibrium the gate's slope multiplies a zero
+///   error.
 /// - **Desired velocity (eq. 14).** `v_d = 0` and `dv_d/dt = 0`: all motion comes from the force
 ///   errors, as in the paper's experiment.
 /// - **Diagonal, per-axis gains.** `M_d`, `B_d`, `B_f` are diagonal with one entry per tool axis
@@ -482,6 +503,10 @@ pub struct GraspPolicy {
     filtered: Wrench,
     /// Whether `filtered` holds a sample since `new`/`reset`.
     primed: bool,
+    /// The lateral force the gate reads (N, low-passed `filtered.force_n.y`).
+    gate_fy_n: f64,
+    /// `1 - exp(-2 pi f_gate dt)` (1 when the gate filter is off).
+    gate_filter_gain: f64,
     /// Step the coefficients below were computed for (`NaN` = none yet).
     coeff_dt_s: f64,
     /// `exp(-B_d dt / M_d)` per axis.
@@ -499,6 +524,8 @@ impl GraspPolicy {
             velocity: Vector6::zeros(),
             filtered: Wrench::zero(),
             primed: false,
+            gate_fy_n: 0.0,
+            gate_filter_gain: 1.0,
             coeff_dt_s: f64::NAN,
             decay: [0.0; 6],
             filter_gain: 1.0,
@@ -539,15 +566,17 @@ impl GraspPolicy {
             let k = self.filter_gain;
             self.filtered.force_n += (clamped.force_n - self.filtered.force_n) * k;
             self.filtered.torque_nm += (clamped.torque_nm - self.filtered.torque_nm) * k;
+            self.gate_fy_n += (self.filtered.force_n.y - self.gate_fy_n) * self.gate_filter_gain;
         } else {
             self.filtered = clamped;
+            self.gate_fy_n = clamped.force_n.y;
             self.primed = true;
         }
         let w = self.filtered;
 
-        // Eq. (22) in the bench convention (see the type docs).
+        // Eq. (22) in the bench convention (see the type docs), the gate on its filtered F_y.
         let contact_force_n: Vector3<f64> = -w.force_n;
-        let gate = 1.0 - p.alpha * (w.force_n.y.abs() / p.f_s_n).tanh();
+        let gate = 1.0 - p.alpha * (self.gate_fy_n.abs() / p.f_s_n).tanh();
         let error_y_n = gate * (p.f_dy_n - contact_force_n.y);
         let error_z_n = p.f_dz_n - contact_force_n.z;
         let error = [0.0, error_y_n, error_z_n, w.torque_nm.x, w.torque_nm.y, 0.0];
@@ -602,6 +631,7 @@ impl GraspPolicy {
                 (-self.params.b_d(axis) * dt_s / self.params.m_d(axis)).exp();
         }
         self.filter_gain = filter_gain(self.params.filter_cutoff_hz, dt_s);
+        self.gate_filter_gain = filter_gain(self.params.gate_filter_cutoff_hz, dt_s);
         self.coeff_dt_s = dt_s;
     }
 }
@@ -693,6 +723,10 @@ mod tests {
             ("max_angular_radps", |p| p.max_angular_radps = -0.3),
             ("filter_cutoff_hz", |p| p.filter_cutoff_hz = -1.0),
             ("filter_cutoff_hz", |p| p.filter_cutoff_hz = f64::NAN),
+            ("gate_filter_cutoff_hz", |p| p.gate_filter_cutoff_hz = -1.0),
+            ("gate_filter_cutoff_hz", |p| {
+                p.gate_filter_cutoff_hz = 2000.0
+            }),
         ];
         for (name, edit) in table {
             let mut p = PolicyParams::default();

@@ -413,9 +413,10 @@ pub(crate) fn observe_tick(
         in_contact: view.in_contact,
         misalignment_rad: Some(view.misalignment_rad),
         tau_xy_nm: [m.torque_nm.x, m.torque_nm.y],
-        contact_force_z_n: -m.force_n.z,
+        force_n: m.force_n.into(),
         gate,
-        cmd_vy_mps: t.command.linear_mps.y,
+        cmd_twist: t.command.to_vector().into(),
+        fresh_sample: t.fresh_measurement,
         pose_base: view.pose_base,
         ft_age_s: t.measurement.map_or(f64::INFINITY, |m| {
             now.as_secs_f64() - m.rx_time.as_secs_f64()
@@ -844,8 +845,7 @@ fn build(
         rig,
         ctrl,
         sink,
-        summary: SummaryBuilder::new(duration_s, sc.acceptance.aligned_below_deg)
-            .stale_after(sc.supervisor.ft_timeout_s),
+        summary: SummaryBuilder::for_scenario(sc, duration_s, sc.executor.period_us as f64 * 1e-6),
         events: EventState::default(),
         stopping: false,
         device_tx_errors: 0,

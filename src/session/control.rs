@@ -513,8 +513,7 @@ fn open_loop(
         serial,
         ctrl,
         sink,
-        summary: SummaryBuilder::new(duration_s, sc.acceptance.aligned_below_deg)
-            .stale_after(sc.supervisor.ft_timeout_s),
+        summary: SummaryBuilder::for_scenario(sc, duration_s, sc.executor.period_us as f64 * 1e-6),
         events: EventState::default(),
         surface,
         model,

@@ -4,12 +4,22 @@
 use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 
-use crate::session::scenario::Acceptance;
+pub use crate::session::judge::CriterionResult;
 
 /// Gate values below this count as "gated".
 pub const GATED_BELOW: f64 = 0.1;
+/// Gate values above this count as "open" (the gate toggles between the two thresholds, so
+/// noise around one threshold is not counted as toggling).
+pub const GATE_OPEN_ABOVE: f64 = 0.3;
 /// Length of the final window the "final" figures average over (s).
 pub const FINAL_WINDOW_S: f64 = 0.5;
+/// Length of the blocks of the hold window the `stays_low` torque is averaged over (s).
+pub const HOLD_BLOCK_S: f64 = 0.25;
+/// Length of the blocks the *settled* force figure averages the samples over before it looks
+/// for oscillation (s): the command period of 100 Hz, so an oscillation the controller can
+/// drive (below 50 Hz) passes almost whole (9.5 Hz keeps 98.5 %) while the white noise of a
+/// 1 kHz sensor falls tenfold in variance.
+pub const SETTLE_BLOCK_S: f64 = 0.01;
 /// Samples kept for the final window (enough for 0.5 s at 8 kHz).
 const TAIL_CAPACITY: usize = 4096;
 
@@ -26,18 +36,274 @@ pub struct Observation {
     pub misalignment_rad: Option<f64>,
     /// Measured torques about the tool x and y axes (N m).
     pub tau_xy_nm: [f64; 2],
-    /// Measured contact force along the approach axis (N, positive when pressing).
-    pub contact_force_z_n: f64,
+    /// Measured force (environment on tool, tool frame, N): pressing reads `F_z < 0`.
+    pub force_n: [f64; 3],
     /// The policy's gate value.
     pub gate: f64,
-    /// Commanded tool-frame linear velocity along y (m/s).
-    pub cmd_vy_mps: f64,
+    /// The commanded tool-frame twist `[v (m/s); w (rad/s)]`.
+    pub cmd_twist: [f64; 6],
     /// Tool pose in the base frame.
     pub pose_base: Isometry3<f64>,
+    /// True when the F/T measurement is a new sample this tick (not one held from before).
+    pub fresh_sample: bool,
     /// Age of the F/T measurement the torques and force come from (s; infinite when there is
     /// none yet). Samples older than [`SummaryBuilder::stale_after`] do not enter the final
     /// figures.
     pub ft_age_s: f64,
+}
+
+/// The variance white sensor noise alone gives each signal the *settled* criterion looks at
+/// (see [`crate::session::judge`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct NoiseFloor {
+    /// Variance of the measured F_x, F_y, F_z (N^2).
+    pub force_var_n2: [f64; 3],
+    /// Variance of each axis of the commanded twist ((m/s)^2, (rad/s)^2).
+    pub twist_var: [f64; 6],
+}
+
+impl NoiseFloor {
+    /// The floor of a sensor with white noise `noise_std_force_n`, `noise_std_torque_nm` per
+    /// axis read by `policy` every `dt_s`. A twist axis is the policy's first-order response
+    /// (pole `a = exp(-B_d dt / M_d)`, gain `B_f / B_d`) to the error, after its wrench
+    /// low-pass (pole `b = 1 - l`); for white input of variance `n^2` the cascade's output
+    /// variance is `n^2 (g (1 - a) l)^2 (1 + a b) / ((1 - a^2)(1 - b^2)(1 - a b))`. The gate
+    /// is taken fully open (it only lowers the y floor) and the loop open (in contact the
+    /// loop lowers it further), so the floor is an upper bound of what noise alone does.
+    pub fn of(
+        noise_std_force_n: [f64; 3],
+        noise_std_torque_nm: [f64; 3],
+        policy: &crate::control::policy::PolicyParams,
+        dt_s: f64,
+    ) -> Self {
+        use crate::control::policy::PolicyAxis;
+        let l = crate::control::policy::filter_gain(policy.filter_cutoff_hz, dt_s);
+        let b = 1.0 - l;
+        let mut twist_var = [0.0; 6];
+        for axis in PolicyAxis::ALL {
+            let i = axis.index();
+            let input = match i {
+                1 | 2 => noise_std_force_n[i],
+                3 | 4 => noise_std_torque_nm[i - 3],
+                _ => 0.0,
+            };
+            let a = (-policy.b_d(axis) * dt_s / policy.m_d(axis)).exp();
+            let g = policy.b_f(axis) / policy.b_d(axis);
+            let sum_sq = (1.0 + a * b) / ((1.0 - a * a) * (1.0 - b * b) * (1.0 - a * b));
+            let gain = g * (1.0 - a) * l;
+            twist_var[i] = input * input * gain * gain * sum_sq;
+        }
+        NoiseFloor {
+            force_var_n2: noise_std_force_n.map(|s| s * s),
+            twist_var,
+        }
+    }
+}
+
+/// Least-squares line through samples `(t, x)`, streamed: what is left around it is the
+/// signal's oscillation (plus noise).
+#[derive(Debug, Clone, Copy, Default)]
+struct Detrend {
+    n: f64,
+    /// Time and value of the first sample (the sums are taken about them, for precision).
+    t0: f64,
+    x0: f64,
+    st: f64,
+    stt: f64,
+    sx: f64,
+    sxx: f64,
+    stx: f64,
+}
+
+impl Detrend {
+    fn add(&mut self, t: f64, x: f64) {
+        if !(t.is_finite() && x.is_finite()) {
+            return;
+        }
+        if self.n == 0.0 {
+            self.t0 = t;
+            self.x0 = x;
+        }
+        let (t, x) = (t - self.t0, x - self.x0);
+        self.n += 1.0;
+        self.st += t;
+        self.stt += t * t;
+        self.sx += x;
+        self.sxx += x * x;
+        self.stx += t * x;
+    }
+
+    /// Variance of the residual around the line (NaN with fewer than 3 samples).
+    fn residual_var(&self) -> f64 {
+        if self.n < 3.0 {
+            return f64::NAN;
+        }
+        let n = self.n;
+        let ctt = self.stt - self.st * self.st / n;
+        let cxx = self.sxx - self.sx * self.sx / n;
+        let ctx = self.stx - self.st * self.sx / n;
+        let explained = if ctt > 0.0 { ctx * ctx / ctt } else { 0.0 };
+        ((cxx - explained) / n).max(0.0)
+    }
+
+    /// Peak-to-peak of the sinusoid that adds the variance above `floor_var` (module docs of
+    /// [`crate::session::judge`]).
+    fn excess_pp(&self, floor_var: f64) -> f64 {
+        2.0 * std::f64::consts::SQRT_2 * (self.residual_var() - floor_var).max(0.0).sqrt()
+    }
+}
+
+/// Means of the fresh samples of one force axis over [`SETTLE_BLOCK_S`] blocks, detrended:
+/// the noise floor of a block mean of `n` samples is `n^2 / n`.
+#[derive(Debug, Clone, Copy, Default)]
+struct BlockDetrend {
+    line: Detrend,
+    block: i64,
+    n: f64,
+    sum: f64,
+    t_sum: f64,
+    /// Sum over closed blocks of `1 / n` (the floor of their mean, per unit noise variance).
+    inv_n_sum: f64,
+    blocks: f64,
+}
+
+impl BlockDetrend {
+    fn add(&mut self, block: i64, t: f64, x: f64) {
+        if !(t.is_finite() && x.is_finite()) {
+            return;
+        }
+        if block != self.block {
+            self.close();
+            self.block = block;
+        }
+        self.n += 1.0;
+        self.sum += x;
+        self.t_sum += t;
+    }
+
+    fn close(&mut self) {
+        if self.n > 0.0 {
+            self.line.add(self.t_sum / self.n, self.sum / self.n);
+            self.inv_n_sum += 1.0 / self.n;
+            self.blocks += 1.0;
+        }
+        self.n = 0.0;
+        self.sum = 0.0;
+        self.t_sum = 0.0;
+    }
+
+    fn excess_pp(&self, noise_var: f64) -> f64 {
+        let mut done = *self;
+        done.close();
+        if done.blocks == 0.0 {
+            return f64::NAN;
+        }
+        done.line
+            .excess_pp(noise_var * done.inv_n_sum / done.blocks)
+    }
+}
+
+/// Figures over the hold window (the last part of the run the *settled* and *stays*
+/// criteria judge).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct HoldFigures {
+    /// Start of the window (s).
+    pub from_s: f64,
+    /// Sustained oscillation of the measured F_y and F_z, noise taken out (N peak to peak;
+    /// NaN without data).
+    pub force_pp_n: [f64; 2],
+    /// Sustained oscillation of each axis of the commanded twist, noise taken out (m/s,
+    /// rad/s peak to peak).
+    pub twist_pp: [f64; 6],
+    /// Largest true misalignment in the window (deg; NaN without ground truth or data).
+    pub max_misalignment_deg: f64,
+    /// Largest mean of |tau_x| or |tau_y| over a [`HOLD_BLOCK_S`] block of the window (N m).
+    pub max_block_tau_nm: f64,
+    /// Smallest gate value in the window.
+    pub min_gate: f64,
+}
+
+/// Streams the hold window.
+#[derive(Debug, Clone)]
+struct HoldBuilder {
+    from_s: f64,
+    force: [BlockDetrend; 2],
+    twist: [Detrend; 6],
+    max_misalignment_rad: f64,
+    block_start_s: f64,
+    block_n: f64,
+    block_tau: [f64; 2],
+    max_block_tau_nm: f64,
+    min_gate: f64,
+}
+
+impl HoldBuilder {
+    fn new(from_s: f64) -> Self {
+        HoldBuilder {
+            from_s,
+            force: [BlockDetrend::default(); 2],
+            twist: [Detrend::default(); 6],
+            max_misalignment_rad: f64::NAN,
+            block_start_s: f64::NAN,
+            block_n: 0.0,
+            block_tau: [0.0; 2],
+            max_block_tau_nm: f64::NAN,
+            min_gate: f64::NAN,
+        }
+    }
+
+    fn observe(&mut self, o: &Observation, fresh: bool) {
+        if o.t_s < self.from_s - 1e-9 {
+            return;
+        }
+        for (k, d) in self.twist.iter_mut().enumerate() {
+            d.add(o.t_s, o.cmd_twist[k]);
+        }
+        self.min_gate = self.min_gate.min(o.gate);
+        if let Some(m) = o.misalignment_rad {
+            self.max_misalignment_rad = self.max_misalignment_rad.max(m);
+        }
+        if !fresh {
+            return;
+        }
+        if o.fresh_sample {
+            let block = ((o.t_s - self.from_s) / SETTLE_BLOCK_S + 1e-6).floor() as i64;
+            self.force[0].add(block, o.t_s, o.force_n[1]);
+            self.force[1].add(block, o.t_s, o.force_n[2]);
+        }
+        if !(o.t_s - self.block_start_s < HOLD_BLOCK_S - 1e-9) {
+            self.close_block();
+            self.block_start_s = o.t_s;
+        }
+        self.block_n += 1.0;
+        self.block_tau[0] += o.tau_xy_nm[0].abs();
+        self.block_tau[1] += o.tau_xy_nm[1].abs();
+    }
+
+    fn close_block(&mut self) {
+        if self.block_n > 0.0 {
+            let m = self.block_tau[0].max(self.block_tau[1]) / self.block_n;
+            self.max_block_tau_nm = self.max_block_tau_nm.max(m);
+        }
+        self.block_n = 0.0;
+        self.block_tau = [0.0; 2];
+    }
+
+    fn finish(&self, floor: &NoiseFloor) -> HoldFigures {
+        let mut done = self.clone();
+        done.close_block();
+        HoldFigures {
+            from_s: self.from_s,
+            force_pp_n: [
+                self.force[0].excess_pp(floor.force_var_n2[1]),
+                self.force[1].excess_pp(floor.force_var_n2[2]),
+            ],
+            twist_pp: std::array::from_fn(|k| self.twist[k].excess_pp(floor.twist_var[k])),
+            max_misalignment_deg: self.max_misalignment_rad.to_degrees(),
+            max_block_tau_nm: done.max_block_tau_nm,
+            min_gate: self.min_gate,
+        }
+    }
 }
 
 /// Accumulates observations into the summary figures, without allocating per tick.
@@ -62,12 +328,21 @@ pub struct SummaryBuilder {
     last_t_s: f64,
     gated_s: f64,
     final_misalignment_rad: Option<f64>,
+    hold: HoldBuilder,
+    floor: NoiseFloor,
+    /// The gate's state between the two thresholds: true once below [`GATED_BELOW`], false
+    /// again once above [`GATE_OPEN_ABOVE`].
+    gate_closed_now: bool,
+    gate_closed_ever: bool,
+    gate_toggles: u32,
 }
 
 impl SummaryBuilder {
     /// A builder for a run of `duration_s`; "aligned" means a misalignment below
-    /// `aligned_below_deg`.
+    /// `aligned_below_deg`. The hold window is the last [`crate::session::judge::DEFAULT_HOLD_WINDOW_S`]
+    /// (at most half the run) until [`SummaryBuilder::hold_window`] says otherwise.
     pub fn new(duration_s: f64, aligned_below_deg: f64) -> Self {
+        let hold_s = crate::session::judge::DEFAULT_HOLD_WINDOW_S.min(0.5 * duration_s);
         SummaryBuilder {
             window_s: FINAL_WINDOW_S.min(duration_s),
             duration_s,
@@ -84,7 +359,32 @@ impl SummaryBuilder {
             last_t_s: 0.0,
             gated_s: 0.0,
             final_misalignment_rad: None,
+            hold: HoldBuilder::new(duration_s - hold_s),
+            floor: NoiseFloor::default(),
+            gate_closed_now: false,
+            gate_closed_ever: false,
+            gate_toggles: 0,
         }
+    }
+
+    /// The builder a scenario's run uses: its duration, alignment threshold, hold window,
+    /// the F/T staleness limit and the noise floor of its sensor and policy at the
+    /// controller period `dt_s`.
+    pub fn for_scenario(
+        sc: &crate::session::scenario::Scenario,
+        duration_s: f64,
+        dt_s: f64,
+    ) -> Self {
+        let a = &sc.acceptance;
+        SummaryBuilder::new(duration_s, a.aligned_below_deg)
+            .hold_window(a.hold_window_s(duration_s))
+            .stale_after(sc.supervisor.ft_timeout_s)
+            .noise_floor(NoiseFloor::of(
+                sc.sensor.noise_std_force_n,
+                sc.sensor.noise_std_torque_nm,
+                &sc.policy,
+                dt_s,
+            ))
     }
 
     /// Measurements older than `limit_s` (the supervisor's F/T staleness limit) are stale:
@@ -92,6 +392,18 @@ impl SummaryBuilder {
     /// `null` in JSON, failing their criteria) when the final window has no fresh sample.
     pub fn stale_after(mut self, limit_s: f64) -> Self {
         self.stale_after_s = limit_s;
+        self
+    }
+
+    /// The hold window is the last `hold_s` of the run.
+    pub fn hold_window(mut self, hold_s: f64) -> Self {
+        self.hold = HoldBuilder::new(self.duration_s - hold_s);
+        self
+    }
+
+    /// The variance noise alone gives the signals the *settled* figures look at.
+    pub fn noise_floor(mut self, floor: NoiseFloor) -> Self {
+        self.floor = floor;
         self
     }
 
@@ -114,7 +426,15 @@ impl SummaryBuilder {
         let gated = o.gate < GATED_BELOW;
         if gated {
             self.gated_s += dt;
-            self.max_vy_gated_mps = self.max_vy_gated_mps.max(o.cmd_vy_mps.abs());
+            self.max_vy_gated_mps = self.max_vy_gated_mps.max(o.cmd_twist[1].abs());
+        }
+        if gated && !self.gate_closed_now {
+            self.gate_closed_now = true;
+            self.gate_closed_ever = true;
+            self.gate_toggles += 1;
+        } else if o.gate > GATE_OPEN_ABOVE && self.gate_closed_now {
+            self.gate_closed_now = false;
+            self.gate_toggles += 1;
         }
         if let Some(last) = self.last_pose {
             let dp: Vector3<f64> = o.pose_base.translation.vector - last.translation.vector;
@@ -128,16 +448,20 @@ impl SummaryBuilder {
             }
         }
         self.last_pose = Some(o.pose_base);
+        let fresh = o.ft_age_s <= self.stale_after_s;
+        if o.t_s <= self.duration_s + 1e-9 {
+            self.hold.observe(o, fresh);
+        }
+        if !fresh {
+            // A held value is not data: it stays out of the final figures.
+            return;
+        }
         let sample = [
             o.t_s,
             o.tau_xy_nm[0].abs(),
             o.tau_xy_nm[1].abs(),
-            o.contact_force_z_n,
+            -o.force_n[2],
         ];
-        if o.ft_age_s > self.stale_after_s {
-            // A held value is not data: it stays out of the final figures.
-            return;
-        }
         if self.tail.len() < TAIL_CAPACITY {
             self.tail.push(sample);
         } else {
@@ -179,6 +503,9 @@ impl SummaryBuilder {
             y_travel_while_gated_m: self.y_travel_gated_m,
             y_travel_total_m: self.y_travel_total_m,
             gated_s: self.gated_s,
+            gate_closed: self.gate_closed_ever,
+            gate_toggles: self.gate_toggles,
+            hold: self.hold.finish(&self.floor),
             counts,
             criteria: Vec::new(),
             passed: false,
@@ -210,19 +537,6 @@ pub struct RunCounts {
     pub errors: u64,
 }
 
-/// One acceptance criterion's verdict.
-#[derive(Debug, Clone, Serialize, PartialEq)]
-pub struct CriterionResult {
-    /// Criterion name (the scenario key).
-    pub name: &'static str,
-    /// The limit.
-    pub limit: f64,
-    /// The measured value (NaN when it never happened, e.g. no contact).
-    pub value: f64,
-    /// Whether it passed.
-    pub pass: bool,
-}
-
 /// Everything a run reports.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Summary {
@@ -250,6 +564,13 @@ pub struct Summary {
     pub y_travel_total_m: f64,
     /// Time spent gated (s).
     pub gated_s: f64,
+    /// True when the gate closed (below [`GATED_BELOW`]) at some point.
+    pub gate_closed: bool,
+    /// Times the gate went from open (above [`GATE_OPEN_ABOVE`]) to closed (below
+    /// [`GATED_BELOW`]) or back.
+    pub gate_toggles: u32,
+    /// Figures over the hold window.
+    pub hold: HoldFigures,
     /// Frames, overruns, faults.
     pub counts: RunCounts,
     /// Each acceptance criterion checked.
@@ -293,89 +614,10 @@ impl std::fmt::Display for RunVerdict {
     }
 }
 
-impl Summary {
-    /// Judges the summary against the scenario's criteria.
-    pub fn judge(&mut self, a: &Acceptance) {
-        let mut c = Vec::new();
-        let opt = |v: Option<f64>| v.unwrap_or(f64::NAN);
-        let mut below = |name: &'static str, limit: Option<f64>, value: f64| {
-            if let Some(limit) = limit {
-                c.push(CriterionResult {
-                    name,
-                    limit,
-                    value,
-                    pass: value.is_finite() && value <= limit,
-                });
-            }
-        };
-        below(
-            "contact_within_s",
-            a.contact_within_s,
-            opt(self.time_to_contact_s),
-        );
-        below(
-            "aligned_within_s",
-            a.aligned_within_s,
-            opt(self.time_to_alignment_s),
-        );
-        below(
-            "final_torque_below_nm",
-            a.final_torque_below_nm,
-            self.final_abs_tau_x_nm.max(self.final_abs_tau_y_nm),
-        );
-        below(
-            "final_fz_error_below",
-            a.final_fz_error_below,
-            self.final_fz_error,
-        );
-        below(
-            "max_vy_while_gated_mps",
-            a.max_vy_while_gated_mps,
-            self.max_vy_while_gated_mps,
-        );
-        below(
-            "max_y_travel_while_gated_m",
-            a.max_y_travel_while_gated_m,
-            self.y_travel_while_gated_m,
-        );
-        if let Some(limit) = a.min_y_travel_m {
-            let v = self.y_travel_total_m.abs();
-            c.push(CriterionResult {
-                name: "min_y_travel_m",
-                limit,
-                value: v,
-                pass: v >= limit,
-            });
-        }
-        if a.no_faults {
-            let v = self.counts.faults as f64;
-            c.push(CriterionResult {
-                name: "no_faults",
-                limit: 0.0,
-                value: v,
-                pass: self.counts.faults == 0,
-            });
-        }
-        // Not a scenario key: an error on the way or on the stop path always fails a run.
-        c.push(CriterionResult {
-            name: "no_errors",
-            limit: 0.0,
-            value: self.counts.errors as f64,
-            pass: self.counts.errors == 0,
-        });
-        self.passed = c.iter().all(|r| r.pass);
-        self.verdict = if self.passed {
-            RunVerdict::Pass
-        } else {
-            RunVerdict::Fail
-        };
-        self.criteria = c;
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::session::judge::Acceptance;
 
     fn obs(t: f64, contact: bool, mis_deg: f64, gate: f64, y: f64) -> Observation {
         Observation {
@@ -383,10 +625,11 @@ mod tests {
             in_contact: contact,
             misalignment_rad: Some(mis_deg.to_radians()),
             tau_xy_nm: [0.01, -0.02],
-            contact_force_z_n: 5.2,
+            force_n: [0.0, 0.0, -5.2],
             gate,
-            cmd_vy_mps: 0.001 * (1.0 - gate),
+            cmd_twist: [0.0, 0.001 * (1.0 - gate), 0.0, 0.0, 0.0, 0.0],
             pose_base: Isometry3::translation(0.0, y, 0.0),
+            fresh_sample: true,
             ft_age_s: 0.0,
         }
     }
@@ -427,7 +670,7 @@ mod tests {
 
     #[test]
     fn figures_follow_the_observations_and_criteria_judge_them() {
-        let mut b = SummaryBuilder::new(2.0, 1.0);
+        let mut b = SummaryBuilder::new(2.0, 1.0).hold_window(0.5);
         for k in 0..=2000 {
             let t = k as f64 * 1e-3;
             let contact = t >= 0.5;
@@ -463,6 +706,8 @@ mod tests {
             contact_within_s: Some(1.0),
             aligned_within_s: Some(1.5),
             final_fz_error_below: Some(0.1),
+            final_torque_below_nm: Some(0.05),
+            hold_window_s: Some(0.5),
             ..Acceptance::default()
         };
         s.judge(&a);
@@ -470,7 +715,13 @@ mod tests {
         a.aligned_within_s = Some(1.2);
         s.judge(&a);
         assert!(!s.passed);
-        assert_eq!(s.criteria.iter().filter(|c| !c.pass).count(), 1);
+        let failed: Vec<_> = s
+            .criteria
+            .iter()
+            .filter(|c| !c.pass)
+            .map(|c| c.name)
+            .collect();
+        assert_eq!(failed, ["aligned_within_s"]);
     }
 
     #[test]
@@ -478,7 +729,7 @@ mod tests {
         let mut b = SummaryBuilder::new(10.0, 1.0);
         for k in 0..=3000 {
             let mut o = obs(k as f64 * 1e-3, true, 0.5, 1.0, 0.0);
-            o.contact_force_z_n = if k >= 2500 { 4.0 } else { 1.0 };
+            o.force_n[2] = if k >= 2500 { -4.0 } else { -1.0 };
             b.observe(&o);
         }
         let s = b.finish(5.0, RunCounts::default());

@@ -11,6 +11,7 @@
 mod builder;
 mod span;
 
+pub use crate::session::judge::Acceptance;
 pub use builder::Builder;
 
 use std::io::Read;
@@ -80,46 +81,6 @@ impl Default for BusParams {
         BusParams {
             latency_ticks: 0,
             queue_capacity: 256,
-        }
-    }
-}
-
-/// What a run must achieve to pass. A criterion left out is not checked.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Acceptance {
-    /// First contact no later than this (s).
-    pub contact_within_s: Option<f64>,
-    /// The misalignment falls below `aligned_below_deg` and stays there, no later than this (s).
-    pub aligned_within_s: Option<f64>,
-    /// Threshold for "aligned" (deg). Default 1.
-    pub aligned_below_deg: f64,
-    /// Mean of |tau_x| and of |tau_y| (measured) over the last 0.5 s below this (N m).
-    pub final_torque_below_nm: Option<f64>,
-    /// |F_z - F_dz| / F_dz (measured contact force) over the last 0.5 s below this.
-    pub final_fz_error_below: Option<f64>,
-    /// Largest commanded |v_y| while the gate is below 0.1 (m/s).
-    pub max_vy_while_gated_mps: Option<f64>,
-    /// Largest travel of the tool along its y axis while the gate is below 0.1 (m).
-    pub max_y_travel_while_gated_m: Option<f64>,
-    /// The tool must travel at least this far along its y axis over the run (m).
-    pub min_y_travel_m: Option<f64>,
-    /// No supervisor fault during the run. Default true.
-    pub no_faults: bool,
-}
-
-impl Default for Acceptance {
-    fn default() -> Self {
-        Acceptance {
-            contact_within_s: None,
-            aligned_within_s: None,
-            aligned_below_deg: 1.0,
-            final_torque_below_nm: None,
-            final_fz_error_below: None,
-            max_vy_while_gated_mps: None,
-            max_y_travel_while_gated_m: None,
-            min_y_travel_m: None,
-            no_faults: true,
         }
     }
 }
@@ -750,12 +711,27 @@ impl Scenario {
             ("aligned_within_s", a.aligned_within_s),
             ("final_torque_below_nm", a.final_torque_below_nm),
             ("final_fz_error_below", a.final_fz_error_below),
+            ("settled_force_pp_n", a.settled_force_pp_n),
+            ("settled_linear_pp_mps", a.settled_linear_pp_mps),
+            ("settled_angular_pp_radps", a.settled_angular_pp_radps),
             ("max_vy_while_gated_mps", a.max_vy_while_gated_mps),
             ("max_y_travel_while_gated_m", a.max_y_travel_while_gated_m),
             ("min_y_travel_m", a.min_y_travel_m),
         ] {
             if let Some(v) = v {
                 in_range(&format!("acceptance.{k}"), None, v, 0.0, 1e6)?;
+            }
+        }
+        if let Some(h) = a.hold_window_s {
+            if !(h.is_finite() && h > 0.0 && h < self.duration_s) {
+                return Err(Problem::new(
+                    "acceptance.hold_window_s",
+                    format!(
+                        "{h} is not a hold window of this run: give a length in seconds above 0 \
+                         and below duration_s ({})",
+                        self.duration_s
+                    ),
+                ));
             }
         }
         Ok(())
