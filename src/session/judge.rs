@@ -99,6 +99,9 @@ pub struct Acceptance {
     /// The tool must travel at least this far along its y axis over the run (m). Default:
     /// not checked.
     pub min_y_travel_m: Option<f64>,
+    /// The tool must travel at least this far along its y axis after the gate last reopened
+    /// (m): the slide resumes once the tool is aligned. Default: not checked.
+    pub min_y_travel_after_reopen_m: Option<f64>,
     /// No supervisor fault during the run. Default true.
     pub no_faults: bool,
     /// Frames refused anywhere (controller clients, arm and sensor firmware) the run may
@@ -131,6 +134,7 @@ impl Default for Acceptance {
             max_vy_while_gated_mps: None,
             max_y_travel_while_gated_m: None,
             min_y_travel_m: None,
+            min_y_travel_after_reopen_m: None,
             no_faults: true,
             max_frames_rejected: None,
             max_frames_dropped: None,
@@ -246,6 +250,7 @@ impl Summary {
         }
         self.judge_settled(a, &mut j);
         self.judge_gate(a, &mut j);
+        self.judge_slide(a, &mut j);
         self.judge_counts(a, &mut j);
         self.passed = j.out.iter().all(|r| r.pass);
         self.verdict = if self.passed {
@@ -360,6 +365,17 @@ impl Summary {
                 "net tool travel along y (m)",
                 (limit, false),
                 self.y_travel_total_m.abs(),
+            );
+        }
+    }
+
+    fn judge_slide(&self, a: &Acceptance, j: &mut Judge) {
+        if let Some(limit) = a.min_y_travel_after_reopen_m {
+            j.at_least(
+                "min_y_travel_after_reopen_m",
+                "net tool travel along y after the gate reopened (m)",
+                (limit, false),
+                self.y_travel_after_reopen_m.abs(),
             );
         }
     }

@@ -335,6 +335,8 @@ pub struct SummaryBuilder {
     gate_closed_now: bool,
     gate_closed_ever: bool,
     gate_toggles: u32,
+    /// Net travel along tool y since the gate last reopened (m).
+    y_travel_since_reopen_m: f64,
 }
 
 impl SummaryBuilder {
@@ -364,6 +366,7 @@ impl SummaryBuilder {
             gate_closed_now: false,
             gate_closed_ever: false,
             gate_toggles: 0,
+            y_travel_since_reopen_m: 0.0,
         }
     }
 
@@ -435,6 +438,7 @@ impl SummaryBuilder {
         } else if o.gate > GATE_OPEN_ABOVE && self.gate_closed_now {
             self.gate_closed_now = false;
             self.gate_toggles += 1;
+            self.y_travel_since_reopen_m = 0.0;
         }
         if let Some(last) = self.last_pose {
             let dp: Vector3<f64> = o.pose_base.translation.vector - last.translation.vector;
@@ -442,6 +446,7 @@ impl SummaryBuilder {
             let dy = dp.dot(&y_axis);
             if dy.is_finite() {
                 self.y_travel_total_m += dy;
+                self.y_travel_since_reopen_m += dy;
                 if gated {
                     self.y_travel_gated_m += dy.abs();
                 }
@@ -504,6 +509,11 @@ impl SummaryBuilder {
             y_travel_total_m: self.y_travel_total_m,
             gated_s: self.gated_s,
             gate_closed: self.gate_closed_ever,
+            y_travel_after_reopen_m: if self.gate_closed_ever && !self.gate_closed_now {
+                self.y_travel_since_reopen_m
+            } else {
+                f64::NAN
+            },
             gate_toggles: self.gate_toggles,
             hold: self.hold.finish(&self.floor),
             counts,
@@ -566,6 +576,9 @@ pub struct Summary {
     pub gated_s: f64,
     /// True when the gate closed (below [`GATED_BELOW`]) at some point.
     pub gate_closed: bool,
+    /// Net tool travel along its y axis after the gate last reopened (m); NaN when it never
+    /// closed or is still closed at the end.
+    pub y_travel_after_reopen_m: f64,
     /// Times the gate went from open (above [`GATE_OPEN_ABOVE`]) to closed (below
     /// [`GATED_BELOW`]) or back.
     pub gate_toggles: u32,

@@ -717,6 +717,7 @@ impl Scenario {
             ("max_vy_while_gated_mps", a.max_vy_while_gated_mps),
             ("max_y_travel_while_gated_m", a.max_y_travel_while_gated_m),
             ("min_y_travel_m", a.min_y_travel_m),
+            ("min_y_travel_after_reopen_m", a.min_y_travel_after_reopen_m),
         ] {
             if let Some(v) = v {
                 in_range(&format!("acceptance.{k}"), None, v, 0.0, 1e6)?;
