@@ -3,10 +3,14 @@
 //! 1. the misalignment torque converges: for random start tilts, surfaces, sizes, poses,
 //!    sensor noise and gains inside the documented stable region, |tau_x| and |tau_y| fall
 //!    below a tolerance within a bounded time and stay there, the misalignment ends below
-//!    1 deg and F_z settles within 10 % of F_dz;
+//!    1 deg and F_z settles within 10 % of F_dz; over the hold window F_y and F_z show no
+//!    sustained oscillation and |tau| and the misalignment stay low the whole time (the
+//!    oracle's `settled_force_pp_n`, `stays_low`, `stays_aligned`);
 //! 2. motion is gated: on random inclines (12-20 deg, friction 0-0.08) with a lateral drive
 //!    F_dy of 1.5-2 N and the `slide` scenario's gate scale F_s = F_dy / 3, the gate closes
-//!    and the tool's travel along y while it is closed stays below 1 mm. Above 2 N the gate
+//!    and the tool's travel along y while it is closed stays below 1 mm; once the tool is
+//!    aligned the gate reopens (open through the hold window, at most 6 toggles) and the tool
+//!    slides at least 2 mm further. Above 2 N the gate
 //!    need not close on a 12 deg incline: the lateral force, about F_dz sin(12 deg) = 1.04 N,
 //!    stays below the 1.47 F_s at which the gate passes 0.1 (at 3 N it never closed, found by
 //!    the corner sweep);
@@ -213,6 +217,8 @@ fn slide_scenario(incline_deg: f64, friction: f64, f_dy: f64, seed: u64) -> Scen
         contact_within_s: Some(2.0),
         max_y_travel_while_gated_m: Some(0.001),
         max_vy_while_gated_mps: Some(0.01 * sc.policy.free_motion_speed_mps().abs() + 0.003),
+        // Once aligned the gate reopens (the default `gate_reopens`) and the tool slides on.
+        min_y_travel_after_reopen_m: Some(0.002),
         ..Acceptance::default()
     };
     sc
@@ -262,7 +268,14 @@ proptest! {
     ) {
         let sc = grasp_scenario([tilt_x, tilt_y], &s, gap_mm * 1e-3, noise, gain, seed);
         let r = run_case(&sc)?;
-        // And it stays aligned to the end.
+        // The oracle judged the hold window: F_y and F_z settled, |tau| and the misalignment
+        // stayed low the whole time, not only at the end.
+        for name in ["settled_force_pp_n", "stays_low", "stays_aligned"] {
+            prop_assert!(
+                r.summary.criteria.iter().any(|c| c.name == name && c.pass),
+                "{name} not judged or failed: {:?}", r.summary.criteria
+            );
+        }
         prop_assert!(r.summary.final_misalignment_deg.unwrap() < 1.0);
     }
 
@@ -277,7 +290,11 @@ proptest! {
     ) {
         let sc = slide_scenario(incline_deg, friction, f_dy, seed);
         let r = run_case(&sc)?;
-        prop_assert!(r.summary.gated_s > 0.0, "the incline must close the gate at some point");
+        let s = &r.summary;
+        prop_assert!(s.gated_s > 0.0, "the incline must close the gate at some point");
+        // ... and it reopens once aligned, does not chatter, and the tool slides on.
+        prop_assert!(s.gate_toggles <= 6 && s.gate_toggles >= 2, "toggles {}", s.gate_toggles);
+        prop_assert!(s.y_travel_after_reopen_m.abs() >= 0.002);
     }
 }
 
