@@ -88,6 +88,7 @@ const MESSAGE_RECORD_OVERHEAD: u64 = 31;
 /// | `/ft/measured` | `hilbench.WrenchStamped` | `frame_id` (`"ft_sensor"`), `force` (N), `torque` (N m): the wrench decoded from the sensor |
 /// | `/ft/true` | `hilbench.WrenchStamped` | same, the wrench the plant really applied |
 /// | `/cmd/twist` | `hilbench.TwistStamped` | `frame_id`, `linear` (m/s), `angular` (rad/s) |
+/// | `/arm/tool_twist` | `hilbench.TwistStamped` | the same fields: the twist the arm executed, `J(q) qdot` of its reported joints, in the frame of `/cmd/twist` |
 /// | `/arm/tool_pose` | `foxglove.PoseInFrame` | `frame_id`, `pose.position` (m), `pose.orientation` (quaternion) |
 /// | `/arm/joint_state` | `hilbench.JointState` | `name[6]`, `position[6]` (rad), `velocity[6]` (rad/s) |
 /// | `/policy/terms` | `hilbench.PolicyTerms` | `gate`, `force_error_y_n`, `force_error_z_n`, `tau_x_nm`, `tau_y_nm`, `wrench.{force,torque}`, `twist.{linear,angular}` |
@@ -187,6 +188,48 @@ impl Recorder {
     }
 }
 
+/// Holds everything the `mcap` writer writes until it flushes, then hands it on in one
+/// `write_all`: the writer flushes once per chunk, after the chunk and its message indexes, so
+/// the output (and behind a `BufWriter`, the file) only ever sees whole chunks. Without it the
+/// crate's separate writes of a record's prefix and body could straddle a `BufWriter` flush
+/// and leave a write ending inside a record. Holds at most one chunk and its indexes.
+struct WholeFlushes<W: Write> {
+    inner: W,
+    staged: Vec<u8>,
+}
+
+impl<W: Write> WholeFlushes<W> {
+    fn new(inner: W) -> Self {
+        WholeFlushes {
+            inner,
+            staged: Vec::new(),
+        }
+    }
+
+    /// The output, after what is still held (the summary and footer `finish` wrote) went to it.
+    fn into_inner(mut self) -> std::io::Result<W> {
+        self.inner.write_all(&self.staged)?;
+        Ok(self.inner)
+    }
+}
+
+impl<W: Write> Write for WholeFlushes<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.staged.extend_from_slice(buf);
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        let staged = std::mem::take(&mut self.staged);
+        let written = self.inner.write_all(&staged);
+        // Keep the buffer's capacity for the next chunk.
+        self.staged = staged;
+        self.staged.clear();
+        written?;
+        self.inner.flush()
+    }
+}
+
 /// The step that puts a finished file recording in place.
 type Commit<W> = Box<dyn FnOnce(&mut W) -> Result<(), RecordError> + Send>;
 
@@ -208,7 +251,7 @@ pub(crate) struct Prepared<W: Write> {
 
 /// The writer thread's side of the file: the MCAP writer and the per-channel counters.
 struct Output<W: Write> {
-    writer: mcap::Writer<NoSeek<W>>,
+    writer: mcap::Writer<NoSeek<WholeFlushes<W>>>,
     channel_ids: [u16; Topic::COUNT],
     json: JsonBuf,
     sequence: [u32; Topic::COUNT],
@@ -282,7 +325,7 @@ impl<W: Write + Send + 'static> Prepared<W> {
             .chunk_size(None)
             // Each chunk is built in memory and written whole; the output is never seeked.
             .disable_seeking(true)
-            .create(NoSeek::new(out))?;
+            .create(NoSeek::new(WholeFlushes::new(out)))?;
         let no_metadata = BTreeMap::new();
         let mut channel_ids = [0u16; Topic::COUNT];
         for topic in Topic::ALL {
@@ -403,7 +446,7 @@ fn write_all<W: Write>(
             return Err(e);
         }
     };
-    let mut inner = writer.into_inner().into_inner();
+    let mut inner = writer.into_inner().into_inner().into_inner()?;
     inner.flush()?;
     Ok((
         RecordStats {
