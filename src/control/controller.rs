@@ -22,6 +22,7 @@
 
 use core::time::Duration;
 
+use firmware_sim::arm::proto::TwistFrame;
 use firmware_sim::arm::proto::is_arm_id;
 use firmware_sim::util::frame::CanFrame;
 use firmware_sim::util::spatial::Twist;
@@ -57,6 +58,11 @@ const SERIAL_CHUNK: usize = 256;
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControllerConfig {
+    /// The command source. Default `grasp_policy` (the scenario's `[policy]`); `open_loop`
+    /// commands the fixed twist steps of the scenario's `[[open_loop.steps]]` and ignores
+    /// the sensor (the arm's step response, the paper's Fig. 2). The F/T client and the
+    /// supervisor run either way.
+    pub law: LawKind,
     /// Which F/T sensor the bench reads. Default `netcanoem` (on the CAN bus); `ft300` reads
     /// a Robotiq FT 300 on a serial link (an in-process pipe for `hilbench run`, a port for
     /// `hilbench control --ft ft300:PORT`).
@@ -68,6 +74,18 @@ pub struct ControllerConfig {
     pub ft300: ft300::ClientConfig,
     /// The arm client (command rate, twist frame, enable at start, status timeout).
     pub arm: arm::ClientConfig,
+}
+
+/// Which command source a scenario's controller runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LawKind {
+    /// The grasping policy with the scenario's `[policy]` gains.
+    #[default]
+    GraspPolicy,
+    /// The open-loop step schedule of the scenario's `[open_loop]` table
+    /// ([`OpenLoop`](crate::control::open_loop::OpenLoop)).
+    OpenLoop,
 }
 
 /// Which F/T sensor the controller reads.
@@ -133,6 +151,13 @@ pub struct ControllerTick {
     pub command_sent: bool,
     /// The arm's last reported state.
     pub arm: ArmState,
+    /// The tool twist the arm executed, from the status report that completed in this tick
+    /// (`None` in the other ticks): `J(q) qdot` of the reported joint angles and velocities,
+    /// in the frame the twists are commanded in ([`ControllerTick::twist_frame`]), so it
+    /// compares with [`ControllerTick::command`] axis by axis.
+    pub executed_twist: Option<Twist>,
+    /// The frame of `command` and `executed_twist` (the arm client's `twist_frame`).
+    pub twist_frame: TwistFrame,
 }
 
 /// A serial link that is never there, for [`Controller::step`].
@@ -214,6 +239,8 @@ pub struct Controller {
     stopping: bool,
     /// The arm client's `twist_pairs_sent` at the end of the previous step.
     pairs_sent_at_last_step: u64,
+    /// The arm client's `reports_complete` at the end of the previous step.
+    reports_at_last_step: u64,
 }
 
 impl Controller {
@@ -295,6 +322,8 @@ impl Controller {
             command: Twist::zero(),
             command_sent: false,
             arm: *arm.state(),
+            executed_twist: None,
+            twist_frame: config.arm.twist_frame,
         };
         Ok(Controller {
             ft,
@@ -308,6 +337,7 @@ impl Controller {
             counters: ControllerCounters::default(),
             stopping: false,
             pairs_sent_at_last_step: 0,
+            reports_at_last_step: 0,
         })
     }
 
@@ -372,7 +402,9 @@ impl Controller {
             self.last_seq = m.seq;
         }
         let (policy, policy_ran) = match (self.ft.state(), measurement) {
-            (FtClientState::Running, Some(m)) => (self.law.update(&m.wrench_tool, self.dt_s), true),
+            (FtClientState::Running, Some(m)) => {
+                (self.law.update_at(now, &m.wrench_tool, self.dt_s), true)
+            }
             _ => (PolicyOutput::default(), false),
         };
         // A stream the FT 300 client declared lost counts as no data at all.
@@ -432,8 +464,16 @@ impl Controller {
             command: self.arm.latest_twist(),
             command_sent: self.arm.counters().twist_pairs_sent != self.pairs_sent_at_last_step,
             arm: arm_state,
+            executed_twist: (self.arm.counters().reports_complete != self.reports_at_last_step)
+                .then(|| {
+                    self.arm
+                        .state()
+                        .executed_twist(self.arm.config().twist_frame)
+                }),
+            twist_frame: self.arm.config().twist_frame,
         };
         self.pairs_sent_at_last_step = self.arm.counters().twist_pairs_sent;
+        self.reports_at_last_step = self.arm.counters().reports_complete;
         Ok(&self.last)
     }
 

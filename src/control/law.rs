@@ -22,13 +22,17 @@
 //! # }
 //! ```
 //!
-//! Two laws ship: [`GraspPolicy`], the paper's policy
-//! (admittance with the lateral gate), and [`Admittance`], a plain first-order admittance with
-//! no gate and no mass term, as a baseline to compare against and as an example of the trait.
+//! Three laws ship: [`GraspPolicy`], the paper's policy
+//! (admittance with the lateral gate), [`Admittance`], a plain first-order admittance with
+//! no gate and no mass term, as a baseline to compare against and as an example of the trait,
+//! and [`OpenLoop`](crate::control::open_loop::OpenLoop), a fixed schedule of twist steps that
+//! ignores the sensor (the paper's Fig. 2 experiment; a scenario selects it with
+//! `[controller] law = "open_loop"`).
 //! Only `GraspPolicy`'s gains are checked against the discrete closed loop at load
 //! ([`GainCheck`](crate::control::gains::GainCheck)); a user's law is the user's to make stable.
 
 use firmware_sim::util::bounds::{OutOfRange, check};
+use firmware_sim::util::time::SimTime;
 use firmware_sim::{Twist, Wrench};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -44,6 +48,15 @@ pub trait ControlLaw: Send + std::fmt::Debug {
     /// One step: the measured wrench and the time since the previous step (s) in, the
     /// tool-frame twist and its terms out. A law with no gate reports `gate = 1`.
     fn update(&mut self, wrench_tool: &Wrench, dt_s: f64) -> PolicyOutput;
+
+    /// The same step at the run's time `_now` (the tick's time, from the start of the run):
+    /// what the controller calls. The default ignores the time and calls
+    /// [`update`](ControlLaw::update); a law that follows a schedule in time
+    /// ([`OpenLoop`](crate::control::open_loop::OpenLoop)) overrides it. Same rules as
+    /// `update`: no allocation, no blocking, no panic.
+    fn update_at(&mut self, _now: SimTime, wrench_tool: &Wrench, dt_s: f64) -> PolicyOutput {
+        self.update(wrench_tool, dt_s)
+    }
 
     /// Back to rest (zero velocity state, filters unprimed).
     fn reset(&mut self);
@@ -69,6 +82,10 @@ impl ControlLaw for GraspPolicy {
 impl<L: ControlLaw + ?Sized> ControlLaw for Box<L> {
     fn update(&mut self, wrench_tool: &Wrench, dt_s: f64) -> PolicyOutput {
         (**self).update(wrench_tool, dt_s)
+    }
+
+    fn update_at(&mut self, now: SimTime, wrench_tool: &Wrench, dt_s: f64) -> PolicyOutput {
+        (**self).update_at(now, wrench_tool, dt_s)
     }
 
     fn reset(&mut self) {

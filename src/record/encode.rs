@@ -130,7 +130,7 @@ impl JsonBuf {
         self.buf.clear();
         match record {
             Record::FtMeasured(w) | Record::FtTrue(w) => self.wrench(time, w),
-            Record::CmdTwist(t) => self.twist(time, t),
+            Record::CmdTwist(t) | Record::ToolTwist(t) => self.twist(time, t),
             Record::ToolPose(p) => self.pose(time, p),
             Record::JointState(j) => self.joint_state(time, j),
             Record::PolicyTerms(p) => self.policy_terms(time, p),

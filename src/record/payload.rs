@@ -42,11 +42,14 @@ pub enum Topic {
     /// (`hilbench control`: the scenario's model at the arm's reported pose, or the measured
     /// force above [`CONTACT_FORCE_N`](crate::session::split::CONTACT_FORCE_N)).
     ContactEstimate,
+    /// `/arm/tool_twist`: the tool twist the arm executed, `J(q) qdot` of the joint angles
+    /// and velocities in its status report, in the frame `/cmd/twist` is commanded in.
+    ToolTwist,
 }
 
 impl Topic {
     /// Number of topics.
-    pub const COUNT: usize = 13;
+    pub const COUNT: usize = 14;
 
     /// Every topic, in channel-id order (channel id = index + 1).
     pub const ALL: [Topic; Topic::COUNT] = [
@@ -63,6 +66,7 @@ impl Topic {
         Topic::Events,
         Topic::Stats,
         Topic::ContactEstimate,
+        Topic::ToolTwist,
     ];
 
     /// The MCAP topic name, e.g. `/ft/measured`.
@@ -81,6 +85,7 @@ impl Topic {
             Topic::Events => "/events",
             Topic::Stats => "/stats",
             Topic::ContactEstimate => "/estimate/contact",
+            Topic::ToolTwist => "/arm/tool_twist",
         }
     }
 
@@ -100,6 +105,7 @@ impl Topic {
             Topic::Events => "events",
             Topic::Stats => "stats",
             Topic::ContactEstimate => "estimate_contact",
+            Topic::ToolTwist => "arm_tool_twist",
         }
     }
 
@@ -414,6 +420,8 @@ pub enum Record {
     CmdTwist(TwistRecord),
     /// To `/arm/tool_pose`.
     ToolPose(PoseRecord),
+    /// To `/arm/tool_twist`.
+    ToolTwist(TwistRecord),
     /// To `/arm/joint_state`.
     JointState(JointStateRecord),
     /// To `/policy/terms`.
@@ -440,6 +448,7 @@ impl Record {
             Record::FtTrue(_) => Topic::FtTrue,
             Record::CmdTwist(_) => Topic::CmdTwist,
             Record::ToolPose(_) => Topic::ToolPose,
+            Record::ToolTwist(_) => Topic::ToolTwist,
             Record::JointState(_) => Topic::JointState,
             Record::PolicyTerms(_) => Topic::PolicyTerms,
             Record::Contact(_) => Topic::Contact,

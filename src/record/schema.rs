@@ -67,6 +67,7 @@ pub(crate) fn schema_for(topic: Topic) -> (&'static str, Vec<u8>) {
         Topic::FtMeasured
         | Topic::FtTrue
         | Topic::CmdTwist
+        | Topic::ToolTwist
         | Topic::ToolPose
         | Topic::JointState
         | Topic::PolicyTerms
@@ -102,6 +103,20 @@ fn state_schema(topic: Topic) -> (&'static str, Value) {
             object(
                 "hilbench.TwistStamped",
                 "Commanded twist. Non-finite values are null.",
+                json!({
+                    "timestamp": time(),
+                    "frame_id": frame_id("frame of both vectors: \"tool\" or \"base\""),
+                    "linear": vec3("linear velocity", "m/s"),
+                    "angular": vec3("angular velocity", "rad/s"),
+                }),
+            ),
+        ),
+        Topic::ToolTwist => (
+            "hilbench.TwistStamped",
+            object(
+                "hilbench.TwistStamped",
+                "Executed tool twist: J(q) qdot of the joint angles and velocities the arm \
+                 reported, in the frame /cmd/twist is commanded in. Non-finite values are null.",
                 json!({
                     "timestamp": time(),
                     "frame_id": frame_id("frame of both vectors: \"tool\" or \"base\""),

@@ -47,6 +47,11 @@ fn tick_records(k: u64) -> Vec<Record> {
             position_m: [0.3, 0.0, 0.2 + x * 1e-3],
             ..PoseRecord::default()
         }),
+        Record::ToolTwist(TwistRecord {
+            linear_mps: [0.0, 0.009, -0.002 * x],
+            angular_radps: [0.0, 0.09 * x, 0.0],
+            frame: FrameId::Tool,
+        }),
         Record::JointState(JointStateRecord {
             position_rad: [x; 6],
             velocity_radps: [0.0; 6],
@@ -152,8 +157,8 @@ fn round_trip_preserves_topics_schemas_counts_and_fields() {
     );
 
     let file_stats = summary.stats.as_ref().expect("statistics");
-    assert_eq!(file_stats.message_count, 20 * 12 + 1);
-    assert_eq!(stats.records_written, 20 * 12);
+    assert_eq!(file_stats.message_count, 20 * 13 + 1);
+    assert_eq!(stats.records_written, 20 * 13);
     assert_eq!(stats.dropped_records, 0);
     for t in Topic::ALL {
         let want = if t == Topic::Stats { 1 } else { 20 };
@@ -165,7 +170,7 @@ fn round_trip_preserves_topics_schemas_counts_and_fields() {
     assert_eq!(file_stats.message_end_time, 19_000_000);
 
     let msgs = messages(&bytes);
-    assert_eq!(msgs.len(), 20 * 12 + 1);
+    assert_eq!(msgs.len(), 20 * 13 + 1);
     for m in &msgs {
         assert_eq!(m.log_time, m.publish_time);
         let v = json_of(m);
@@ -204,13 +209,27 @@ fn round_trip_preserves_topics_schemas_counts_and_fields() {
     assert_eq!(ev["kind"], "contact");
     assert_eq!(ev["detail"], "first touch");
 
+    let executed: Vec<_> = msgs
+        .iter()
+        .filter(|m| m.channel.topic == "/arm/tool_twist")
+        .collect();
+    assert_eq!(
+        executed[0].channel.schema.as_ref().map(|s| s.name.as_str()),
+        Some("hilbench.TwistStamped")
+    );
+    let v = json_of(executed[4]);
+    assert_eq!(v["frame_id"], "tool");
+    assert_eq!(v["linear"]["z"].as_f64(), Some(-0.002 * 4.0));
+    assert_eq!(v["angular"]["y"].as_f64(), Some(0.09 * 4.0));
+
     let last = msgs.last().expect("stats message");
     assert_eq!(last.channel.topic, "/stats");
     assert_eq!(last.log_time, 19_000_000);
     let s = json_of(last);
     assert_eq!(s["dropped_records"], 0);
-    assert_eq!(s["records_written"], 240);
+    assert_eq!(s["records_written"], 260);
     assert_eq!(s["messages"]["estimate_contact"], 20);
+    assert_eq!(s["messages"]["arm_tool_twist"], 20);
     assert_eq!(s["messages"]["can_tx"], 20);
 }
 
@@ -243,7 +262,7 @@ fn small_chunks_still_deterministic_and_readable() {
     assert!(a == b);
     let summary = mcap::Summary::read(&a).expect("summary").expect("some");
     assert!(summary.chunk_indexes.len() > 1, "expected several chunks");
-    assert_eq!(messages(&a).len(), 200 * 12 + 1);
+    assert_eq!(messages(&a).len(), 200 * 13 + 1);
 }
 
 #[test]
@@ -805,8 +824,8 @@ fn a_full_disk_is_visible_on_the_sink_at_once_and_what_came_before_reads_back() 
     let (mut sink, handle) =
         Recorder::create_with_writer(out.clone(), &meta(0), opts).expect("create");
     assert!(!sink.writer_failed());
-    // Push until the sink reports the failure. One tick is 12 records; a 50 ms chunk is
-    // 600. When the failing chunk was taken from the ring, at most the ring and one chunk
+    // Push until the sink reports the failure. One tick is 13 records; a 50 ms chunk is
+    // 650. When the failing chunk was taken from the ring, at most the ring and one chunk
     // more can have been pushed.
     let mut pushed = 0u64;
     let mut failed_at = None;

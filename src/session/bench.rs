@@ -37,8 +37,11 @@ use crate::control::controller::Controller;
 use crate::control::controller::ControllerError;
 use crate::control::controller::ControllerTick;
 use crate::control::controller::FtSensorKind;
+use crate::control::controller::LawKind;
 use crate::control::gains::GainCheck;
+use crate::control::identify::{FitBounds, ResponseLog, StepFit};
 use crate::control::law::ControlLaw;
+use crate::control::open_loop::OpenLoop;
 use crate::control::policy::GraspPolicy;
 use crate::record::CanRecord;
 use crate::record::ContactRecord;
@@ -215,6 +218,10 @@ pub struct RunReport {
     /// Every error while the run went or while it stopped, one line each (counted in
     /// [`RunCounts::errors`], judged by `no_errors`).
     pub errors: Vec<String>,
+    /// The arm's step response, one fit per step of the command (`[controller] law =
+    /// "open_loop"` runs only): the first-order-plus-dead-time model of the executed tool
+    /// twist ([`crate::control::identify::fit_steps`]).
+    pub step_response: Option<Vec<StepFit>>,
 }
 
 /// The state of one run: everything the two tasks touch.
@@ -236,6 +243,8 @@ struct Loop {
     f_dz_n: f64,
     acceptance: crate::session::scenario::Acceptance,
     out: Option<PathBuf>,
+    /// Commands and executed twists for the step-response fit (open-loop runs only).
+    response: Option<ResponseLog>,
 }
 
 #[derive(Debug, Default)]
@@ -440,11 +449,15 @@ fn record_state(now: SimTime, t: &ControllerTick, view: &TickView, sink: &mut Re
     if let Some(w) = view.true_wrench {
         sink.push(now, Record::FtTrue(WrenchRecord::from(w)));
     }
+    let frame = match t.twist_frame {
+        firmware_sim::arm::proto::TwistFrame::Tool => FrameId::Tool,
+        firmware_sim::arm::proto::TwistFrame::Base => FrameId::Base,
+    };
     if t.command_sent {
-        sink.push(
-            now,
-            Record::CmdTwist(TwistRecord::new(t.command, FrameId::Tool)),
-        );
+        sink.push(now, Record::CmdTwist(TwistRecord::new(t.command, frame)));
+    }
+    if let Some(executed) = t.executed_twist {
+        sink.push(now, Record::ToolTwist(TwistRecord::new(executed, frame)));
     }
     if t.policy_ran {
         let p = &t.policy;
@@ -563,6 +576,7 @@ fn record_events(
 
 impl Loop {
     fn observe(&mut self, now: SimTime, t: &ControllerTick) {
+        log_response(self.response.as_mut(), now, t);
         let view = TickView::from_truth(self.rig.truth());
         observe_tick(
             now,
@@ -679,15 +693,22 @@ pub(crate) fn controller_for(
     if let Some(k) = sensor {
         cfg.sensor = k;
     }
+    let built = |r: Result<Controller, ControllerError>| {
+        r.map_err(|source| BenchError::Controller {
+            origin: loaded.origin.clone(),
+            source,
+        })
+    };
     if let Some(law) = law {
         // A user's law: its stability is the user's (only the grasping policy's gains have a
         // closed-loop model to check).
-        return Controller::new(&cfg, law, &sc.supervisor, period).map_err(|source| {
-            BenchError::Controller {
-                origin: loaded.origin.clone(),
-                source,
-            }
-        });
+        return built(Controller::new(&cfg, law, &sc.supervisor, period));
+    }
+    if sc.controller.law == LawKind::OpenLoop {
+        // Open loop: no feedback, so no closed loop whose gains could be checked.
+        let law =
+            OpenLoop::new(&sc.open_loop).map_err(|e| scenario_err(format!("open_loop: {e}")))?;
+        return built(Controller::new(&cfg, law, &sc.supervisor, period));
     }
     let gains = GainCheck {
         contact_stiffness_npm: sc.contact.stiffness_n_per_m,
@@ -704,10 +725,50 @@ pub(crate) fn controller_for(
         .map_err(|e| scenario_err(format!("policy gains: {e}")))?;
     let policy =
         GraspPolicy::new(sc.policy.clone()).map_err(|e| scenario_err(format!("policy: {e}")))?;
-    Controller::new(&cfg, policy, &sc.supervisor, period).map_err(|source| BenchError::Controller {
-        origin: loaded.origin.clone(),
-        source,
-    })
+    built(Controller::new(&cfg, policy, &sc.supervisor, period))
+}
+
+/// Logs a tick's command (when one was sent) and executed twist (when a report completed)
+/// for the step-response fit of an open-loop run.
+pub(crate) fn log_response(log: Option<&mut ResponseLog>, now: SimTime, t: &ControllerTick) {
+    let Some(log) = log else {
+        return;
+    };
+    let t_s = now.as_secs_f64();
+    if t.command_sent {
+        log.command(t_s, t.command.to_vector().into());
+    }
+    if let Some(e) = t.executed_twist {
+        log.executed(t_s, e.to_vector().into());
+    }
+}
+
+/// The fits of an open-loop run's log (`None` without one); a log that ran out of room is
+/// an error line of the run.
+pub(crate) fn step_response_of(
+    log: Option<&ResponseLog>,
+    errors: &mut Vec<String>,
+) -> Option<Vec<StepFit>> {
+    let log = log?;
+    if log.dropped() > 0 {
+        errors.push(format!(
+            "the step-response log was full: {} samples were not kept, so the fits miss them",
+            log.dropped()
+        ));
+    }
+    Some(log.fit(&FitBounds::default()))
+}
+
+/// Room for an open-loop run's step-response log, reserved before the run: every command
+/// change (at most two per step, plus the stop) and every arm status report until the end of
+/// the stop window.
+pub(crate) fn response_log_for(
+    sc: &crate::session::scenario::Scenario,
+    duration_s: f64,
+) -> ResponseLog {
+    let changes = 2 * sc.open_loop.steps.len() + 16;
+    let reports = ((duration_s + STOP_WINDOW_S) * sc.arm.status_rate_hz).ceil() as usize + 16;
+    ResponseLog::with_capacity(changes, reports)
 }
 
 /// Opens the run's recording when `opts.out` asks for one; `clock` and `extra` go into the
@@ -855,6 +916,8 @@ fn build(
         f_dz_n: sc.policy.f_dz_n,
         acceptance: sc.acceptance.clone(),
         out: opts.out.clone(),
+        response: (law_name.is_none() && sc.controller.law == LawKind::OpenLoop)
+            .then(|| response_log_for(sc, duration_s)),
     };
     let end = SimTime::from_nanos((duration_s * 1e9).round() as u64);
     Ok(Parts {
@@ -1032,6 +1095,7 @@ impl<C: Clock> Bench<C> {
         );
         errors.extend(stopped.problems);
         let sys = &mut self.sys;
+        let step_response = step_response_of(sys.response.as_ref(), &mut errors);
         let fault = sys.ctrl.fault();
         let arm_rejects = sys.rig.arm_counters().rejected_total();
         let ft_rejects = sys.rig.netcanoem_status().invalid_frames();
@@ -1080,6 +1144,7 @@ impl<C: Clock> Bench<C> {
             ended_by,
             overrun_policy: self.exec.config().overrun,
             errors,
+            step_response,
         }
     }
 

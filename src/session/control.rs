@@ -16,6 +16,8 @@ use crate::can::spec::open_bus;
 use crate::control::clients::netcanoem::FtClientState;
 use crate::control::controller::Controller;
 use crate::control::controller::FtSensorKind;
+use crate::control::controller::LawKind;
+use crate::control::identify::ResponseLog;
 use crate::record::EventKind;
 use crate::record::EventRecord;
 use crate::record::Record;
@@ -35,9 +37,12 @@ use crate::session::bench::RunOptions;
 use crate::session::bench::RunReport;
 use crate::session::bench::TickView;
 use crate::session::bench::controller_for;
+use crate::session::bench::log_response;
 use crate::session::bench::observe_tick;
 use crate::session::bench::realtime_executor;
 use crate::session::bench::recording_for;
+use crate::session::bench::response_log_for;
+use crate::session::bench::step_response_of;
 use crate::session::bench::{ENDED_BY_SIGNAL, STOP_WINDOW_S};
 use crate::session::scenario::LoadedScenario;
 use crate::session::stop::Stoppable;
@@ -92,6 +97,8 @@ struct ControlLoop {
     bus_failed: bool,
     bus_passive: bool,
     bus_error_ticks: u64,
+    /// Commands and executed twists for the step-response fit (open-loop scenarios only).
+    response: Option<ResponseLog>,
 }
 
 impl ControlLoop {
@@ -244,6 +251,7 @@ impl System for ControlLoop {
                     true_wrench: None,
                     estimated: true,
                 };
+                log_response(self.response.as_mut(), now, &t);
                 observe_tick(
                     now,
                     &t,
@@ -395,10 +403,11 @@ impl ControlLoop {
         loaded: &LoadedScenario,
         seed: u64,
         stopped: crate::session::stop::Stopped,
-        errors: Vec<String>,
+        mut errors: Vec<String>,
         end: RunEnd,
     ) -> RunReport {
         let sc = &loaded.scenario;
+        let step_response = step_response_of(self.response.as_ref(), &mut errors);
         let cc = *self.ctrl.counters();
         let a = self.ctrl.arm().counters();
         let link = self.status.snapshot();
@@ -439,6 +448,7 @@ impl ControlLoop {
             ended_by: end.ended_by,
             overrun_policy: end.overrun_policy,
             errors,
+            step_response,
         }
     }
 }
@@ -523,6 +533,8 @@ fn open_loop(
         bus_failed: false,
         bus_passive: false,
         bus_error_ticks: 0,
+        response: (sc.controller.law == LawKind::OpenLoop)
+            .then(|| response_log_for(sc, duration_s)),
     };
     Ok((sys, handle))
 }

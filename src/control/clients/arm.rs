@@ -32,12 +32,20 @@
 //! half-way (a frame of a newer report arrived first) is counted and dropped. Frames that fail
 //! their CRC or format checks are counted, never used.
 //!
+//! Each published state also carries the tool twist the arm executed, `J(q) qdot` of the
+//! reported joint angles (0x181, 0x182) and velocities (0x183, 0x184) through the Mico's
+//! kinematics ([`Chain::mico`]), in the base and in the tool frame: the velocity the arm really
+//! moved at, to compare with the command (one forward-kinematics and Jacobian evaluation per
+//! report, no allocation).
+//!
 //! Call order per tick: [`Client::handle_frame`] for each received frame, then
 //! [`Client::set_twist`] (or [`Client::command_zero`]), then
 //! [`Client::poll_transmit`] until it returns `None`.
 
 use core::time::Duration;
 
+use firmware_sim::arm::chain::Chain;
+use firmware_sim::arm::kinematics::Kinematics;
 use firmware_sim::arm::proto;
 use firmware_sim::arm::proto::AliveCounter;
 use firmware_sim::arm::proto::ControlRequest;
@@ -226,6 +234,14 @@ pub struct ArmState {
     /// Tool pose in the base frame, from the tool position (0.1 mm resolution) and
     /// roll-pitch-yaw (0.1 mrad) frames.
     pub tool_pose_base: Isometry3<f64>,
+    /// The tool twist the arm executed, in the base frame: `J(q) qdot` of the reported joint
+    /// angles and velocities through the Mico's kinematics (reference point at the tool
+    /// origin), not differentiated from the pose. Zero before the first report.
+    pub tool_twist_base: Twist,
+    /// The same twist in the tool frame, `blockdiag(R^T, R^T) J(q) qdot` with `R` the tool
+    /// rotation of `FK(q)`: the frame tool-frame commands are given in (paper eq. 9 read
+    /// backwards).
+    pub tool_twist_tool: Twist,
     /// The report's alive counter.
     pub counter: AliveCounter,
     /// When the report's last frame arrived; `SimTime::ZERO` before the first report.
@@ -247,11 +263,37 @@ impl Default for ArmState {
             q_rad: Vector6::zeros(),
             qdot_radps: Vector6::zeros(),
             tool_pose_base: Isometry3::identity(),
+            tool_twist_base: Twist::zero(),
+            tool_twist_tool: Twist::zero(),
             counter: AliveCounter::default(),
             rx_time: SimTime::ZERO,
             complete: false,
         }
     }
+}
+
+impl ArmState {
+    /// The executed tool twist in `frame`: [`ArmState::tool_twist_tool`] or
+    /// [`ArmState::tool_twist_base`], to compare with a command given in that frame.
+    pub fn executed_twist(&self, frame: TwistFrame) -> Twist {
+        match frame {
+            TwistFrame::Tool => self.tool_twist_tool,
+            TwistFrame::Base => self.tool_twist_base,
+        }
+    }
+}
+
+/// The executed tool twist of joint angles `q` and velocities `qdot`: (base frame, tool
+/// frame).
+fn executed_twists(chain: &Chain, q: &Vector6<f64>, qdot: &Vector6<f64>) -> (Twist, Twist) {
+    let (pose, j) = chain.fk_jacobian(q);
+    let base = Twist::from_vector(&(j * qdot));
+    let r_inv = pose.rotation.inverse();
+    let tool = Twist {
+        linear_mps: r_inv * base.linear_mps,
+        angular_radps: r_inv * base.angular_radps,
+    };
+    (base, tool)
 }
 
 impl From<&ArmState> for ArmInput {
@@ -327,6 +369,8 @@ pub struct Client {
     assembly_mask: u8,
     state: ArmState,
     counters: ClientCounters,
+    /// The Mico's kinematics, for the executed twist of each report.
+    chain: Chain,
 }
 
 fn is_zero(t: &Twist) -> bool {
@@ -380,6 +424,7 @@ impl Client {
             assembly_mask: 0,
             state: ArmState::default(),
             counters: ClientCounters::default(),
+            chain: Chain::mico(),
         })
     }
 
@@ -576,9 +621,13 @@ impl Client {
             self.counters.reports_missed += u64::from(gap.saturating_sub(1));
         }
         self.assembly_mask = 0;
+        let (tool_twist_base, tool_twist_tool) =
+            executed_twists(&self.chain, &self.assembly.q_rad, &self.assembly.qdot_radps);
         self.state = ArmState {
             rx_time: now,
             complete: true,
+            tool_twist_base,
+            tool_twist_tool,
             ..self.assembly
         };
         self.counters.reports_complete += 1;

@@ -27,6 +27,8 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 use crate::control::controller::ControllerConfig;
+use crate::control::controller::LawKind;
+use crate::control::open_loop::OpenLoopConfig;
 use crate::control::policy::PolicyParams;
 use crate::control::supervisor::SupervisorConfig;
 use crate::runtime::exec::ExecConfig;
@@ -35,6 +37,7 @@ use crate::runtime::exec::ExecConfig;
 const BUILTINS: &[(&str, &str)] = &[
     ("bottle", include_str!("../../../hil/scenarios/bottle.toml")),
     ("slide", include_str!("../../../hil/scenarios/slide.toml")),
+    ("step", include_str!("../../../hil/scenarios/step.toml")),
 ];
 
 /// The name of the scenario `hilbench run` uses when none is given.
@@ -150,8 +153,11 @@ pub struct Scenario {
     pub policy: PolicyParams,
     /// Executor: base period, overrun policy, start-up grace.
     pub executor: ExecConfig,
-    /// The controller's F/T and arm clients (base id, tare, command rate, timeouts).
+    /// The controller's command source (`law`) and its F/T and arm clients (base id, tare,
+    /// command rate, timeouts).
     pub controller: ControllerConfig,
+    /// The twist steps `[controller] law = "open_loop"` commands (none by default).
+    pub open_loop: OpenLoopConfig,
     /// The safety supervisor (F/T timeout, overload limits, arm timeout).
     pub supervisor: SupervisorConfig,
     /// The in-process virtual bus.
@@ -175,6 +181,7 @@ impl Default for Scenario {
             policy: PolicyParams::default(),
             executor: ExecConfig::default(),
             controller: ControllerConfig::default(),
+            open_loop: OpenLoopConfig::default(),
             supervisor: SupervisorConfig::default(),
             bus: BusParams::default(),
             acceptance: Acceptance::default(),
@@ -320,6 +327,7 @@ impl Scenario {
         self.check_start()?;
         self.check_plant()?;
         self.check_control()?;
+        self.check_open_loop()?;
         self.check_bus_and_acceptance()?;
         self.check_start_pose()
     }
@@ -719,6 +727,50 @@ impl Scenario {
             ));
         }
         Ok(())
+    }
+
+    /// The command source: an open-loop law needs steps, steps need the open-loop law, and
+    /// each step must lie within the run and the arm's Cartesian speed limits.
+    fn check_open_loop(&self) -> Result<(), Problem> {
+        use crate::control::open_loop::{OpenLoopError, ScheduleLimits};
+        match (self.controller.law, self.open_loop.steps.is_empty()) {
+            (LawKind::OpenLoop, true) => {
+                return Err(Problem::new(
+                    "controller.law",
+                    "\"open_loop\" needs at least one step: add [[open_loop.steps]] tables with \
+                     axis, start_s, duration_s and value",
+                ));
+            }
+            (LawKind::GraspPolicy, false) => {
+                return Err(Problem::new(
+                    "open_loop.steps",
+                    "steps are given, but controller.law is \"grasp_policy\" (the default), \
+                     which does not run them: set law = \"open_loop\" in [controller], or \
+                     remove the steps",
+                ));
+            }
+            _ => {}
+        }
+        let limits = ScheduleLimits {
+            run_s: self.duration_s,
+            linear_mps: self.arm.linear_speed_limit_mps,
+            angular_radps: self.arm.angular_speed_limit_radps,
+        };
+        self.open_loop.validate(&limits).map_err(|e| match &e {
+            OpenLoopError::OutOfBounds {
+                index,
+                field,
+                value,
+                reason,
+            } => Problem::new(
+                format!("open_loop.steps[{index}].{field}"),
+                format!("{} (step [{index}]) {reason}", num(*value)),
+            ),
+            OpenLoopError::Overlap { index, .. } => {
+                Problem::new(format!("open_loop.steps[{index}].start_s"), e.to_string())
+            }
+            _ => Problem::new("open_loop.steps", e.to_string()),
+        })
     }
 
     fn check_bus_and_acceptance(&self) -> Result<(), Problem> {
@@ -1219,6 +1271,107 @@ mod tests {
             .unwrap()
             .scenario;
         assert_eq!(s, again);
+    }
+
+    #[test]
+    fn open_loop_steps_are_checked_and_placed_at_their_key() {
+        let head = "name = \"t\"\nduration_s = 3.0\n[controller]\nlaw = \"open_loop\"\n";
+        let step = |body: &str| format!("[[open_loop.steps]]\n{body}\n");
+        let good = "axis = \"vx\"\nstart_s = 0.5\nduration_s = 0.5\nvalue = 0.02";
+        let cases: &[(String, &str, usize, &str)] = &[
+            (
+                format!(
+                    "{head}{}{}",
+                    step(good),
+                    step("axis = \"wz\"\nstart_s = 1.0\nduration_s = 0.5\nvalue = 2.0")
+                ),
+                "open_loop.steps.value",
+                14,
+                "2 (step [1]) is out of bounds",
+            ),
+            (
+                format!(
+                    "{head}{}",
+                    step("axis = \"vy\"\nstart_s = 2.8\nduration_s = 0.5\nvalue = 0.01")
+                ),
+                "open_loop.steps.duration_s",
+                8,
+                "ends by the end of the run",
+            ),
+            (
+                format!(
+                    "{head}{}{}",
+                    step(good),
+                    step("axis = \"vx\"\nstart_s = 0.7\nduration_s = 0.5\nvalue = 0.01")
+                ),
+                "open_loop.steps.start_s",
+                12,
+                "same axis",
+            ),
+            (
+                head.to_string(),
+                "controller.law",
+                4,
+                "needs at least one step",
+            ),
+            (
+                format!("name = \"t\"\n{}", step(good)),
+                "open_loop.steps",
+                2,
+                "law = \"open_loop\"",
+            ),
+        ];
+        for (text, key, line, says) in cases {
+            match Scenario::from_toml_str(text, "x.toml") {
+                Err(ScenarioError::Invalid {
+                    key: k,
+                    line: l,
+                    message,
+                    ..
+                }) => {
+                    assert_eq!((k.as_str(), l), (*key, *line), "{text}");
+                    assert!(message.contains(says), "{message}");
+                }
+                other => panic!("{text}: expected an Invalid error for {key}, got {other:?}"),
+            }
+        }
+        let e = Scenario::from_toml_str(
+            &format!(
+                "{head}{}",
+                step("axis = \"vw\"\nstart_s = 0.5\nduration_s = 0.5\nvalue = 0.02")
+            ),
+            "x.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.starts_with("x.toml:6:8: open_loop.steps[0].axis: "),
+            "{e}"
+        );
+        assert!(e.contains("vx"), "the allowed axes are named: {e}");
+    }
+
+    #[test]
+    fn the_step_scenario_steps_every_axis_in_free_space() {
+        use crate::control::open_loop::Axis;
+        let s = Scenario::resolve("step").unwrap().scenario;
+        assert_eq!(s.controller.law, LawKind::OpenLoop);
+        let axes: Vec<Axis> = s.open_loop.steps.iter().map(|st| st.axis).collect();
+        assert_eq!(axes, Axis::ALL.to_vec());
+        for st in &s.open_loop.steps {
+            let limit = if st.axis.is_linear() {
+                s.arm.linear_speed_limit_mps
+            } else {
+                s.arm.angular_speed_limit_radps
+            };
+            assert!(
+                st.value.abs() <= 0.25 * limit,
+                "{st:?}: well inside the limit"
+            );
+            // Settled: ten time constants and the DSP hold, up and down.
+            let settle = 10.0 * s.arm.velocity_time_constant_s + s.arm.dsp_period_s;
+            assert!(st.duration_s >= settle, "{st:?}");
+        }
     }
 
     #[test]
