@@ -16,6 +16,7 @@
 //! | [`record`] | the MCAP [`Recorder`], fed from the tick through a wait-free ring |
 //! | [`session`] | what a run is: the in-process [`Bench`] ([`run`]), the split-process [`Emulator`] and [`session::control`], [`Scenario`] files, the [`Summary`] and its acceptance criteria |
 //! | [`jitter`] | the jitter bench: how precisely the real executor keeps time on this machine |
+//! | `plot` | (feature `plot`) the one plot set-up: pictures to SVG or PNG files, fonts, colours; the jitter histograms and the command line's figures use it |
 //!
 //! The crate root re-exports only what a user needs to run a scenario and read its report.
 //!
@@ -55,6 +56,8 @@ pub use firmware_sim;
 pub mod can;
 pub mod control;
 pub mod jitter;
+#[cfg(feature = "plot")]
+pub mod plot;
 pub mod record;
 pub mod runtime;
 pub mod session;

@@ -2,6 +2,8 @@
 
 mod jitter;
 mod output;
+#[cfg(feature = "plot")]
+mod plot;
 mod report;
 mod signals;
 mod split;
@@ -55,6 +57,11 @@ enum Command {
     /// Measure how precisely the real-time executor keeps time: wake-up latency and execution
     /// time per tick, as cyclictest reports them.
     Jitter(jitter::JitterArgs),
+    /// Draw the paper's figures from a recording (Fig. 2: commanded vs executed velocity of a
+    /// step run; Fig. 3: force, torque, misalignment and gate of a grasp), or the latency
+    /// histogram of a `jitter --json` report. Prints the files it wrote.
+    #[cfg(feature = "plot")]
+    Plot(plot::PlotArgs),
 }
 
 /// What `run` and `control` share: the recording, the seed, the duration.
@@ -132,6 +139,19 @@ struct RunArgs {
     /// Print the summary as one JSON object on stdout (human text goes to stderr).
     #[arg(long)]
     json: bool,
+    /// After the run, draw the figures its recording allows (as `hilbench plot` does): Fig. 2
+    /// for a step run, Fig. 3 for a grasp. Needs the recording (not with --no-record).
+    #[cfg(feature = "plot")]
+    #[arg(long, conflicts_with = "no_record")]
+    plot: bool,
+    /// Folder for the --plot pictures (default: the recording's folder).
+    #[cfg(feature = "plot")]
+    #[arg(long, value_name = "DIR", requires = "plot")]
+    plot_dir: Option<PathBuf>,
+    /// Picture format of --plot (default png).
+    #[cfg(feature = "plot")]
+    #[arg(long, value_name = "png|svg", requires = "plot")]
+    plot_format: Option<hilbench::plot::Format>,
 }
 
 /// `v` as `{}` writes it, or in exponent form where that would be long (`1e300`, not 301
@@ -190,6 +210,8 @@ fn dispatch(command: Command) -> u8 {
         Command::Emulate(args) => ("hilbench emulate", split::emulate(&args).map(|()| 0)),
         Command::Control(args) => ("hilbench control", split::control(&args)),
         Command::Run(args) => ("hilbench", run(&args)),
+        #[cfg(feature = "plot")]
+        Command::Plot(args) => ("hilbench plot", plot::plot(&args)),
     };
     match result {
         Ok(code) => code,
@@ -221,7 +243,29 @@ fn run(args: &RunArgs) -> anyhow::Result<u8> {
         .then(|| (RtSetup::recommended(), RealClockConfig::default()));
     let wall = Instant::now();
     let mut report = hilbench::run(&loaded, &opts).map_err(|e| naming(e, &loaded.origin))?;
-    report::report_and_verdict(&loaded, &mut report, wall, args.json)
+    let verdict = report::report_and_verdict(&loaded, &mut report, wall, args.json)?;
+    #[cfg(feature = "plot")]
+    if args.plot {
+        plot_after_run(args, &report)?;
+    }
+    Ok(verdict)
+}
+
+/// `run --plot`: the figures of the run's recording, once it is finished; the files written
+/// are said on standard output (standard error with --json).
+#[cfg(feature = "plot")]
+fn plot_after_run(args: &RunArgs, report: &hilbench::RunReport) -> anyhow::Result<()> {
+    let Some(path) = report.recording.as_deref().filter(|p| p.is_file()) else {
+        anyhow::bail!("--plot: the run left no recording to plot (see the errors above)");
+    };
+    let dir = args
+        .plot_dir
+        .clone()
+        .unwrap_or_else(|| plot::folder_of(path));
+    let format = args.plot_format.unwrap_or(hilbench::plot::Format::Png);
+    let done = plot::plot_file(path, &dir, format)?;
+    plot::say(&done, args.json);
+    Ok(())
 }
 
 /// `e`, said to be about running `origin` unless its text already names it.

@@ -37,6 +37,7 @@ pub fn report_and_verdict(
 fn summary(origin: &str, r: &RunReport, wall_s: f64) -> String {
     let mut out = header(origin, r, wall_s);
     out.push_str(&figures(r));
+    out.push_str(&step_response(r));
     out.push_str(&counts(r));
     out.push_str(&recording_and_setup(r));
     out.push_str(&criteria(r));
@@ -97,6 +98,38 @@ fn figures(r: &RunReport) -> String {
         s.y_travel_while_gated_m * 1e3,
         s.y_travel_total_m * 1e3
     ));
+    out
+}
+
+/// The fitted step response of an open-loop run, one line per step (nothing for other runs).
+fn step_response(r: &RunReport) -> String {
+    let Some(fits) = &r.step_response else {
+        return String::new();
+    };
+    if fits.is_empty() {
+        return "  step response            no step found in the command\n".to_string();
+    }
+    let mut out = String::from(
+        "  step response            first-order plus dead time, executed vs commanded twist:\n",
+    );
+    for f in fits {
+        let (s, m) = (&f.step, &f.fit.model);
+        let (v, unit) = if s.axis.is_linear() {
+            (s.value * 1e3, "mm/s ")
+        } else {
+            (s.value, "rad/s")
+        };
+        out.push_str(&format!(
+            "    {} {v:+7.3} {unit} at {:6.3} s: dead time {:5.2} ms, time constant {:6.2} ms, \
+             gain {:.4}, rms residual {:.2} %\n",
+            s.axis,
+            s.start_s,
+            m.dead_time_s * 1e3,
+            m.time_constant_s * 1e3,
+            m.gain,
+            100.0 * f.fit.rms_residual / s.value.abs().max(f64::MIN_POSITIVE),
+        ));
+    }
     out
 }
 

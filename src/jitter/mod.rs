@@ -464,7 +464,7 @@ pub struct Progress {
 }
 
 /// One bar of a histogram: samples in `lower_ns..upper_ns`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct HistogramBucket {
     /// Lower edge (inclusive), ns.
     pub lower_ns: u64,
@@ -475,7 +475,7 @@ pub struct HistogramBucket {
 }
 
 /// A tick that woke late.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct LateTick {
     /// Tick index (its deadline is `tick * period` from the start).
     pub tick: u64,
@@ -531,7 +531,7 @@ impl WorstTicks {
 }
 
 /// What the CPU hog did.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct HogReport {
     /// Which hog.
     pub load: Load,
@@ -545,8 +545,9 @@ pub struct HogReport {
     pub warnings: Vec<String>,
 }
 
-/// Everything a jitter run measured.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// Everything a jitter run measured. Read back from its JSON (`hilbench jitter --json`) it is
+/// whole but for [`Report::tasks`], which stays empty.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
     /// The options the run was started with.
     pub options: Options,
@@ -588,7 +589,9 @@ pub struct Report {
     pub exec: Percentiles,
     /// Mean execution time per tick, ns.
     pub exec_mean_ns: f64,
-    /// Per-task wall-clock execution time.
+    /// Per-task wall-clock execution time (not read back from JSON: the task names are the
+    /// program's own).
+    #[serde(skip_deserializing)]
     pub tasks: Vec<TaskWallReport>,
     /// Wake-up latency histogram: logarithmic buckets (20 per decade from 10 ns; the first
     /// starts at 0), from the first to the last non-empty one. The counts add up to `ticks`.

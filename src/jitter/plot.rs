@@ -1,5 +1,6 @@
 //! A picture of a [`Report`]: log-log histograms of the wake-up latency and of the
-//! per-tick execution time, with the wake-up percentiles marked.
+//! per-tick execution time, with the wake-up percentiles marked. Drawn with the bench's one
+//! plot set-up ([`crate::plot`]).
 
 use std::path::Path;
 
@@ -9,6 +10,7 @@ use plotters::prelude::*;
 use crate::jitter::Error;
 use crate::jitter::HistogramBucket;
 use crate::jitter::Report;
+use crate::plot::{FONT, Figure, LABEL_PX, PALETTE, title_band, write_figure};
 
 /// Picture size in pixels.
 const SIZE: (u32, u32) = (1100, 650);
@@ -20,20 +22,19 @@ const SIZE: (u32, u32) = (1100, 650);
 /// mark the wake-up latency's p50, p99, p99.9 and maximum. Text needs the system's fonts
 /// (fontconfig and a TrueType font such as DejaVu).
 pub fn write_plot(report: &Report, path: &Path) -> Result<(), Error> {
-    let fail = |reason: String| Error::Output {
+    write_figure(&Histograms(report), path, SIZE).map_err(|reason| Error::Output {
         path: path.display().to_string(),
         reason,
-    };
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
-    match ext.as_deref() {
-        Some("svg") => draw(SVGBackend::new(path, SIZE).into_drawing_area(), report),
-        Some("png") => draw(BitMapBackend::new(path, SIZE).into_drawing_area(), report),
-        _ => Err("the plot's file name must end in .svg or .png".to_string()),
+    })
+}
+
+/// The picture of a report.
+struct Histograms<'a>(&'a Report);
+
+impl Figure for Histograms<'_> {
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String> {
+        draw(root, self.0)
     }
-    .map_err(fail)
 }
 
 fn us(ns: u64) -> f64 {
@@ -115,14 +116,9 @@ type LogChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<LogCoord<f64>, LogCoord
 
 fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, report: &Report) -> Result<(), String> {
     let e = |err: DrawingAreaErrorKind<DB::ErrorType>| err.to_string();
-    root.fill(&WHITE).map_err(e)?;
     let r = Ranges::of(report);
     let (title, subtitle) = titles(report);
-    let (top, body) = root.split_vertically(60);
-    top.draw(&Text::new(title, (20, 8), ("sans-serif", 22)))
-        .map_err(e)?;
-    top.draw(&Text::new(subtitle, (20, 36), ("sans-serif", 16)))
-        .map_err(e)?;
+    let body = title_band(&root, &title, &subtitle)?;
 
     let mut chart = ChartBuilder::on(&body)
         .margin(15)
@@ -145,10 +141,9 @@ fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, report: &Report) -> Re
         .position(SeriesLabelPosition::UpperRight)
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .label_font(("sans-serif", 15))
+        .label_font((FONT, LABEL_PX))
         .draw()
         .map_err(e)?;
-    root.present().map_err(e)?;
     Ok(())
 }
 
@@ -172,8 +167,7 @@ fn draw_histograms<DB: DrawingBackend>(
             })
             .collect::<Vec<_>>()
     };
-    let wake_color = RGBColor(31, 119, 180);
-    let exec_color = RGBColor(255, 127, 14);
+    let [wake_color, exec_color, ..] = PALETTE;
     chart
         .draw_series(bars(&report.histogram, wake_color))?
         .label("wake-up latency")
@@ -196,10 +190,10 @@ fn draw_marks<DB: DrawingBackend>(
         return Ok(());
     }
     let marks = [
-        ("p50", w.p50_ns, RGBColor(44, 160, 44)),
-        ("p99", w.p99_ns, RGBColor(148, 103, 189)),
-        ("p99.9", w.p999_ns, RGBColor(140, 86, 75)),
-        ("max", w.max_ns, RGBColor(214, 39, 40)),
+        ("p50", w.p50_ns, PALETTE[2]),
+        ("p99", w.p99_ns, PALETTE[4]),
+        ("p99.9", w.p999_ns, PALETTE[5]),
+        ("max", w.max_ns, PALETTE[3]),
     ];
     for (name, ns, color) in marks {
         let x = us(ns).clamp(r.x_lo, r.x_hi);
@@ -288,6 +282,12 @@ mod tests {
         assert_eq!(&std::fs::read(&png).unwrap()[..4], b"\x89PNG");
         let err = write_plot(&report(), &dir.join("j.pdf")).unwrap_err();
         assert!(err.to_string().contains(".svg or .png"), "{err}");
+        // A report read back from its JSON (`hilbench plot` does that) draws the same.
+        let json = serde_json::to_string(&report()).unwrap();
+        let back: Report = serde_json::from_str(&json).unwrap();
+        assert_eq!(back.histogram, report().histogram);
+        write_plot(&back, &svg).unwrap();
+        assert_eq!(std::fs::read_to_string(&svg).unwrap(), text);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

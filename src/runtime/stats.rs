@@ -6,7 +6,7 @@
 //! them.
 
 use hdrhistogram::Histogram;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::runtime::exec::{MAX_TASKS, Schedule};
 
@@ -22,7 +22,7 @@ const HIST_SIGFIG: u8 = 3;
 /// `count`, `min_ns` and `max_ns` are exact; the percentiles come from an HdrHistogram with
 /// 3 significant digits, so they are the upper edge of a bucket no wider than 0.1 % of the
 /// value. Samples above 1 s are counted as 1 s in the percentiles.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct Percentiles {
     /// Number of samples.
     pub count: u64,
