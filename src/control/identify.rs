@@ -343,7 +343,7 @@ pub struct StepFit {
 }
 
 /// How much of the rest before a step [`fit_steps`] includes (s).
-const REST_BEFORE_S: f64 = 0.1;
+pub const REST_BEFORE_S: f64 = 0.1;
 
 /// Finds the steps of `command` and fits each one to the `executed` samples on its axis (both
 /// `(t, [vx vy vz wx wy wz])` in one frame): from [`REST_BEFORE_S`] before the step (or the

@@ -205,8 +205,10 @@ fn legend<'a, DB: DrawingBackend + 'a>(chart: &mut Chart<'a, DB>) -> Result<(), 
         .map_err(text)
 }
 
-/// One Fig. 3 panel's lines: a name, the points and a colour.
-type Lines<'a> = [(&'a str, Vec<(f64, f64)>, RGBColor)];
+/// One line of a Fig. 3 panel: a name, the points and a colour.
+type Line<'a> = (&'a str, Vec<(f64, f64)>, RGBColor);
+/// A Fig. 3 panel's lines.
+type Lines<'a> = [Line<'a>];
 
 impl Fig3 {
     /// The times marked on every panel.
@@ -221,11 +223,7 @@ impl Fig3 {
         marks
     }
 
-    fn wrench_lines(
-        &self,
-        offset: usize,
-        names: [&'static str; 3],
-    ) -> Vec<(&'static str, Vec<(f64, f64)>, RGBColor)> {
+    fn wrench_lines(&self, offset: usize, names: [&'static str; 3]) -> Vec<Line<'static>> {
         (0..3)
             .map(|i| {
                 let points = self
