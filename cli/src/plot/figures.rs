@@ -165,6 +165,16 @@ fn step_panel<DB: DrawingBackend>(
             (t, m.response(&input, t) * scale)
         })
         .collect();
+    chart
+        .draw_series(DashedLineSeries::new(
+            model,
+            6,
+            4,
+            fit_color.stroke_width(2),
+        ))
+        .map_err(text)?
+        .label("fit")
+        .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], fit_color.stroke_width(2)));
     let executed: Vec<(f64, f64)> = p.executed.iter().map(|&(t, y)| (t, y * scale)).collect();
     chart
         .draw_series(LineSeries::new(
@@ -176,21 +186,11 @@ fn step_panel<DB: DrawingBackend>(
         .draw_series(
             executed
                 .iter()
-                .map(|&c| Circle::new(c, 2, exec_color.filled())),
+                .map(|&c| Circle::new(c, 3, exec_color.filled())),
         )
         .map_err(text)?
         .label("executed")
         .legend(move |(x, y)| Circle::new((x + 8, y), 3, exec_color.filled()));
-    chart
-        .draw_series(DashedLineSeries::new(
-            model,
-            6,
-            4,
-            fit_color.stroke_width(2),
-        ))
-        .map_err(text)?
-        .label("fit")
-        .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], fit_color.stroke_width(2)));
     legend(&mut chart)
 }
 
