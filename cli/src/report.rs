@@ -37,6 +37,7 @@ pub fn report_and_verdict(
 fn summary(origin: &str, r: &RunReport, wall_s: f64) -> String {
     let mut out = header(origin, r, wall_s);
     out.push_str(&figures(r));
+    out.push_str(&step_response(r));
     out.push_str(&counts(r));
     out.push_str(&recording_and_setup(r));
     out.push_str(&criteria(r));
@@ -74,10 +75,16 @@ fn figures(r: &RunReport) -> String {
         "  time to alignment        {}\n",
         f(s.time_to_alignment_s, "s")
     ));
-    if let Some(m) = s.final_misalignment_deg {
+    let free_space = s.criteria.iter().any(|c| c.name == "expect_contact");
+    if free_space {
+        // A free-space run: alignment and pressing figures mean nothing.
+        out.push_str("  free space               no contact expected\n");
+    } else if let Some(m) = s.final_misalignment_deg {
         out.push_str(&format!("  final misalignment       {m:.3} deg\n"));
     }
-    if s.final_fz_n.is_nan() {
+    if free_space {
+        // Nothing pressed: no final wrench figures.
+    } else if s.final_fz_n.is_nan() {
         // No fresh F/T sample in the final window: figures from held data are not shown.
         out.push_str("  final |tau|, F_z         unavailable (no fresh F/T data at the end)\n");
     } else {
@@ -97,6 +104,38 @@ fn figures(r: &RunReport) -> String {
         s.y_travel_while_gated_m * 1e3,
         s.y_travel_total_m * 1e3
     ));
+    out
+}
+
+/// The fitted step response of an open-loop run, one line per step (nothing for other runs).
+fn step_response(r: &RunReport) -> String {
+    let Some(fits) = &r.step_response else {
+        return String::new();
+    };
+    if fits.is_empty() {
+        return "  step response            no step found in the command\n".to_string();
+    }
+    let mut out = String::from(
+        "  step response            first-order plus dead time, executed vs commanded twist:\n",
+    );
+    for f in fits {
+        let (s, m) = (&f.step, &f.fit.model);
+        let (v, unit) = if s.axis.is_linear() {
+            (s.value * 1e3, "mm/s ")
+        } else {
+            (s.value, "rad/s")
+        };
+        out.push_str(&format!(
+            "    {} {v:+7.3} {unit} at {:6.3} s: dead time {:5.2} ms, time constant {:6.2} ms, \
+             gain {:.4}, rms residual {:.2} %\n",
+            s.axis,
+            s.start_s,
+            m.dead_time_s * 1e3,
+            m.time_constant_s * 1e3,
+            m.gain,
+            100.0 * f.fit.rms_residual / s.value.abs().max(f64::MIN_POSITIVE),
+        ));
+    }
     out
 }
 
@@ -190,7 +229,8 @@ fn number(x: f64) -> String {
         format!("{x:.0}")
     } else if x.abs() >= 1e-3 && x.abs() < 1e6 {
         let digits = (3 - x.abs().log10().floor() as i32).max(0) as usize;
-        format!("{x:.digits$}")
+        let text = format!("{x:.digits$}");
+        text.trim_end_matches('0').trim_end_matches('.').to_string()
     } else {
         format!("{x:.3e}")
     }

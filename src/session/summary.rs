@@ -271,7 +271,9 @@ impl HoldBuilder {
             self.force[0].add(block, o.t_s, o.force_n[1]);
             self.force[1].add(block, o.t_s, o.force_n[2]);
         }
-        if !(o.t_s - self.block_start_s < HOLD_BLOCK_S - 1e-9) {
+        // A new block at the first sample (start NaN) and every HOLD_BLOCK_S after.
+        let in_block = o.t_s - self.block_start_s < HOLD_BLOCK_S - 1e-9;
+        if !in_block {
             self.close_block();
             self.block_start_s = o.t_s;
         }
