@@ -9,7 +9,9 @@
 //! Per tick ([`Device::handle_tick`]), in this order:
 //! 1. the arm firmware runs its due DSP cycles and integrates the joints to `now`;
 //! 2. forward kinematics gives the tool pose and twist;
-//! 3. the contact model turns them into the true wrench on the tool (sensor frame);
+//! 3. the contact model turns them into the true wrench on the tool (sensor frame), advancing
+//!    its friction state ([`contact::State`], the LuGre bristles) over the time since the
+//!    previous tick;
 //! 4. the sensor firmwares take that wrench as their load and sample it at their own rate.
 //!
 //! Frames from the bus ([`Device::handle_frame`]) go to the arm when their id is in the arm's
@@ -131,6 +133,8 @@ pub struct Rig {
     ft300: Option<ft300::Ft300>,
     surface: surface::Surface,
     contact: contact::Model,
+    /// The contact's friction state, relaxed when the rig is built.
+    contact_state: contact::State,
     ft_ids: (u16, u16),
     truth: Truth,
     counters: Counters,
@@ -167,6 +171,7 @@ impl Rig {
             ft300,
             surface,
             contact,
+            contact_state: contact::State::new(),
             ft_ids: (base, base | 0xF),
             truth: Truth {
                 time: SimTime::ZERO,
@@ -186,11 +191,18 @@ impl Rig {
         Ok(rig)
     }
 
+    /// Samples the plant at `now`: the contact steps its bristles over the time since the
+    /// previous sample (0 for the first one, at construction).
     fn update_plant(&mut self, now: SimTime) {
         let (pose_base, twist_base) = self.arm.tool_state();
-        let contact = self
-            .contact
-            .evaluate(&self.surface, &pose_base, &twist_base);
+        let dt_s = now.saturating_since(self.truth.time).as_secs_f64();
+        let contact = self.contact.step(
+            &mut self.contact_state,
+            &self.surface,
+            &pose_base,
+            &twist_base,
+            dt_s,
+        );
         self.ft.set_load(&contact.wrench_sensor);
         if let Some(ft300) = &mut self.ft300 {
             ft300.set_load(&contact.wrench_sensor);
@@ -245,6 +257,13 @@ impl Rig {
     /// The surface.
     pub fn surface(&self) -> &surface::Surface {
         &self.surface
+    }
+
+    /// The contact's friction state (the LuGre bristles) after the last tick. A new rig starts
+    /// relaxed, so building the rig again (as the emulator does for a new controller session)
+    /// clears it.
+    pub fn contact_state(&self) -> &contact::State {
+        &self.contact_state
     }
 }
 

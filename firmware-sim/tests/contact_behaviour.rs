@@ -179,8 +179,18 @@ proptest! {
         depth in 0.0005f64..0.01,
         heading in 0.0f64..std::f64::consts::TAU,
         speed in 1e-5f64..0.3,
+        lugre in any::<bool>(),
     ) {
-        let m = physical();
+        // Stateless: LuGre's steady sliding (exactly mu F_n), or the regularised law.
+        let m = contact::Model::new(contact::Params {
+            friction_model: if lugre {
+                contact::FrictionModel::Lugre
+            } else {
+                contact::FrictionModel::Regularised
+            },
+            ..contact::Params::default()
+        })
+        .expect("valid");
         let mu = m.params().friction_coefficient;
         let v_reg = m.params().friction_regularisation_mps;
         let v = Vector3::new(heading.cos(), heading.sin(), 0.0) * speed;
@@ -192,13 +202,41 @@ proptest! {
         prop_assert!(f_t.dot(&v) < 0.0);
         prop_assert!(f_t.cross(&v).norm() <= 1e-9 * f_t.norm() * speed);
         prop_assert!(f_t.norm() <= mu * f.z * (1.0 + 1e-12));
-        if speed >= 10.0 * v_reg {
+        if lugre {
+            prop_assert!((f_t.norm() - mu * f.z).abs() <= 1e-12 * mu * f.z);
+        } else if speed >= 10.0 * v_reg {
             prop_assert!(f_t.norm() >= 0.99 * mu * f.z);
         }
         // Rigid sliding of a flat plate: friction acts in the plate plane, no moment about
         // the normal, and F_z still reads -K d in the sensor.
         prop_assert!(out.wrench_base.torque_nm.z.abs() < 1e-12);
         prop_assert!((out.wrench_sensor.force_n.z + K * depth).abs() < 1e-9);
+    }
+
+    #[test]
+    fn stepped_friction_is_bounded_by_the_stribeck_level_plus_bristle_damping(
+        depth in 0.0005f64..0.01,
+        velocities in prop::collection::vec(prop::array::uniform2(-0.1f64..0.1), 1..100),
+        dt in 1e-4f64..0.02,
+    ) {
+        // sigma2 = 0 and no Stribeck peak: |F_t| <= mu F_n + sigma1 |dz/dt|, and the bristle
+        // rate is at most the slip speed plus the relaxation of a full deflection in one step.
+        let m = physical();
+        let p = *m.params();
+        let mut state = contact::State::new();
+        let mut x = Point3::new(0.0, 0.0, -depth);
+        for v in velocities {
+            let v = Vector3::new(v[0], v[1], 0.0);
+            x += v * dt;
+            let twist = Twist { linear_mps: v, angular_radps: Vector3::zeros() };
+            let out = m.step(&mut state, &table(), &at(x, down()), &twist, dt);
+            prop_assert!(out.in_contact);
+            let f = out.wrench_base.force_n;
+            let coulomb = p.friction_coefficient * f.z;
+            let z_dot_max = v.norm() + 2.0 * coulomb / p.tangential_stiffness_n_per_m / dt;
+            prop_assert!(f.xy().norm() <= coulomb + p.bristle_damping_n_s_per_m * z_dot_max + 1e-12);
+            prop_assert!((f.z - K * depth).abs() < 1e-9, "friction changes the normal force");
+        }
     }
 }
 
@@ -401,13 +439,20 @@ proptest! {
         let pose = Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), rot);
         let twist = Twist::from_vector(&nalgebra::Vector6::from_row_slice(&v));
         for s in [table(), bottle()] {
-            let out = model(kind).evaluate(&s, &pose, &twist);
-            prop_assert!(out.wrench_sensor.is_finite() && out.wrench_base.is_finite());
-            prop_assert!(out.depth_m.is_finite() && out.misalignment_rad.is_finite());
-            let finite_input = t.iter().chain(&q).chain(&v).all(|x| x.is_finite());
-            if !finite_input {
-                prop_assert!(out.invalid_input && !out.in_contact);
+            let m = model(kind);
+            let mut state = contact::State::new();
+            let stateless = m.evaluate(&s, &pose, &twist);
+            let stepped = m.step(&mut state, &s, &pose, &twist, 1e-3);
+            for out in [stateless, stepped] {
+                prop_assert!(out.wrench_sensor.is_finite() && out.wrench_base.is_finite());
+                prop_assert!(out.depth_m.is_finite() && out.misalignment_rad.is_finite());
+                let finite_input = t.iter().chain(&q).chain(&v).all(|x| x.is_finite());
+                if !finite_input {
+                    prop_assert!(out.invalid_input && !out.in_contact);
+                    prop_assert!(state.is_relaxed());
+                }
             }
+            prop_assert!(state.bristles_m().iter().all(|z| z.iter().all(|c| c.is_finite())));
         }
     }
 }

@@ -137,3 +137,30 @@ proptest! {
         prop_assert!(ft.invalid_frames() + ft.requests_served + ft.dropped_while_resetting <= ft_frames);
     }
 }
+
+#[test]
+fn a_sideways_nudge_in_contact_leaves_a_held_tangential_force_that_a_new_rig_does_not_have() {
+    let config = quiet_config();
+    let mut rig = Rig::new(&config, 1).unwrap();
+    assert!(rig.contact_state().is_relaxed());
+    let mut counter = proto::AliveCounter::new(0).unwrap();
+    let twist = |v: [f64; 3]| Twist {
+        linear_mps: Vector3::new(v[0], v[1], v[2]),
+        angular_radps: Vector3::zeros(),
+    };
+    // Down onto the plane 20 mm below, a 0.2 mm nudge along tool y, then still.
+    drive(&mut rig, 0, 1100, &twist([0.0, 0.0, 0.02]), &mut counter);
+    drive(&mut rig, 1100, 300, &twist([0.0; 3]), &mut counter);
+    assert!(rig.truth().contact.in_contact);
+    drive(&mut rig, 1400, 100, &twist([0.0, 0.002, 0.0]), &mut counter);
+    drive(&mut rig, 1500, 600, &twist([0.0; 3]), &mut counter);
+    let held = rig.truth().contact.wrench_sensor.force_n.y;
+    drive(&mut rig, 2100, 300, &twist([0.0; 3]), &mut counter);
+    let later = rig.truth().contact.wrench_sensor.force_n.y;
+    // The bristles hold the push (friction against +y in the tool frame) without creeping.
+    assert!(held < -0.05, "held F_y {held} N");
+    assert!((later - held).abs() < 1e-3, "{held} N -> {later} N");
+    assert!(!rig.contact_state().is_relaxed());
+    // The emulator starts a new session with a new rig: relaxed again.
+    assert!(Rig::new(&config, 1).unwrap().contact_state().is_relaxed());
+}
