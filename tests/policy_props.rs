@@ -3,6 +3,8 @@
 use hilbench::GraspPolicy;
 use hilbench::PolicyOutput;
 use hilbench::PolicyParams;
+use hilbench::control::gains::AxisPlant;
+use hilbench::control::gains::ContactLoop;
 use hilbench::control::gains::GainCheck;
 use hilbench::control::gains::GainError;
 use hilbench::control::policy::PolicyAxis;
@@ -300,45 +302,72 @@ fn stable_bound_is_tight() {
     }
 }
 
-/// Simulates the loop the gain check models, but with the real policy in it: a contact spring
-/// along z, command sent every N ticks, latched by the arm every DSP period, first-order arm lag.
-/// The arm latches at ticks `t` with `(t + phase) % dsp == 0`. Returns the largest deviation from
-/// equilibrium over the last second, relative to the initial offset.
-fn simulate_normal_loop(
+/// Simulates the loop the gain check models, but with the real policy in it: the contact
+/// `f = k p + c s` along `axis` (z: the normal spring at its equilibrium `F_dz / k`; y: a
+/// tangential load at rest, `F_dy = 0`), the policy seeing each sample `measurement_delay_ticks`
+/// late, the command sent every N ticks and reaching the arm `command_delay_ticks` later, latched
+/// by the arm every DSP period, first-order arm lag. The arm latches at ticks `t` with
+/// `(t + phase) % dsp == 0`. Returns the largest deviation of the force from equilibrium over the
+/// last second, relative to the initial one.
+fn simulate_loop(
     params: &PolicyParams,
     check: &GainCheck,
+    axis: PolicyAxis,
+    (k, c): (f64, f64),
     phase: usize,
     seconds: f64,
 ) -> f64 {
     let dt = check.controller_period_s;
-    let k = check.contact_stiffness_npm;
     let n = check.command_every_ticks as usize;
     let dsp = (check.arm_dsp_period_s / dt).round() as usize;
     let tau = check.arm_tau_s;
     let b = (-dt / tau).exp();
     let mut policy = GraspPolicy::new(params.clone()).expect("valid params");
-    let p_eq = params.f_dz_n / k;
-    let start = 1e-4;
-    let (mut p, mut s, mut c, mut u) = (p_eq + start, 0.0, 0.0, 0.0);
+    let i = axis.index();
+    // Equilibrium force and the initial offset: 0.1 mm (or 1 mm/s without stiffness).
+    let f_eq = if axis == PolicyAxis::Z {
+        params.f_dz_n
+    } else {
+        params.f_dy_n
+    };
+    let (mut p, mut s) = if k > 0.0 {
+        (f_eq / k + 1e-4, 0.0)
+    } else {
+        (0.0, 1e-3)
+    };
+    let (mut cmd, mut u) = (0.0, 0.0);
+    let f0 = k * p + c * s;
+    let mut samples =
+        std::collections::VecDeque::from(vec![f0; check.measurement_delay_ticks as usize]);
+    let mut in_flight =
+        std::collections::VecDeque::from(vec![0.0; check.command_delay_ticks as usize]);
     let ticks = (seconds / dt) as usize;
     let window = (1.0 / dt) as usize;
     let mut late_max: f64 = 0.0;
     for t in 0..ticks {
-        let out = policy.update(&wrench([0.0, 0.0, -k * p], [0.0; 3]), dt);
+        let f = k * p + c * s;
+        samples.push_back(f);
+        let seen = samples.pop_front().expect("one sample");
+        // The sensor reads the environment's force on the tool: minus the contact force.
+        let mut force = [0.0; 3];
+        force[i] = -seen;
+        let out = policy.update(&wrench(force, [0.0; 3]), dt);
         if t % n == 0 {
-            u = out.twist_tool.linear_mps.z;
+            u = out.twist_tool.linear_mps[i];
         }
+        in_flight.push_back(u);
+        let at_arm = in_flight.pop_front().expect("one command");
         if (t + phase) % dsp == 0 {
-            c = u;
+            cmd = at_arm;
         }
         let lag = tau * (1.0 - b);
-        p += lag * s + (dt - lag) * c;
-        s = b * s + (1.0 - b) * c;
+        p += lag * s + (dt - lag) * cmd;
+        s = b * s + (1.0 - b) * cmd;
         if t + window >= ticks {
-            late_max = late_max.max((p - p_eq).abs());
+            late_max = late_max.max((f - f_eq).abs());
         }
     }
-    late_max / start
+    late_max / (f0 - f_eq).abs()
 }
 
 fn gcd(a: usize, b: usize) -> usize {
@@ -347,50 +376,128 @@ fn gcd(a: usize, b: usize) -> usize {
 
 #[test]
 fn gain_check_agrees_with_direct_simulation_of_the_loop() {
-    for check in [
-        GainCheck::default(),
-        GainCheck {
-            command_every_ticks: 1,
-            ..GainCheck::default()
-        },
-        GainCheck {
-            command_every_ticks: 4,
-            arm_tau_s: 0.02,
-            contact_stiffness_npm: 8000.0,
-            ..GainCheck::default()
-        },
-    ] {
+    let z = |check: &GainCheck| {
+        let plant = check.plants(PolicyAxis::Z).next().expect("normal load");
+        (PolicyAxis::Z, plant)
+    };
+    let y = |contact: ContactLoop| {
+        move |check: &GainCheck| {
+            let plant = check
+                .plants(PolicyAxis::Y)
+                .find(|p| p.contact == contact)
+                .expect("that load");
+            (PolicyAxis::Y, plant)
+        }
+    };
+    let regularised = GainCheck {
+        friction_force_n: 1.5,
+        ..GainCheck::default()
+    };
+    let cases: Vec<(
+        GainCheck,
+        Box<dyn Fn(&GainCheck) -> (PolicyAxis, AxisPlant)>,
+    )> = vec![
+        (GainCheck::default(), Box::new(z)),
+        (
+            GainCheck {
+                command_every_ticks: 1,
+                measurement_delay_ticks: 0,
+                command_delay_ticks: 0,
+                ..GainCheck::default()
+            },
+            Box::new(z),
+        ),
+        (
+            GainCheck {
+                command_every_ticks: 4,
+                arm_tau_s: 0.02,
+                contact_stiffness_npm: 8000.0,
+                measurement_delay_ticks: 3,
+                ..GainCheck::default()
+            },
+            Box::new(z),
+        ),
+        // The lateral loads: the stuck bristles and the regularised slope (no stiffness).
+        (GainCheck::default(), Box::new(y(ContactLoop::Tangential))),
+        (regularised, Box::new(y(ContactLoop::FrictionSlope))),
+    ];
+    for (check, pick) in cases {
+        let (axis, plant) = pick(&check);
         let base = PolicyParams {
             max_linear_mps: 0.2,
             ..PolicyParams::default()
         };
         let bound = check
-            .force_gain_bound(&base, PolicyAxis::Z)
+            .plant_force_gain_bound(&base, axis, &plant)
             .expect("valid")
             .expect("loop");
         let mut stable = base.clone();
-        stable.b_f_linear[2] = 0.8 * bound;
+        stable.set_b_f(axis, 0.8 * bound);
         let mut unstable = base.clone();
-        unstable.b_f_linear[2] = 1.25 * bound;
-        assert!(check.check(&stable).is_ok());
-        assert!(check.check(&unstable).is_err());
+        unstable.set_b_f(axis, 1.25 * bound);
+        let radius = |p: &PolicyParams| check.plant_radius(p, axis, &plant).unwrap().unwrap();
+        assert!(radius(&stable) < 1.0 && radius(&unstable) > 1.0);
         // The check takes the worst relative phase of the command and DSP schedules, which
         // matters modulo their gcd: every phase must converge below the bound, some must diverge
         // above it.
         let dsp = (check.arm_dsp_period_s / check.controller_period_s).round() as usize;
         let phases = gcd(check.command_every_ticks as usize, dsp);
+        let k_c = (plant.stiffness, plant.damping);
         let mut worst_growth: f64 = 0.0;
         for phase in 0..phases {
-            let decayed = simulate_normal_loop(&stable, &check, phase, 20.0);
+            let decayed = simulate_loop(&stable, &check, axis, k_c, phase, 20.0);
             assert!(
                 decayed < 0.01,
-                "{check:?} phase {phase}: 0.8 x bound left {decayed}"
+                "{plant:?} {check:?} phase {phase}: 0.8 x bound left {decayed}"
             );
-            worst_growth = worst_growth.max(simulate_normal_loop(&unstable, &check, phase, 20.0));
+            worst_growth =
+                worst_growth.max(simulate_loop(&unstable, &check, axis, k_c, phase, 20.0));
         }
         assert!(
             worst_growth > 10.0,
-            "{check:?}: 1.25 x bound only reached {worst_growth} x"
+            "{plant:?} {check:?}: 1.25 x bound only reached {worst_growth} x"
         );
     }
+}
+
+#[test]
+fn stability_boundaries_of_the_lateral_contact_loads_agree_with_direct_simulation() {
+    // The contact parameter's bound, checked the same way: the largest stable tangential
+    // stiffness and the smallest stable regularisation speed, at the default gains.
+    let p = PolicyParams {
+        max_linear_mps: 0.2,
+        ..PolicyParams::default()
+    };
+    let check = GainCheck::default();
+    let k_max = check
+        .tangential_stiffness_bound(&p)
+        .expect("valid")
+        .expect("bound");
+    assert!(k_max > 2400.0 * 2.0, "default sigma0 has a margin: {k_max}");
+    let c = check.tangential_damping_nspm;
+    let worst = |k_c, seconds| {
+        (0..10)
+            .map(|phase| simulate_loop(&p, &check, PolicyAxis::Y, k_c, phase, seconds))
+            .fold(0.0, f64::max)
+    };
+    assert!(worst((0.8 * k_max, c), 20.0) < 0.01);
+    assert!(worst((1.25 * k_max, c), 20.0) > 10.0);
+    let regularised = GainCheck {
+        friction_force_n: 1.5,
+        ..GainCheck::default()
+    };
+    let v_min = regularised
+        .friction_regularisation_bound(&p)
+        .expect("valid")
+        .expect("bound");
+    // The old bottle's 1 mm/s is below it: unstable; its tenfold is well above.
+    assert!(v_min > 1e-3 && v_min < 1.2e-3, "{v_min}");
+    let worst = |c, seconds| {
+        (0..10)
+            .map(|phase| simulate_loop(&p, &regularised, PolicyAxis::Y, (0.0, c), phase, seconds))
+            .fold(0.0, f64::max)
+    };
+    // v_reg 1.25 x above the bound: 0.8 x the largest stable slope; 1.25 x below: 1.25 x.
+    assert!(worst(1.5 / (1.25 * v_min), 20.0) < 0.01);
+    assert!(worst(1.5 / (v_min / 1.25), 20.0) > 10.0);
 }

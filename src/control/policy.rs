@@ -110,7 +110,8 @@ pub const GATE_LEAK_TARGET: f64 = 0.01;
 /// joint lag and a 10 ms DSP cycle, physical contact at 3000 N/m, 35 mm plate): a bottle approached
 /// 12 degrees off is touched after about 1 s and aligned to under 1 degree less than 2 s later, and
 /// the gains stay below the stable bounds of [`GainCheck`](crate::control::gains::GainCheck)'s default model by a
-/// factor of at least 1.8 on every axis.
+/// factor of at least 1.7 on every axis (with its one-tick transport delays each way: 1.75 on rx and
+/// ry, 3.0 on z and on y against the lateral spring, 3.7 on y against the default LuGre bristles).
 /// All values are checked by [`PolicyParams::validate`], which [`GraspPolicy::new`] calls.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -689,9 +689,48 @@ pub(crate) fn controller_for(
             }
         });
     }
+    use firmware_sim::plant::contact::{FrictionModel, ModelKind};
+    // The loads the contact puts on the policy's axes (GainCheck docs): physical mode pushes
+    // z with its normal spring and damper and y sideways with the same, and its friction loads
+    // y too (LuGre: the stuck bristles; regularised: the viscous slope at the force target).
+    // Paper mode has neither damping nor friction (F_y = 0: no y loop), and its moment
+    // r F_e sin(theta) (eq. 20) is a rotational stiffness r F_dz.
+    let c = &sc.contact;
+    let physical = c.model == ModelKind::Physical;
+    let friction = physical && c.friction_coefficient > 0.0;
+    let lugre = friction && c.friction_model == FrictionModel::Lugre;
+    let regularised = friction && c.friction_model == FrictionModel::Regularised;
+    let latency = sc.bus.latency_ticks;
     let gains = GainCheck {
-        contact_stiffness_npm: sc.contact.stiffness_n_per_m,
-        lateral_stiffness_npm: sc.contact.stiffness_n_per_m,
+        contact_stiffness_npm: c.stiffness_n_per_m,
+        contact_damping_nspm: if physical { c.damping_n_s_per_m } else { 0.0 },
+        lateral_stiffness_npm: if physical { c.stiffness_n_per_m } else { 0.0 },
+        lateral_damping_nspm: if physical { c.damping_n_s_per_m } else { 0.0 },
+        tangential_stiffness_npm: if lugre {
+            c.tangential_stiffness_n_per_m
+        } else {
+            0.0
+        },
+        tangential_damping_nspm: if lugre {
+            c.bristle_damping_n_s_per_m + c.viscous_friction_n_s_per_m
+        } else {
+            0.0
+        },
+        friction_force_n: if regularised {
+            c.friction_coefficient * sc.policy.f_dz_n.abs()
+        } else {
+            0.0
+        },
+        friction_regularisation_mps: c.friction_regularisation_mps,
+        rotational_stiffness_nmprad: if physical {
+            GainCheck::default().rotational_stiffness_nmprad
+        } else {
+            c.plate_radius_m * sc.policy.f_dz_n.abs()
+        },
+        // The in-process bus: the F/T reading is a tick old plus the latency, a twist reaches
+        // the arm after max(1, latency) ticks (GainCheck docs).
+        measurement_delay_ticks: 1 + latency,
+        command_delay_ticks: latency.max(1),
         controller_period_s: period.as_secs_f64(),
         command_every_ticks: (1.0 / (sc.controller.arm.command_rate_hz * period.as_secs_f64()))
             .round() as u32,

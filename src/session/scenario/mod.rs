@@ -638,7 +638,8 @@ impl Scenario {
             _ => Problem::new("surface", e.to_string()),
         })?;
         self.contact.validate().map_err(|e| match &e {
-            contact::Error::OutOfRange { field, value, .. } => {
+            contact::Error::OutOfRange { field, value, .. }
+            | contact::Error::NotPassive { field, value, .. } => {
                 Problem::field("contact", field, shorten(e.to_string(), *value))
             }
             _ => Problem::new("contact", e.to_string()),
@@ -918,6 +919,18 @@ mod tests {
                 3,
             ),
             ("name = \"has space\"\n", "name", 1),
+            (
+                "name = \"t\"\n[contact]\nstatic_friction_coefficient = 0.5\n\
+                 bristle_damping_n_s_per_m = 8.0\n",
+                "contact.bristle_damping_n_s_per_m",
+                4,
+            ),
+            (
+                "name = \"t\"\n[contact]\nfriction_coefficient = 0.3\n\
+                 static_friction_coefficient = 0.1\n",
+                "contact.static_friction_coefficient",
+                4,
+            ),
         ];
         for (text, key, line) in cases {
             match Scenario::from_toml_str(text, "x.toml") {
