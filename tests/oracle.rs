@@ -18,7 +18,7 @@ const REGULARISED: &str = include_str!("fixtures/bottle_regularised.toml");
 fn run_bypassing_the_gain_check(loaded: &hilbench::LoadedScenario) -> (hilbench::Summary, f64) {
     let policy = GraspPolicy::new(loaded.scenario.policy.clone()).unwrap();
     let mut bench =
-        Bench::simulated_with_law(loaded, &RunOptions::default(), Box::new(policy)).unwrap();
+        Bench::simulated_with_law(loaded, &RunOptions::default(), Some(Box::new(policy))).unwrap();
     let end = bench.end();
     let hold_from = SimTime::from_nanos(end.as_nanos() - 2_000_000_000);
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
