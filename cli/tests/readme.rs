@@ -23,7 +23,9 @@ fn readme_headline() -> String {
 /// The first line without its wall time and speed-up.
 fn without_wall_time(line: &str) -> String {
     match (line.find(" in "), line.find(" real time)")) {
-        (Some(a), Some(b)) if a < b => format!("{}{}", &line[..a], &line[b + " real time)".len()..]),
+        (Some(a), Some(b)) if a < b => {
+            format!("{}{}", &line[..a], &line[b + " real time)".len()..])
+        }
         _ => line.to_string(),
     }
 }
@@ -57,7 +59,13 @@ fn the_readme_headline_is_what_a_fresh_run_prints() {
         } else {
             (f.to_string(), r.to_string())
         };
-        assert_eq!(f, r, "line {} differs; a fresh run prints:\n{}", k + 1, fresh.join("\n"));
+        assert_eq!(
+            f,
+            r,
+            "line {} differs; a fresh run prints:\n{}",
+            k + 1,
+            fresh.join("\n")
+        );
     }
     assert_eq!(out.status.code(), Some(0), "the README's run passes");
 }
