@@ -376,28 +376,12 @@ fn gcd(a: usize, b: usize) -> usize {
 
 #[test]
 fn gain_check_agrees_with_direct_simulation_of_the_loop() {
-    let z = |check: &GainCheck| {
-        let plant = check.plants(PolicyAxis::Z).next().expect("normal load");
-        (PolicyAxis::Z, plant)
-    };
-    let y = |contact: ContactLoop| {
-        move |check: &GainCheck| {
-            let plant = check
-                .plants(PolicyAxis::Y)
-                .find(|p| p.contact == contact)
-                .expect("that load");
-            (PolicyAxis::Y, plant)
-        }
-    };
     let regularised = GainCheck {
         friction_force_n: 1.5,
         ..GainCheck::default()
     };
-    let cases: Vec<(
-        GainCheck,
-        Box<dyn Fn(&GainCheck) -> (PolicyAxis, AxisPlant)>,
-    )> = vec![
-        (GainCheck::default(), Box::new(z)),
+    let cases = [
+        (GainCheck::default(), PolicyAxis::Z, ContactLoop::Normal),
         (
             GainCheck {
                 command_every_ticks: 1,
@@ -405,7 +389,8 @@ fn gain_check_agrees_with_direct_simulation_of_the_loop() {
                 command_delay_ticks: 0,
                 ..GainCheck::default()
             },
-            Box::new(z),
+            PolicyAxis::Z,
+            ContactLoop::Normal,
         ),
         (
             GainCheck {
@@ -415,14 +400,18 @@ fn gain_check_agrees_with_direct_simulation_of_the_loop() {
                 measurement_delay_ticks: 3,
                 ..GainCheck::default()
             },
-            Box::new(z),
+            PolicyAxis::Z,
+            ContactLoop::Normal,
         ),
         // The lateral loads: the stuck bristles and the regularised slope (no stiffness).
-        (GainCheck::default(), Box::new(y(ContactLoop::Tangential))),
-        (regularised, Box::new(y(ContactLoop::FrictionSlope))),
+        (GainCheck::default(), PolicyAxis::Y, ContactLoop::Tangential),
+        (regularised, PolicyAxis::Y, ContactLoop::FrictionSlope),
     ];
-    for (check, pick) in cases {
-        let (axis, plant) = pick(&check);
+    for (check, axis, contact) in cases {
+        let plant: AxisPlant = check
+            .plants(axis)
+            .find(|p| p.contact == contact)
+            .expect("that load");
         let base = PolicyParams {
             max_linear_mps: 0.2,
             ..PolicyParams::default()

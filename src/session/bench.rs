@@ -736,7 +736,6 @@ pub(crate) fn controller_for(
             .round() as u32,
         arm_tau_s: sc.arm.velocity_time_constant_s,
         arm_dsp_period_s: sc.arm.dsp_period_s,
-        ..GainCheck::default()
     };
     gains
         .check(&sc.policy)
