@@ -52,8 +52,9 @@
 //! point can touch: no further work, and every bristle is relaxed). Otherwise the plate and its
 //! velocity are transformed once into the surface's own frame and the 17 points are evaluated
 //! there, each a few dozen flops and two square roots for plane, sphere and cylinder (a
-//! superquadric adds up to five `powf` per point), plus two `exp` and one `expm1` per touching
-//! point for the LuGre step; the sums are rotated back once. Nothing allocates: the bristle
+//! superquadric adds up to five `powf` per point), plus one `exp` and one `expm1` per touching
+//! point for the LuGre step (one more `exp` with a Stribeck peak); the sums are rotated back
+//! once. Nothing allocates: the bristle
 //! state is a fixed array.
 //!
 //! ## Friction ([`FrictionModel`])
@@ -114,9 +115,10 @@
 //! viscous slope `b = mu F_n / v_reg` (1500 N s/m for 5 N, `mu = 0.3`, `v_reg = 1 mm/s`). A force
 //! loop closed through it (F_y -> commanded v_y -> arm -> slip -> F_y) has the flat loop gain
 //! `K_policy b` up to the arm's bandwidth, and with the grasping policy's 4 mm/s per N, its 25 ms
-//! admittance pole, the 100 Hz command hold and the arm's 50 ms lag, `K b = 6` is past the
-//! stable limit: the bench's bottle run oscillated at 9.5 Hz, 1 N peak to peak in F_y. It also
-//! cannot hold a force without sliding: it creeps at `v = F / b`. LuGre's stuck plate instead
+//! admittance pole, the 100 Hz command hold, the arm's 50 ms lag and a tick of transport delay
+//! each way, `K b = 6` is past the stable limit (`K b = 5.7`, i.e. `v_reg` >= 1.06 mm/s, by the
+//! bench's lifted gain check): the bench's bottle run oscillated at 9.5 Hz, 1 N peak to peak in
+//! F_y. It also cannot hold a force without sliding: it creeps at about `v = F / b`. LuGre's stuck plate instead
 //! presents a stiffness, which adds an integrator to the loop: its gain falls with frequency.
 //!
 //! Defaults and why: `sigma0` = 2400 N/m, 0.8 of the normal stiffness `K` = 3000 N/m, the
