@@ -8,12 +8,16 @@
 //!    oracle's `settled_force_pp_n`, `stays_low`, `stays_aligned`);
 //! 2. motion is gated: on random inclines (12-20 deg, friction 0-0.08) with a lateral drive
 //!    F_dy of 1.5-2 N and the `slide` scenario's gate scale F_s = F_dy / 3, the gate closes
-//!    and the tool's travel along y while it is closed stays below 1 mm; once the tool is
-//!    aligned the gate reopens (open through the hold window, at most 6 toggles) and the tool
-//!    slides at least 2 mm further. Above 2 N the gate
+//!    and the tool's travel along y while it is closed stays below 1 mm; it toggles at most 6
+//!    times; once the tool is aligned the gate reopens (open above 0.3 through the hold
+//!    window) and the tool slides at least 2 mm further wherever the sliding friction leaves
+//!    the gate at 0.45 or more (`1 - tanh(mu F_dz / F_s)`), and it stays below 0.3 where the
+//!    friction leaves it at 0.2 or less (friction 0.08 at F_dy = 1.5 N); Above 2 N the gate
 //!    need not close on a 12 deg incline: the lateral force, about F_dz sin(12 deg) = 1.04 N,
 //!    stays below the 1.47 F_s at which the gate passes 0.1 (at 3 N it never closed, found by
 //!    the corner sweep);
+//! 1b. the same in the paper's contact mode (eq. 19-21), with at most 0.4x the default sensor
+//!    noise and drift (see the property for why);
 //! 3. determinism: a random scenario run twice gives byte-identical recordings.
 //!
 //! Every case is a real scenario, run by the same code as `hilbench run`. When a case fails,
@@ -217,12 +221,30 @@ fn slide_scenario(incline_deg: f64, friction: f64, f_dy: f64, seed: u64) -> Scen
         contact_within_s: Some(2.0),
         max_y_travel_while_gated_m: Some(0.001),
         max_vy_while_gated_mps: Some(0.01 * sc.policy.free_motion_speed_mps().abs() + 0.003),
-        // Once aligned the gate reopens (the default `gate_reopens`) and the tool slides on.
-        min_y_travel_after_reopen_m: Some(0.002),
         ..Acceptance::default()
     };
+    // Once aligned the gate reopens and the tool slides on, where the sliding friction leaves
+    // the gate room to open; where it does not, the gate stays nearly shut by design.
+    let open = sliding_gate(&sc) >= GATE_REOPENS_ABOVE;
+    sc.acceptance.gate_reopens = open;
+    sc.acceptance.min_y_travel_after_reopen_m = open.then_some(0.002);
     sc
 }
+
+/// The gate once aligned and sliding: `1 - alpha tanh(mu F_dz / F_s)`, the sliding friction
+/// `mu F_dz` being the lateral force the gate then reads.
+fn sliding_gate(sc: &Scenario) -> f64 {
+    let p = &sc.policy;
+    1.0 - p.alpha * (sc.contact.friction_coefficient * p.f_dz_n / p.f_s_n).tanh()
+}
+
+/// Property 2 asks the gate to reopen (to above 0.3 through the hold window) when the sliding
+/// gate is at least this.
+const GATE_REOPENS_ABOVE: f64 = 0.45;
+/// ... and to stay nearly shut (below 0.3 in the hold window) when the sliding gate is at most
+/// this (friction 0.08 with F_dy = 1.5 N: 0.14). Between the two the gate settles close to the
+/// 0.3 threshold and neither is asserted.
+const GATE_STAYS_SHUT_BELOW: f64 = 0.2;
 
 /// Runs `sc` exactly as `hilbench run FILE` would (through its TOML) and turns a failed
 /// verdict into a test failure that carries the reproduction.
@@ -279,6 +301,32 @@ proptest! {
         prop_assert!(r.summary.final_misalignment_deg.unwrap() < 1.0);
     }
 
+    /// Property 1 in the paper's contact mode (eq. 19-21): the same surfaces, tilts and gains;
+    /// sensor noise and drift 0-0.4x the defaults. The paper's aligning moment is
+    /// `r F_e sin(theta)`, a rotational stiffness of `r F_dz` (0.175 N m/rad here) whatever
+    /// the surface, so a torque drift of `d` holds the plate `d / (r F_dz)` rad off: at the
+    /// default drift (0.002 N m) that is 0.65 deg per standard deviation, and the 1 deg bound
+    /// is missed in about one run in six (seed 8 of the built-in bottle shows it, and
+    /// `tests/oracle.rs` pins the rate at which paper mode aligns).
+    #[test]
+    fn misalignment_torque_converges_in_paper_mode(
+        tilt_x in -15.0..30.0f64,
+        tilt_y in -30.0..30.0f64,
+        s in surf(),
+        gap_mm in 10.0..30.0f64,
+        noise in 0.0..0.4f64,
+        gain in 0.75..1.0f64,
+        seed in 1..1000u64,
+    ) {
+        let mut sc = grasp_scenario([tilt_x, tilt_y], &s, gap_mm * 1e-3, noise, gain, seed);
+        sc.contact.model = firmware_sim::plant::contact::ModelKind::Paper;
+        // Paper mode's contact is the plate centre's: after the rim's by the rim's height
+        // r sin(tilt) at the approach speed (23 mm, 1.1 s more at the largest tilt).
+        sc.acceptance.contact_within_s = Some(5.0);
+        let r = run_case(&sc)?;
+        prop_assert!(r.summary.final_misalignment_deg.unwrap() < 1.0);
+    }
+
     /// Property 2 (closed loop): on an incline with a lateral drive the gate holds the tool
     /// while it is misaligned: its travel along y while gated stays below 1 mm.
     #[test]
@@ -292,9 +340,12 @@ proptest! {
         let r = run_case(&sc)?;
         let s = &r.summary;
         prop_assert!(s.gated_s > 0.0, "the incline must close the gate at some point");
-        // ... and it reopens once aligned, does not chatter, and the tool slides on.
-        prop_assert!(s.gate_toggles <= 6 && s.gate_toggles >= 2, "toggles {}", s.gate_toggles);
-        prop_assert!(s.y_travel_after_reopen_m.abs() >= 0.002);
+        // It does not chatter (the default max_gate_toggles) and reopens where the friction
+        // lets it (the scenario's gate_reopens and min_y_travel_after_reopen_m), or stays shut.
+        prop_assert!(s.gate_toggles <= 6, "toggles {}", s.gate_toggles);
+        if sliding_gate(&sc) <= GATE_STAYS_SHUT_BELOW {
+            prop_assert!(s.hold.min_gate < 0.3, "friction holds the gate shut: {:?}", s.hold);
+        }
     }
 }
 
@@ -406,6 +457,13 @@ fn the_envelope_corners_meet_property_2() {
                          gated {:.2} s, y travel while gated {:.5} m, passed {}",
                         s.gated_s, s.y_travel_while_gated_m, s.passed
                     );
+                    if sliding_gate(&sc) <= GATE_STAYS_SHUT_BELOW && s.hold.min_gate >= 0.3 {
+                        failures.push(format!(
+                            "incline {incline} friction {friction} f_dy {f_dy} seed {seed}: \
+                             friction should hold the gate shut: {:?}",
+                            s.hold
+                        ));
+                    }
                     if s.gated_s <= 0.0 {
                         failures.push(format!(
                             "incline {incline} friction {friction} f_dy {f_dy} seed {seed}: \

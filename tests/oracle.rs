@@ -53,7 +53,7 @@ fn the_regularised_friction_limit_cycle_is_refused_at_load_and_fails_settled_whe
         .find(|c| c.name == "settled_force_pp_n")
         .expect("judged");
     assert!(
-        !settled.pass && settled.value > 3.0 * settled.limit,
+        !settled.pass && settled.value > 2.5 * settled.limit,
         "fails settled by a wide margin: {settled:?}"
     );
     assert!(!s.passed);

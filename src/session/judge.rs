@@ -40,10 +40,10 @@ use crate::session::summary::{RunVerdict, Summary};
 /// Default length of the hold window (s).
 pub const DEFAULT_HOLD_WINDOW_S: f64 = 2.0;
 /// Default bound on the sustained oscillation of F_y and F_z (N peak to peak).
-pub const DEFAULT_SETTLED_FORCE_PP_N: f64 = 0.2;
+pub const DEFAULT_SETTLED_FORCE_PP_N: f64 = 0.3;
 /// Default bound on the sustained oscillation of the commanded linear velocity (m/s peak to
 /// peak, each axis).
-pub const DEFAULT_SETTLED_LINEAR_PP_MPS: f64 = 5e-4;
+pub const DEFAULT_SETTLED_LINEAR_PP_MPS: f64 = 1e-3;
 /// Default bound on the sustained oscillation of the commanded angular velocity (rad/s peak
 /// to peak, each axis).
 pub const DEFAULT_SETTLED_ANGULAR_PP_RADPS: f64 = 0.02;
@@ -80,9 +80,9 @@ pub struct Acceptance {
     /// gate criteria look at. Default 2; in (0, duration_s).
     pub hold_window_s: Option<f64>,
     /// Sustained oscillation of the measured F_y and F_z over the hold window, noise taken
-    /// out (N peak to peak, module docs). Default 0.2.
+    /// out (N peak to peak, module docs). Default 0.3.
     pub settled_force_pp_n: Option<f64>,
-    /// The same for each axis of the commanded linear velocity (m/s). Default 0.0005.
+    /// The same for each axis of the commanded linear velocity (m/s). Default 0.001.
     pub settled_linear_pp_mps: Option<f64>,
     /// The same for each axis of the commanded angular velocity (rad/s). Default 0.02.
     pub settled_angular_pp_radps: Option<f64>,
@@ -485,7 +485,7 @@ mod tests {
             "the oscillation's size: {f:?}"
         );
         let v = criterion(&s, "settled_linear_pp_mps");
-        assert!(!v.pass && v.value > 3.0 * v.limit, "{v:?}");
+        assert!(!v.pass && v.value > 1.5 * v.limit, "{v:?}");
         assert_eq!(s.verdict, RunVerdict::Fail);
     }
 

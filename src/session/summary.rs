@@ -68,8 +68,12 @@ impl NoiseFloor {
     /// (pole `a = exp(-B_d dt / M_d)`, gain `B_f / B_d`) to the error, after its wrench
     /// low-pass (pole `b = 1 - l`); for white input of variance `n^2` the cascade's output
     /// variance is `n^2 (g (1 - a) l)^2 (1 + a b) / ((1 - a^2)(1 - b^2)(1 - a b))`. The gate
-    /// is taken fully open (it only lowers the y floor) and the loop open (in contact the
-    /// loop lowers it further), so the floor is an upper bound of what noise alone does.
+    /// is taken fully open for the direct term and the loop open (in contact the loop lowers
+    /// it further). With a gate (`alpha > 0`, `F_dy != 0`) the noise also reaches `v_y`
+    /// through the gate: its filtered `F_y` noise times the gate's steepest slope `alpha / F_s`
+    /// times the drive `F_dy`, through the gate filter and the policy's pole (the same
+    /// formula with the gate filter's pole). The floor is an upper bound of what noise alone
+    /// does.
     pub fn of(
         noise_std_force_n: [f64; 3],
         noise_std_torque_nm: [f64; 3],
@@ -89,15 +93,26 @@ impl NoiseFloor {
             };
             let a = (-policy.b_d(axis) * dt_s / policy.m_d(axis)).exp();
             let g = policy.b_f(axis) / policy.b_d(axis);
-            let sum_sq = (1.0 + a * b) / ((1.0 - a * a) * (1.0 - b * b) * (1.0 - a * b));
             let gain = g * (1.0 - a) * l;
-            twist_var[i] = input * input * gain * gain * sum_sq;
+            twist_var[i] = input * input * gain * gain * cascade_sum_sq(a, b);
+            if i == 1 && policy.alpha > 0.0 && policy.f_dy_n != 0.0 {
+                let lg = crate::control::policy::filter_gain(policy.gate_filter_cutoff_hz, dt_s);
+                let slope = policy.alpha / policy.f_s_n * policy.f_dy_n.abs();
+                let gain = g * (1.0 - a) * lg * slope;
+                twist_var[i] += input * input * gain * gain * cascade_sum_sq(a, 1.0 - lg);
+            }
         }
         NoiseFloor {
             force_var_n2: noise_std_force_n.map(|s| s * s),
             twist_var,
         }
     }
+}
+
+/// Sum of the squared impulse response of two first-order poles `a`, `b` in cascade,
+/// `1 / ((1 - a z^-1)(1 - b z^-1))`: `(1 + a b) / ((1 - a^2)(1 - b^2)(1 - a b))`.
+fn cascade_sum_sq(a: f64, b: f64) -> f64 {
+    (1.0 + a * b) / ((1.0 - a * a) * (1.0 - b * b) * (1.0 - a * b))
 }
 
 /// Least-squares line through samples `(t, x)`, streamed: what is left around it is the
