@@ -77,7 +77,9 @@ pub struct Acceptance {
     /// Default 0.1.
     pub final_fz_error_below: Option<f64>,
     /// Length of the hold window (s): the last part of the run the `settled`, `stays_*` and
-    /// gate criteria look at. Default 2; in (0, duration_s).
+    /// gate criteria look at, in whole quarter seconds (rounded), ending where the run ended
+    /// (a run stopped early is judged on its own last seconds). Default 2 (at most half the
+    /// run); in [0.25, duration_s), at most 600.
     pub hold_window_s: Option<f64>,
     /// Sustained oscillation of the measured F_y and F_z over the hold window, noise taken
     /// out (N peak to peak, module docs). Default 0.3.
@@ -550,6 +552,33 @@ mod tests {
         let shut = run(0.0, |_| 0.0, |_| 0.0, |t| if t < 1.0 { 1.0 } else { 0.0 });
         let r = criterion(&shut, "gate_reopens");
         assert!(!r.pass && r.value == 0.0, "{r:?}");
+    }
+
+    #[test]
+    fn a_run_stopped_early_is_judged_on_its_own_last_seconds() {
+        // Planned for an hour, stopped at 4 s: the hold window is 2-4 s, not the last 2 s of
+        // the hour (which never ran).
+        let mut b = SummaryBuilder::new(3600.0, 1.0);
+        for k in 0..=4000 {
+            let t = k as f64 * 1e-3;
+            b.observe(&Observation {
+                t_s: t,
+                in_contact: t >= 0.5,
+                misalignment_rad: Some(0.01),
+                tau_xy_nm: [0.002; 2],
+                force_n: [0.0, 0.0, -5.0],
+                gate: 1.0,
+                cmd_twist: [0.0; 6],
+                pose_base: Isometry3::identity(),
+                fresh_sample: true,
+                ft_age_s: 0.0,
+            });
+        }
+        let mut s = b.finish(5.0, RunCounts::default());
+        assert_eq!(s.hold.from_s, 2.0);
+        assert!(s.hold.force_pp_n.iter().all(|x| x.is_finite()));
+        s.judge(&Acceptance::default());
+        assert!(s.passed, "{:?}", s.criteria);
     }
 
     #[test]

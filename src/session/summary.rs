@@ -115,14 +115,13 @@ fn cascade_sum_sq(a: f64, b: f64) -> f64 {
     (1.0 + a * b) / ((1.0 - a * a) * (1.0 - b * b) * (1.0 - a * b))
 }
 
-/// Least-squares line through samples `(t, x)`, streamed: what is left around it is the
-/// signal's oscillation (plus noise).
+/// Sums for a least-squares line through samples `(t, x)`: additive, so the sums of blocks of
+/// a window add up to the window's. What is left around the line is the signal's oscillation
+/// (plus noise). Values are taken about a fixed reference (the first value of the signal) for
+/// precision.
 #[derive(Debug, Clone, Copy, Default)]
-struct Detrend {
+struct LineSums {
     n: f64,
-    /// Time and value of the first sample (the sums are taken about them, for precision).
-    t0: f64,
-    x0: f64,
     st: f64,
     stt: f64,
     sx: f64,
@@ -130,22 +129,23 @@ struct Detrend {
     stx: f64,
 }
 
-impl Detrend {
+impl LineSums {
     fn add(&mut self, t: f64, x: f64) {
-        if !(t.is_finite() && x.is_finite()) {
-            return;
-        }
-        if self.n == 0.0 {
-            self.t0 = t;
-            self.x0 = x;
-        }
-        let (t, x) = (t - self.t0, x - self.x0);
         self.n += 1.0;
         self.st += t;
         self.stt += t * t;
         self.sx += x;
         self.sxx += x * x;
         self.stx += t * x;
+    }
+
+    fn merge(&mut self, o: &LineSums) {
+        self.n += o.n;
+        self.st += o.st;
+        self.stt += o.stt;
+        self.sx += o.sx;
+        self.sxx += o.sxx;
+        self.stx += o.stx;
     }
 
     /// Variance of the residual around the line (NaN with fewer than 3 samples).
@@ -168,53 +168,206 @@ impl Detrend {
     }
 }
 
-/// Means of the fresh samples of one force axis over [`SETTLE_BLOCK_S`] blocks, detrended:
-/// the noise floor of a block mean of `n` samples is `n^2 / n`.
-#[derive(Debug, Clone, Copy, Default)]
-struct BlockDetrend {
-    line: Detrend,
-    block: i64,
-    n: f64,
-    sum: f64,
-    t_sum: f64,
-    /// Sum over closed blocks of `1 / n` (the floor of their mean, per unit noise variance).
-    inv_n_sum: f64,
-    blocks: f64,
+/// One [`HOLD_BLOCK_S`] block of the hold figures' statistics.
+#[derive(Debug, Clone, Copy)]
+struct HoldBlock {
+    /// Block number (`floor(t / HOLD_BLOCK_S)`); -1 for an empty slot.
+    index: i64,
+    /// Lines through the [`SETTLE_BLOCK_S`] means of F_y and F_z.
+    force: [LineSums; 2],
+    /// Sum over those means of `1 / n` (the noise floor of a mean of `n` samples, per unit
+    /// noise variance).
+    force_inv_n: f64,
+    twist: [LineSums; 6],
+    max_misalignment_rad: f64,
+    tau_sum: [f64; 2],
+    tau_n: f64,
+    min_gate: f64,
 }
 
-impl BlockDetrend {
-    fn add(&mut self, block: i64, t: f64, x: f64) {
-        if !(t.is_finite() && x.is_finite()) {
+impl HoldBlock {
+    const EMPTY: HoldBlock = HoldBlock {
+        index: -1,
+        force: [LineSums {
+            n: 0.0,
+            st: 0.0,
+            stt: 0.0,
+            sx: 0.0,
+            sxx: 0.0,
+            stx: 0.0,
+        }; 2],
+        force_inv_n: 0.0,
+        twist: [LineSums {
+            n: 0.0,
+            st: 0.0,
+            stt: 0.0,
+            sx: 0.0,
+            sxx: 0.0,
+            stx: 0.0,
+        }; 6],
+        max_misalignment_rad: f64::NAN,
+        tau_sum: [0.0; 2],
+        tau_n: 0.0,
+        min_gate: f64::NAN,
+    };
+}
+
+/// The running mean of one force axis over the current [`SETTLE_BLOCK_S`] block.
+#[derive(Debug, Clone, Copy, Default)]
+struct SettleBlock {
+    index: i64,
+    n: f64,
+    t_sum: f64,
+    x_sum: [f64; 2],
+}
+
+/// Streams the statistics of the last `hold_window_s` of the run in a ring of
+/// [`HOLD_BLOCK_S`] blocks allocated once, so the hold window is the end of what actually
+/// ran: a run stopped early (a signal, a fault) is judged on its own last seconds.
+#[derive(Debug, Clone)]
+struct HoldBuilder {
+    /// Length of the window (s).
+    hold_s: f64,
+    blocks: Vec<HoldBlock>,
+    settle: SettleBlock,
+    /// Reference the force sums are taken about (the first F_y, F_z seen).
+    force_ref: Option<[f64; 2]>,
+    last_block: i64,
+}
+
+impl HoldBuilder {
+    fn new(hold_s: f64) -> Self {
+        let n = (hold_s / HOLD_BLOCK_S).ceil().max(1.0) as usize + 1;
+        HoldBuilder {
+            hold_s,
+            blocks: vec![HoldBlock::EMPTY; n],
+            settle: SettleBlock {
+                index: -1,
+                ..SettleBlock::default()
+            },
+            force_ref: None,
+            last_block: -1,
+        }
+    }
+
+    /// The ring slot of block `index`, emptied when it last held an older block.
+    fn block(&mut self, index: i64) -> &mut HoldBlock {
+        let n = self.blocks.len() as i64;
+        let slot = &mut self.blocks[index.rem_euclid(n) as usize];
+        if slot.index != index {
+            *slot = HoldBlock {
+                index,
+                ..HoldBlock::EMPTY
+            };
+        }
+        slot
+    }
+
+    fn observe(&mut self, o: &Observation, fresh: bool) {
+        if !o.t_s.is_finite() || o.t_s < 0.0 {
             return;
         }
-        if block != self.block {
-            self.close();
-            self.block = block;
+        let index = (o.t_s / HOLD_BLOCK_S + 1e-9).floor() as i64;
+        self.last_block = self.last_block.max(index);
+        let b = self.block(index);
+        for (k, line) in b.twist.iter_mut().enumerate() {
+            if o.cmd_twist[k].is_finite() {
+                line.add(o.t_s, o.cmd_twist[k]);
+            }
         }
-        self.n += 1.0;
-        self.sum += x;
-        self.t_sum += t;
+        b.min_gate = b.min_gate.min(o.gate);
+        if let Some(m) = o.misalignment_rad {
+            b.max_misalignment_rad = b.max_misalignment_rad.max(m);
+        }
+        if !fresh {
+            return;
+        }
+        let tau = [o.tau_xy_nm[0].abs(), o.tau_xy_nm[1].abs()];
+        if tau.iter().all(|x| x.is_finite()) {
+            b.tau_sum[0] += tau[0];
+            b.tau_sum[1] += tau[1];
+            b.tau_n += 1.0;
+        }
+        let f = [o.force_n[1], o.force_n[2]];
+        if o.fresh_sample && f.iter().all(|x| x.is_finite()) {
+            let settle = (o.t_s / SETTLE_BLOCK_S + 1e-6).floor() as i64;
+            if settle != self.settle.index {
+                self.close_settle();
+                self.settle.index = settle;
+            }
+            let r = *self.force_ref.get_or_insert(f);
+            self.settle.n += 1.0;
+            self.settle.t_sum += o.t_s;
+            self.settle.x_sum[0] += f[0] - r[0];
+            self.settle.x_sum[1] += f[1] - r[1];
+        }
     }
 
-    fn close(&mut self) {
-        if self.n > 0.0 {
-            self.line.add(self.t_sum / self.n, self.sum / self.n);
-            self.inv_n_sum += 1.0 / self.n;
-            self.blocks += 1.0;
+    /// Adds the mean of the current settle block to the hold block it started in.
+    fn close_settle(&mut self) {
+        let s = self.settle;
+        self.settle = SettleBlock {
+            index: -1,
+            ..SettleBlock::default()
+        };
+        if s.n == 0.0 {
+            return;
         }
-        self.n = 0.0;
-        self.sum = 0.0;
-        self.t_sum = 0.0;
+        let index = (s.index as f64 * SETTLE_BLOCK_S / HOLD_BLOCK_S + 1e-9).floor() as i64;
+        let b = self.block(index);
+        let t = s.t_sum / s.n;
+        b.force[0].add(t, s.x_sum[0] / s.n);
+        b.force[1].add(t, s.x_sum[1] / s.n);
+        b.force_inv_n += 1.0 / s.n;
     }
 
-    fn excess_pp(&self, noise_var: f64) -> f64 {
-        let mut done = *self;
-        done.close();
-        if done.blocks == 0.0 {
-            return f64::NAN;
+    /// The figures over the last `hold_s` of what ran, up to `end_s`.
+    fn finish(&self, end_s: f64, floor: &NoiseFloor) -> HoldFigures {
+        let mut done = self.clone();
+        done.close_settle();
+        let last = ((end_s / HOLD_BLOCK_S) - 1e-9).ceil() as i64 - 1;
+        let first = last + 1 - (self.hold_s / HOLD_BLOCK_S).round().max(1.0) as i64;
+        let mut force = [LineSums::default(); 2];
+        let mut force_inv_n = 0.0;
+        let mut twist = [LineSums::default(); 6];
+        let (mut mis, mut gate, mut block_tau) = (f64::NAN, f64::NAN, f64::NAN);
+        for b in done
+            .blocks
+            .iter()
+            .filter(|b| (first..=last).contains(&b.index))
+        {
+            for k in 0..2 {
+                force[k].merge(&b.force[k]);
+            }
+            force_inv_n += b.force_inv_n;
+            for k in 0..6 {
+                twist[k].merge(&b.twist[k]);
+            }
+            mis = mis.max(b.max_misalignment_rad);
+            gate = gate.min(b.min_gate);
+            if b.tau_n > 0.0 {
+                block_tau = block_tau.max(b.tau_sum[0].max(b.tau_sum[1]) / b.tau_n);
+            }
         }
-        done.line
-            .excess_pp(noise_var * done.inv_n_sum / done.blocks)
+        let blocks = force[0].n;
+        let force_floor = |axis: usize| {
+            if blocks > 0.0 {
+                floor.force_var_n2[axis] * force_inv_n / blocks
+            } else {
+                f64::NAN
+            }
+        };
+        HoldFigures {
+            from_s: first.max(0) as f64 * HOLD_BLOCK_S,
+            force_pp_n: [
+                force[0].excess_pp(force_floor(1)),
+                force[1].excess_pp(force_floor(2)),
+            ],
+            twist_pp: std::array::from_fn(|k| twist[k].excess_pp(floor.twist_var[k])),
+            max_misalignment_deg: mis.to_degrees(),
+            max_block_tau_nm: block_tau,
+            min_gate: gate,
+        }
     }
 }
 
@@ -236,91 +389,6 @@ pub struct HoldFigures {
     pub max_block_tau_nm: f64,
     /// Smallest gate value in the window.
     pub min_gate: f64,
-}
-
-/// Streams the hold window.
-#[derive(Debug, Clone)]
-struct HoldBuilder {
-    from_s: f64,
-    force: [BlockDetrend; 2],
-    twist: [Detrend; 6],
-    max_misalignment_rad: f64,
-    block_start_s: f64,
-    block_n: f64,
-    block_tau: [f64; 2],
-    max_block_tau_nm: f64,
-    min_gate: f64,
-}
-
-impl HoldBuilder {
-    fn new(from_s: f64) -> Self {
-        HoldBuilder {
-            from_s,
-            force: [BlockDetrend::default(); 2],
-            twist: [Detrend::default(); 6],
-            max_misalignment_rad: f64::NAN,
-            block_start_s: f64::NAN,
-            block_n: 0.0,
-            block_tau: [0.0; 2],
-            max_block_tau_nm: f64::NAN,
-            min_gate: f64::NAN,
-        }
-    }
-
-    fn observe(&mut self, o: &Observation, fresh: bool) {
-        if o.t_s < self.from_s - 1e-9 {
-            return;
-        }
-        for (k, d) in self.twist.iter_mut().enumerate() {
-            d.add(o.t_s, o.cmd_twist[k]);
-        }
-        self.min_gate = self.min_gate.min(o.gate);
-        if let Some(m) = o.misalignment_rad {
-            self.max_misalignment_rad = self.max_misalignment_rad.max(m);
-        }
-        if !fresh {
-            return;
-        }
-        if o.fresh_sample {
-            let block = ((o.t_s - self.from_s) / SETTLE_BLOCK_S + 1e-6).floor() as i64;
-            self.force[0].add(block, o.t_s, o.force_n[1]);
-            self.force[1].add(block, o.t_s, o.force_n[2]);
-        }
-        // A new block at the first sample (start NaN) and every HOLD_BLOCK_S after.
-        let in_block = o.t_s - self.block_start_s < HOLD_BLOCK_S - 1e-9;
-        if !in_block {
-            self.close_block();
-            self.block_start_s = o.t_s;
-        }
-        self.block_n += 1.0;
-        self.block_tau[0] += o.tau_xy_nm[0].abs();
-        self.block_tau[1] += o.tau_xy_nm[1].abs();
-    }
-
-    fn close_block(&mut self) {
-        if self.block_n > 0.0 {
-            let m = self.block_tau[0].max(self.block_tau[1]) / self.block_n;
-            self.max_block_tau_nm = self.max_block_tau_nm.max(m);
-        }
-        self.block_n = 0.0;
-        self.block_tau = [0.0; 2];
-    }
-
-    fn finish(&self, floor: &NoiseFloor) -> HoldFigures {
-        let mut done = self.clone();
-        done.close_block();
-        HoldFigures {
-            from_s: self.from_s,
-            force_pp_n: [
-                self.force[0].excess_pp(floor.force_var_n2[1]),
-                self.force[1].excess_pp(floor.force_var_n2[2]),
-            ],
-            twist_pp: std::array::from_fn(|k| self.twist[k].excess_pp(floor.twist_var[k])),
-            max_misalignment_deg: self.max_misalignment_rad.to_degrees(),
-            max_block_tau_nm: done.max_block_tau_nm,
-            min_gate: self.min_gate,
-        }
-    }
 }
 
 /// Accumulates observations into the summary figures, without allocating per tick.
@@ -378,7 +446,7 @@ impl SummaryBuilder {
             last_t_s: 0.0,
             gated_s: 0.0,
             final_misalignment_rad: None,
-            hold: HoldBuilder::new(duration_s - hold_s),
+            hold: HoldBuilder::new(hold_s),
             floor: NoiseFloor::default(),
             gate_closed_now: false,
             gate_closed_ever: false,
@@ -417,7 +485,7 @@ impl SummaryBuilder {
 
     /// The hold window is the last `hold_s` of the run.
     pub fn hold_window(mut self, hold_s: f64) -> Self {
-        self.hold = HoldBuilder::new(self.duration_s - hold_s);
+        self.hold = HoldBuilder::new(hold_s);
         self
     }
 
@@ -532,7 +600,9 @@ impl SummaryBuilder {
                 f64::NAN
             },
             gate_toggles: self.gate_toggles,
-            hold: self.hold.finish(&self.floor),
+            hold: self
+                .hold
+                .finish(self.last_t_s.min(self.duration_s), &self.floor),
             counts,
             criteria: Vec::new(),
             passed: false,

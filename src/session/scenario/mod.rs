@@ -777,12 +777,17 @@ impl Scenario {
             }
         }
         if let Some(h) = a.hold_window_s {
-            if !(h.is_finite() && h > 0.0 && h < self.duration_s) {
+            if !(h.is_finite()
+                && h >= crate::session::summary::HOLD_BLOCK_S
+                && h < self.duration_s
+                && h <= 600.0)
+            {
                 return Err(Problem::new(
                     "acceptance.hold_window_s",
                     format!(
-                        "{h} is not a hold window of this run: give a length in seconds above 0 \
-                         and below duration_s ({})",
+                        "{h} is not a hold window of this run: give a length in seconds of at \
+                         least {} and below duration_s ({}), at most 600",
+                        crate::session::summary::HOLD_BLOCK_S,
                         self.duration_s
                     ),
                 ));
