@@ -247,7 +247,7 @@ fn a_second_controller_session_starts_from_the_scenario_start() {
 }
 
 #[test]
-fn garbage_on_the_slcan_link_is_survived_and_a_bad_frame_is_counted() {
+fn garbage_on_the_slcan_link_is_survived_counted_and_judged() {
     let loaded = scenario();
     let emu = RunningEmulator::start(&loaded, slcan_tcp_any_port(), None, None);
     let BusSpec::SlcanTcp { host, port } = can_of(&emu.endpoints) else {
@@ -266,11 +266,9 @@ fn garbage_on_the_slcan_link_is_survived_and_a_bad_frame_is_counted() {
     let emu = emu.finish();
     let n = injected.load(Ordering::Relaxed);
     assert!(n >= 5, "the relay injected junk {n} times");
-    assert!(
-        ctrl.summary.passed,
-        "garbage breaks the run: {}",
-        criteria(&ctrl)
-    );
+    // Survived and counted, and counted is judged: the bad frames fail the run by name
+    // (`max_frames_rejected`), and nothing else does.
+    assert_fails_only_on(&ctrl, &["max_frames_rejected"]);
     assert_eq!(ctrl.summary.counts.faults, 0);
     // Every injected 0x18F frame the controller read is refused and counted (the last
     // injection may land after it stopped reading).
@@ -295,7 +293,7 @@ fn garbage_on_the_slcan_link_is_survived_and_a_bad_frame_is_counted() {
 }
 
 #[test]
-fn garbage_on_the_ft300_line_is_survived_and_corrupt_frames_are_counted() {
+fn garbage_on_the_ft300_line_is_survived_counted_and_judged() {
     let loaded = scenario();
     // Noise, then a frame-shaped run of bytes with a bad CRC.
     let mut junk = b"\x13\x37noise\xff\xff".to_vec();
@@ -317,11 +315,9 @@ fn garbage_on_the_ft300_line_is_survived_and_corrupt_frames_are_counted() {
     let emu = emu.finish();
     let n = injected.load(Ordering::Relaxed);
     assert!(n >= 3, "the relay injected junk {n} times");
-    assert!(
-        ctrl.summary.passed,
-        "garbage breaks the run: {}",
-        criteria(&ctrl)
-    );
+    // Survived and counted, and counted is judged: the bad frames fail the run by name
+    // (`max_frames_rejected`), and nothing else does.
+    assert_fails_only_on(&ctrl, &["max_frames_rejected"]);
     assert_eq!(ctrl.summary.counts.faults, 0);
     // The corrupt frames reach the FT 300 client's CRC check (counted as rejected frames).
     assert!(
@@ -337,7 +333,7 @@ fn garbage_on_the_ft300_line_is_survived_and_corrupt_frames_are_counted() {
 }
 
 #[test]
-fn a_truncated_cannelloni_packet_mid_run_is_dropped_and_the_run_passes() {
+fn a_truncated_cannelloni_packet_mid_run_is_dropped_counted_and_judged() {
     let loaded = scenario();
     let (emu_spec, ctrl_spec) = cannelloni_specs();
     let BusSpec::Cannelloni { local_port, .. } = ctrl_spec else {
@@ -369,11 +365,9 @@ fn a_truncated_cannelloni_packet_mid_run_is_dropped_and_the_run_passes() {
     let ctrl = run_controller(&loaded, ctrl_spec, None, &out, None).unwrap();
     let emu = emu.finish();
     injector.join().expect("the injector");
-    assert!(
-        ctrl.summary.passed,
-        "a bad packet breaks the run: {}",
-        criteria(&ctrl)
-    );
+    // Survived and counted, and counted is judged: the bad frames fail the run by name
+    // (`max_frames_rejected`), and nothing else does.
+    assert_fails_only_on(&ctrl, &["max_frames_rejected"]);
     assert_eq!(ctrl.summary.counts.faults, 0);
     assert_eq!(
         ctrl.summary.counts.frames_rejected, 1,
