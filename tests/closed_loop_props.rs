@@ -31,25 +31,30 @@
 //! - start: 0.10 m closer to the base and 0.05 m lower than the ready pose, where the Mico's
 //!   Jacobian is well conditioned; tilt about tool x in [-15, 30] deg and about tool y in
 //!   [-30, 30] deg. Tilts below -15 deg about x fold the 60-degree wrist toward its
-//!   singularity or leave the joint 2/3 limits: the arm cannot hold that start pose.
+//!   singularity or leave the joint 2/3 limits: the arm cannot hold that start pose, and at
+//!   -25 deg the loader refuses it (`at_the_edge_a_start_tilt_past_minus_15_deg_is_refused_at_load`).
 //! - surfaces: plane; sphere of radius 0.07-0.3 m; cylinder lying on its side, radius
 //!   0.05-0.15 m, any yaw (curved one way only, so the plate rests along a line); superquadric with half extents 0.08-0.2 m (x, y), 0.03-0.1 m (z)
 //!   and exponents 0.1-1 (boxes with rounded edges to ellipsoids), placed under the tool with
 //!   10-30 mm of clearance below the lowest point of the plate's rim. So every top's radius of
 //!   curvature (about min(a, b)^2 / c for a superquadric) stays above 1.8 times the 35 mm plate
-//!   radius: on tighter caps (a superquadric with a
+//!   radius (`at_the_edge_a_top_below_two_plate_radii_lets_the_plate_roll_off` pins what happens
+//!   below: with the bristle friction a 0.05 m sphere converges, a 0.04 m one lets a plate
+//!   tilted 30 deg roll off): on tighter caps (a superquadric with a
 //!   26 mm top radius was found by this test) the plate's quadrature points straddle the cap and
 //!   the loop settles a few degrees off the local normal with a near-zero torque, a limit of
 //!   the 17-point contact model documented in firmware-sim. The same holds for spheres: one
 //!   of 0.05 m, tilted 30 deg about both axes at the start, settled 5 deg off with F_z at
-//!   0.9 N (found by this test), so spheres start at two plate radii. Superquadrics narrower than 0.08 m
+//!   0.9 N (found by this test, with the earlier regularised friction), so spheres start at two
+//!   plate radii. Superquadrics narrower than 0.08 m
 //!   (half extent) are left out for the same reason: with a 0.05 m half width the plate rests
 //!   across the rounded edge and settles 1.2 deg off with 0.0005 N m of torque (found by
 //!   this test).
 //! - sensor noise and drift 0-1x the defaults; force gains B_f 0.75-1.0x the defaults. With
 //!   2x the default drift a slow torque bias of about 0.004 N m holds the plate
 //!   tau / (F_dz R), 0.5-0.9 deg, off the normal of a 5-8 cm radius: the 1 deg alignment
-//!   criterion then flickers for tens of seconds (found at the envelope's corners).
+//!   criterion then flickers for tens of seconds (found at the envelope's corners; pinned by
+//!   `at_the_edge_twice_the_drift_holds_the_plate_tenths_of_a_degree_off`).
 //! - bounds: first contact within 3.5 s (the widest gap at the largest tilt takes 3.0 s),
 //!   aligned (below 1 deg, and staying) within 18 s, over a 22 s run. The slowest corner, a
 //!   0.07 m sphere at 30/30 deg tilt and the lowest gain, aligns at about 14.3 s:
@@ -475,4 +480,110 @@ fn the_envelope_corners_meet_property_2() {
         }
     }
     assert!(failures.is_empty(), "corners that fail: {failures:#?}");
+}
+
+/// The edges of property 1's envelope, pinned: what the bench does just outside it.
+///
+/// Spheres start at two plate radii (0.07 m). With the bristle friction a 0.05 m sphere also
+/// converges at all four tilt corners (aligned by 8.0-15.5 s at gain 0.75, printed by this
+/// test), but at 0.04 m a 30 deg start tilt lets the plate roll off the cap: contact is lost,
+/// the run fails on alignment and force by name.
+#[test]
+fn at_the_edge_a_top_below_two_plate_radii_lets_the_plate_roll_off() {
+    let case = |r: f64, tilt: [f64; 2]| {
+        let sc = grasp_scenario(tilt, &Surf::Sphere { radius_m: r }, 0.03, 1.0, 0.75, 1);
+        let loaded = Scenario::from_toml_str(&sc.to_toml(), "edge").unwrap();
+        let s = run(&loaded, &RunOptions::default()).unwrap().summary;
+        let failed: Vec<_> = s
+            .criteria
+            .iter()
+            .filter(|c| !c.pass)
+            .map(|c| c.name)
+            .collect();
+        eprintln!(
+            "sphere {r} m tilt {tilt:?}: aligned {:?} s, final {:?} deg, F_z {:.2} N, failed {failed:?}",
+            s.time_to_alignment_s, s.final_misalignment_deg, s.final_fz_n
+        );
+        (s, failed)
+    };
+    for tilt in [[30.0, 30.0], [30.0, -30.0], [-15.0, 30.0], [-15.0, -30.0]] {
+        let (s, _) = case(0.05, tilt);
+        assert!(s.passed, "0.05 m converges at {tilt:?}: {:?}", s.criteria);
+    }
+    let (s, failed) = case(0.04, [30.0, 30.0]);
+    assert!(!s.passed);
+    assert!(s.final_fz_n < 0.5, "contact lost: F_z {}", s.final_fz_n);
+    assert!(s.final_misalignment_deg.unwrap() > 90.0);
+    for name in ["aligned_within_s", "stays_aligned", "final_fz_error_below"] {
+        assert!(failed.contains(&name), "{name} in {failed:?}");
+    }
+}
+
+/// Twice the default sensor drift on the smallest sphere of the envelope: the torque drift
+/// holds the plate `tau / (F_dz R)` off the normal, above half a degree (0.79 deg in the hold
+/// window for seed 1), so the 1 deg bound is met only with a margin of tenths of a degree; the
+/// run still makes contact, presses within 10 % and settles (no oscillation).
+#[test]
+fn at_the_edge_twice_the_drift_holds_the_plate_tenths_of_a_degree_off() {
+    let sc = grasp_scenario(
+        [30.0, 30.0],
+        &Surf::Sphere { radius_m: 0.07 },
+        0.03,
+        2.0,
+        0.75,
+        1,
+    );
+    let loaded = Scenario::from_toml_str(&sc.to_toml(), "edge").unwrap();
+    let r = run(&loaded, &RunOptions::default()).unwrap();
+    let s = &r.summary;
+    let failed: Vec<_> = s
+        .criteria
+        .iter()
+        .filter(|c| !c.pass)
+        .map(|c| c.name)
+        .collect();
+    eprintln!(
+        "2x drift: final {:?} deg, hold max {:.3} deg, failed {failed:?}",
+        s.final_misalignment_deg, s.hold.max_misalignment_deg
+    );
+    assert!(s.hold.max_misalignment_deg > 0.5, "{:?}", s.hold);
+    assert!(s.time_to_contact_s.is_some());
+    assert!(s.final_fz_error < 0.1);
+    for name in [
+        "settled_force_pp_n",
+        "settled_linear_pp_mps",
+        "final_fz_error_below",
+    ] {
+        assert!(!failed.contains(&name), "{name}: {failed:?}");
+    }
+}
+
+/// A start tilt past -15 deg about tool x: the start pose is refused at load (the wrist folds
+/// toward its singularity or a joint leaves its limits), with the error naming `start`.
+#[test]
+fn at_the_edge_a_start_tilt_past_minus_15_deg_is_refused_at_load() {
+    for tilt_x in [-25.0, -35.0] {
+        let mut sc = Scenario::resolve("bottle").unwrap().scenario;
+        sc.start.tilt_deg = [tilt_x, 0.0];
+        let err = Scenario::from_toml_str(&sc.to_toml(), "edge.toml").map(|_| ());
+        eprintln!("tilt {tilt_x}: {err:?}");
+        let err = err.expect_err("refused").to_string();
+        assert!(err.contains("start"), "{err}");
+    }
+}
+
+/// Property 2 stops at F_dy = 2 N: with 3 N on a 12 deg incline the lateral force (about
+/// F_dz sin 12 deg = 1.7 N) stays below the 1.47 F_s at which the gate passes 0.1, so it never
+/// closes and the tool slides on while turning.
+#[test]
+fn at_the_edge_three_newtons_of_drive_on_12_deg_never_close_the_gate() {
+    let sc = slide_scenario(12.0, 0.05, 3.0, 1);
+    let loaded = Scenario::from_toml_str(&sc.to_toml(), "edge").unwrap();
+    let r = run(&loaded, &RunOptions::default()).unwrap();
+    eprintln!(
+        "3 N: gated {} s, toggles {}",
+        r.summary.gated_s, r.summary.gate_toggles
+    );
+    assert_eq!(r.summary.gated_s, 0.0);
+    assert_eq!(r.summary.gate_toggles, 0);
 }
