@@ -83,6 +83,10 @@ struct RunCommon {
     /// than N late ticks in a row) or log_only (count and report, never halt).
     #[arg(long, value_name = "POLICY")]
     overrun: Option<hilbench::OverrunPolicy>,
+    /// Run the grasping policy even if the load-time gain check calls its loop unstable, to
+    /// watch the instability (recorded in the metadata). `run` only: `control` refuses it.
+    #[arg(long)]
+    no_gain_check: bool,
 }
 
 impl RunCommon {
@@ -112,6 +116,12 @@ impl RunCommon {
                 errln!("hilbench: replacing the existing {}", path.display());
             }
         }
+        if self.no_gain_check {
+            errln!(
+                "hilbench: --no-gain-check: the policy runs even if its loop is unstable; \
+                 never use this on real hardware"
+            );
+        }
         Ok(RunOptions {
             out,
             seed: self.seed,
@@ -120,6 +130,7 @@ impl RunCommon {
             stop: Some(&signals::STOP),
             recorder: None,
             overrun: self.overrun,
+            skip_gain_check: self.no_gain_check,
         })
     }
 }

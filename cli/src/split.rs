@@ -265,6 +265,11 @@ pub fn control(args: &ControlArgs) -> anyhow::Result<u8> {
             _ => anyhow::bail!("--ft {f}: expected `ft300:PORT`, e.g. `ft300:/dev/ttyUSB0`"),
         },
     };
+    anyhow::ensure!(
+        !args.common.no_gain_check,
+        "--no-gain-check is for simulated runs only: `control` may drive a real arm, and an \
+         unstable loop must never reach one"
+    );
     let loaded = Scenario::resolve(&args.scenario)?;
     let mut run = args.common.options(&loaded)?;
     run.realtime = Some((args.rt.setup(1), RealClockConfig::default()));

@@ -131,6 +131,10 @@ pub struct RunOptions<'a> {
     /// Override the scenario's `[executor] overrun` policy (recorded in the metadata as
     /// `overrun_override`).
     pub overrun: Option<crate::runtime::exec::OverrunPolicy>,
+    /// Run the grasping policy even when the load-time gain check calls its loop unstable
+    /// (`hilbench run --no-gain-check`): to watch an instability, never on hardware. Recorded
+    /// in the metadata as `gain_check = "skipped"`; the oracle still judges the run.
+    pub skip_gain_check: bool,
 }
 
 impl RunOptions<'_> {
@@ -686,6 +690,7 @@ pub(crate) fn controller_for(
     loaded: &LoadedScenario,
     sensor: Option<FtSensorKind>,
     law: Option<Box<dyn ControlLaw>>,
+    check_gains: bool,
 ) -> Result<Controller, BenchError> {
     let sc = &loaded.scenario;
     let scenario_err = scenario_error(loaded);
@@ -759,9 +764,11 @@ pub(crate) fn controller_for(
         arm_tau_s: sc.arm.velocity_time_constant_s,
         arm_dsp_period_s: sc.arm.dsp_period_s,
     };
-    gains
-        .check(&sc.policy)
-        .map_err(|e| scenario_err(format!("policy gains: {e}")))?;
+    if check_gains {
+        gains
+            .check(&sc.policy)
+            .map_err(|e| scenario_err(format!("policy gains: {e}")))?;
+    }
     let policy =
         GraspPolicy::new(sc.policy.clone()).map_err(|e| scenario_err(format!("policy: {e}")))?;
     built(Controller::new(&cfg, policy, &sc.supervisor, period))
@@ -915,7 +922,7 @@ fn build(
     let rig_cfg = sc.rig_config().map_err(&scenario_err)?;
     let rig = Rig::new(&rig_cfg, seed).map_err(|e| scenario_err(e.to_string()))?;
     let law_name = law.as_ref().map(|l| l.name());
-    let ctrl = controller_for(loaded, None, law)?;
+    let ctrl = controller_for(loaded, None, law, !opts.skip_gain_check)?;
     let bus = VirtualBus::new(&VirtualBusConfig {
         latency_ticks: sc.bus.latency_ticks,
         rx_capacity: sc.bus.queue_capacity,
@@ -924,10 +931,13 @@ fn build(
     })?;
     // A caller's control law is named in the metadata (the scenario's policy is not: its
     // gains are in the scenario).
-    let extra: Vec<(&str, String)> = law_name
+    let mut extra: Vec<(&str, String)> = law_name
         .map(|n| ("control_law", n.to_string()))
         .into_iter()
         .collect();
+    if opts.skip_gain_check {
+        extra.push(("gain_check", "skipped".to_string()));
+    }
     let (sink, handle) = recording_for(loaded, opts, realtime, seed, duration_s, &extra)?;
     let mut schedule = Schedule::new();
     let device_task = schedule

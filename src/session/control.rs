@@ -482,7 +482,7 @@ fn open_loop(
                 .into(),
         ));
     }
-    let ctrl = controller_for(loaded, Some(sensor), None)?;
+    let ctrl = controller_for(loaded, Some(sensor), None, !opts.run.skip_gain_check)?;
     let surface =
         Surface::from_config(&sc.surface).map_err(|e| scenario_err(format!("surface: {e}")))?;
     let model =
