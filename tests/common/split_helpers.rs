@@ -261,6 +261,7 @@ fn run_controller(
                 stop: None,
                 recorder: None,
                 overrun: None,
+                skip_gain_check: false,
             },
         },
     )
