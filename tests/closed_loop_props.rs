@@ -5,19 +5,19 @@
 //!    below a tolerance within a bounded time and stay there, the misalignment ends below
 //!    1 deg and F_z settles within 10 % of F_dz; over the hold window F_y and F_z show no
 //!    sustained oscillation and |tau| and the misalignment stay low the whole time (the
-//!    oracle's `settled_force_pp_n`, `stays_low`, `stays_aligned`);
+//!    oracle's `settled_force_pp_n`, `stays_low`, `stays_aligned`). The same holds in the
+//!    paper's contact mode (eq. 19-21), with at most 0.4x the default sensor noise and drift
+//!    (see that property for why);
 //! 2. motion is gated: on random inclines (12-20 deg, friction 0-0.08) with a lateral drive
 //!    F_dy of 1.5-2 N and the `slide` scenario's gate scale F_s = F_dy / 3, the gate closes
 //!    and the tool's travel along y while it is closed stays below 1 mm; it toggles at most 6
 //!    times; once the tool is aligned the gate reopens (open above 0.3 through the hold
 //!    window) and the tool slides at least 2 mm further wherever the sliding friction leaves
 //!    the gate at 0.45 or more (`1 - tanh(mu F_dz / F_s)`), and it stays below 0.3 where the
-//!    friction leaves it at 0.2 or less (friction 0.08 at F_dy = 1.5 N); Above 2 N the gate
+//!    friction leaves it at 0.2 or less (friction 0.08 at F_dy = 1.5 N). Above 2 N the gate
 //!    need not close on a 12 deg incline: the lateral force, about F_dz sin(12 deg) = 1.04 N,
 //!    stays below the 1.47 F_s at which the gate passes 0.1 (at 3 N it never closed, found by
 //!    the corner sweep);
-//! 1b. the same in the paper's contact mode (eq. 19-21), with at most 0.4x the default sensor
-//!    noise and drift (see the property for why);
 //! 3. determinism: a random scenario run twice gives byte-identical recordings.
 //!
 //! Every case is a real scenario, run by the same code as `hilbench run`. When a case fails,
@@ -572,9 +572,9 @@ fn at_the_edge_a_start_tilt_past_minus_15_deg_is_refused_at_load() {
     }
 }
 
-/// Property 2 stops at F_dy = 2 N: with 3 N on a 12 deg incline the lateral force (about
-/// F_dz sin 12 deg = 1.7 N) stays below the 1.47 F_s at which the gate passes 0.1, so it never
-/// closes and the tool slides on while turning.
+/// Property 2 stops at F_dy = 2 N: with 3 N on a 12 deg incline (F_s = 1 N) the lateral force
+/// the tool meets stays below the 1.47 F_s at which the gate passes 0.1, so it never closes
+/// and the tool slides on while turning.
 #[test]
 fn at_the_edge_three_newtons_of_drive_on_12_deg_never_close_the_gate() {
     let sc = slide_scenario(12.0, 0.05, 3.0, 1);

@@ -26,7 +26,7 @@
 //! sustained oscillation, whatever its frequency, with the noise taken out. A decaying
 //! transient still in progress counts too (it is not settled yet); a slow drift does not
 //! (the line takes it). For the commanded twist, `n^2` is the variance the policy's own
-//! filters give the sensor noise ([`NoiseFloor::of`]).
+//! filters give the sensor noise ([`NoiseFloor::of`](crate::session::summary::NoiseFloor::of)).
 //!
 //! Why not the raw peak-to-peak: with the default 0.1 N force noise, 2000 samples already
 //! span about 0.7 N, so a 1 N oscillation would only add a few tenths. The estimate above

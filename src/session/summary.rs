@@ -336,12 +336,12 @@ impl HoldBuilder {
             .iter()
             .filter(|b| (first..=last).contains(&b.index))
         {
-            for k in 0..2 {
-                force[k].merge(&b.force[k]);
+            for (sum, block) in force.iter_mut().zip(&b.force) {
+                sum.merge(block);
             }
             force_inv_n += b.force_inv_n;
-            for k in 0..6 {
-                twist[k].merge(&b.twist[k]);
+            for (sum, block) in twist.iter_mut().zip(&b.twist) {
+                sum.merge(block);
             }
             mis = mis.max(b.max_misalignment_rad);
             gate = gate.min(b.min_gate);
