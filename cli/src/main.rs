@@ -235,7 +235,12 @@ fn dispatch(command: Command) -> u8 {
 
 fn scenarios(template: bool) {
     if template {
-        output::out(format_args!("{}", Scenario::default().to_toml()));
+        // `[acceptance]` is the last table: its optional keys follow as comments.
+        output::out(format_args!(
+            "{}{}",
+            Scenario::default().to_toml(),
+            hilbench::Acceptance::template_comments()
+        ));
         return;
     }
     for name in hilbench::builtin_names() {

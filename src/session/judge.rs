@@ -155,6 +155,91 @@ impl Acceptance {
     }
 }
 
+impl Acceptance {
+    /// The optional criteria keys at their defaults, as TOML comments for the end of an
+    /// `[acceptance]` table (`hilbench scenarios --template`): keys left out of a scenario
+    /// do not appear in its serialised TOML.
+    pub fn template_comments() -> String {
+        let rows: [(&str, String, &str); 15] = [
+            (
+                "contact_within_s",
+                "6.0".into(),
+                "first contact (s); default: the hold window's start",
+            ),
+            (
+                "aligned_within_s",
+                "6.0".into(),
+                "aligned for good from (s); default: the hold window's start",
+            ),
+            (
+                "final_torque_below_nm",
+                DEFAULT_FINAL_TORQUE_BELOW_NM.to_string(),
+                "also judged over the hold window (stays_low)",
+            ),
+            (
+                "final_fz_error_below",
+                DEFAULT_FINAL_FZ_ERROR_BELOW.to_string(),
+                "|F_z - F_dz| / F_dz over the last 0.5 s",
+            ),
+            (
+                "hold_window_s",
+                DEFAULT_HOLD_WINDOW_S.to_string(),
+                "default 2 s, at most half the run",
+            ),
+            (
+                "settled_force_pp_n",
+                DEFAULT_SETTLED_FORCE_PP_N.to_string(),
+                "sustained F_y, F_z oscillation, noise taken out",
+            ),
+            (
+                "settled_linear_pp_mps",
+                DEFAULT_SETTLED_LINEAR_PP_MPS.to_string(),
+                "the same, commanded v per axis",
+            ),
+            (
+                "settled_angular_pp_radps",
+                DEFAULT_SETTLED_ANGULAR_PP_RADPS.to_string(),
+                "the same, commanded w per axis",
+            ),
+            (
+                "max_gate_toggles",
+                DEFAULT_MAX_GATE_TOGGLES.to_string(),
+                "closed (< 0.1) to open (> 0.3) or back",
+            ),
+            ("max_frames_rejected", "0".into(), "frames refused anywhere"),
+            ("max_frames_dropped", "0".into(), "frames lost"),
+            (
+                "max_dropped_records",
+                "0".into(),
+                "records the recorder dropped",
+            ),
+            (
+                "max_overruns",
+                "0".into(),
+                "executor overruns (counted under overrun = \"log_only\")",
+            ),
+            (
+                "max_vy_while_gated_mps",
+                "0.0025".into(),
+                "not checked unless set (example value)",
+            ),
+            (
+                "min_y_travel_after_reopen_m",
+                "0.01".into(),
+                "not checked unless set (example value); also max_y_travel_while_gated_m, min_y_travel_m",
+            ),
+        ];
+        let mut out = String::from(
+            "# Optional criteria, at their defaults for an 8 s run (uncomment to set; \
+             hil/scenarios/README.md lists them all):\n",
+        );
+        for (key, value, what) in rows {
+            out.push_str(&format!("# {key} = {value}  # {what}\n"));
+        }
+        out
+    }
+}
+
 /// One acceptance criterion's verdict.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct CriterionResult {
@@ -579,6 +664,18 @@ mod tests {
         assert!(s.hold.force_pp_n.iter().all(|x| x.is_finite()));
         s.judge(&Acceptance::default());
         assert!(s.passed, "{:?}", s.criteria);
+    }
+
+    #[test]
+    fn the_template_comments_parse_as_acceptance_keys_once_uncommented() {
+        let text: String = Acceptance::template_comments()
+            .lines()
+            .skip(1)
+            .map(|l| format!("{}\n", l.trim_start_matches("# ")))
+            .collect();
+        let a: Acceptance = toml::from_str(&text).expect("every key is a real one");
+        assert_eq!(a.settled_force_pp_n, Some(DEFAULT_SETTLED_FORCE_PP_N));
+        assert_eq!(a.max_overruns, Some(0));
     }
 
     #[test]
