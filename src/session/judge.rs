@@ -19,19 +19,24 @@
 //!
 //! # Settled
 //!
-//! A force signal `x` over the hold window is detrended (least-squares line) and its residual
-//! variance `s^2` compared with the variance `n^2` the sensor model's white noise alone gives
-//! (the scenario's `[sensor]` noise). What is left, `A = 2 sqrt(2) sqrt(max(s^2 - n^2, 0))`,
-//! is the peak-to-peak of the sinusoid that would add that much variance: the size of a
-//! sustained oscillation, whatever its frequency, with the noise taken out. A decaying
-//! transient still in progress counts too (it is not settled yet); a slow drift does not
-//! (the line takes it). For the commanded twist, `n^2` is the variance the policy's own
-//! filters give the sensor noise ([`NoiseFloor::of`](crate::session::summary::NoiseFloor::of)).
+//! The samples of a force axis over the hold window are first averaged over
+//! [`SETTLE_BLOCK_S`](crate::session::summary::SETTLE_BLOCK_S) blocks (the 10 ms command
+//! period: an oscillation the controller can drive passes almost whole, white noise falls with
+//! the number of samples in a block). The block means are detrended (least-squares line) and
+//! their residual variance `s^2` is compared with the variance `n^2` the sensor model's white
+//! noise alone gives them (the scenario's `[sensor]` noise over the samples per block). What
+//! is left, `A = 2 sqrt(2) sqrt(max(s^2 - n^2, 0))`, is the peak-to-peak of the sinusoid that
+//! would add that much variance: the size of a sustained oscillation, whatever its frequency,
+//! with the noise taken out. A decaying transient still in progress counts too (it is not
+//! settled yet); a slow drift does not (the line takes it). For the commanded twist, `n^2` is
+//! the variance the policy's own filters give the sensor noise, and on `v_y` also what the
+//! gate's slope makes of it ([`NoiseFloor::of`](crate::session::summary::NoiseFloor::of)).
 //!
 //! Why not the raw peak-to-peak: with the default 0.1 N force noise, 2000 samples already
-//! span about 0.7 N, so a 1 N oscillation would only add a few tenths. The estimate above
-//! scatters by about `n^2 sqrt(2 / N)` (3 % of `n^2` for 2000 samples), so noise alone leaves
-//! a few hundredths of a newton of `A`, while a 1 N peak-to-peak limit cycle leaves about 1 N.
+//! span about 0.7 N, so a 1 N oscillation would only add a few tenths. The variance estimate
+//! scatters by about `n^2 sqrt(2 / N)` for `N` blocks, so noise alone leaves a few hundredths
+//! of a newton of `A` (0.045 N for the built-in bottle), while the bottle's old 9.5 Hz limit
+//! cycle leaves 0.86 N (`tests/oracle.rs`).
 
 use serde::{Deserialize, Serialize};
 
