@@ -53,6 +53,7 @@
 //! - [`ft`]: [`ft::sensor`] (the sensor model), [`ft::netcanoem`] (ATI NETCANOEM on CAN) and
 //!   [`ft::ft300`] (Robotiq FT300 on a serial line).
 //! - [`rig`]: the [`Rig`], which puts them together as one virtual CAN device.
+//! - [`fault`]: the fault layer between the rig and its bus (`[[faults]]` of a scenario).
 //!
 //! The crate root re-exports only what nearly every user needs: [`CanFrame`], [`Id`],
 //! [`SimTime`], [`Rng`], [`Wrench`], [`Twist`], [`Device`], [`Rig`] and [`RigConfig`].
@@ -60,6 +61,7 @@
 
 pub mod arm;
 pub mod device;
+pub mod fault;
 pub mod ft;
 pub mod plant;
 pub mod rig;

@@ -232,6 +232,26 @@ impl Rig {
         &self.arm
     }
 
+    /// The arm firmware, to inject a fault into it ([`crate::fault`]).
+    pub fn arm_mut(&mut self) -> &mut firmware::Firmware<chain::Chain> {
+        &mut self.arm
+    }
+
+    /// Starts (`Some`) or ends (`None`) a transducer fault on every F/T sensor of the rig (the
+    /// NETCANOEM and, when enabled, the FT300).
+    pub fn set_sensor_fault(&mut self, fault: Option<sensor::ValueFault>) {
+        self.ft.set_value_fault(fault);
+        if let Some(ft300) = &mut self.ft300 {
+            ft300.set_value_fault(fault);
+        }
+    }
+
+    /// The CAN ids the NETCANOEM answers on, `(first, last)`: its base id times 16 and the 15
+    /// after it.
+    pub fn ft_ids(&self) -> (u16, u16) {
+        self.ft_ids
+    }
+
     /// The arm firmware's counters of accepted and rejected frames.
     pub fn arm_counters(&self) -> &firmware::Counters {
         self.arm.counters()

@@ -119,6 +119,8 @@ fn codec_signals(frame: &CanFrame) -> BTreeMap<String, f64> {
             put("MODE", f64::from(s.mode.raw()));
             put("FLT_KINEMATICS", b(s.faults.contains(Fa::KINEMATICS)));
             put("FLT_STATE", b(s.faults.contains(Fa::STATE)));
+            put("FLT_JOINT", b(s.faults.contains(Fa::JOINT)));
+            put("FLT_ESTOP", b(s.faults.contains(Fa::ESTOP)));
             put("FLG_WATCHDOG", b(s.flags.contains(Fl::WATCHDOG)));
             put("FLG_NEAR_SINGULAR", b(s.flags.contains(Fl::NEAR_SINGULAR)));
             put("FLG_JOINT_LIMIT", b(s.flags.contains(Fl::JOINT_LIMIT)));
@@ -283,7 +285,7 @@ fn dbc_decoder_agrees_with_the_arm_codec_on_random_frames() {
                     }
                     proto::MessageKind::Status => {
                         d[0] &= 0x03;
-                        d[1] &= 0x03;
+                        d[1] &= 0x0F;
                         d[2] &= 0x7F;
                     }
                     _ => {}

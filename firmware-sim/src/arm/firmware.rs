@@ -478,6 +478,8 @@ pub struct Firmware<K: kinematics::Kinematics> {
     counter_history: [Option<(proto::AliveCounter, SimTime)>; 3],
     last_twist_at: Option<SimTime>,
     overflow_since_report: bool,
+    /// An injected FIFO overflow: every complete twist is dropped as if the FIFO were full.
+    refuse_twists: bool,
     status_counter: proto::AliveCounter,
     tx: Ring<CanFrame, TX_CAPACITY>,
     counters: Counters,
@@ -514,6 +516,7 @@ impl<K: kinematics::Kinematics> Firmware<K> {
             counter_history: [None; 3],
             last_twist_at: None,
             overflow_since_report: false,
+            refuse_twists: false,
             status_counter: proto::AliveCounter::default(),
             tx: Ring::new(),
             counters: Counters::default(),
@@ -651,6 +654,24 @@ impl<K: kinematics::Kinematics> Firmware<K> {
         self.last_twist_at = None;
     }
 
+    /// Injects a fault the arm itself reports (a joint drive fault, the emergency stop): the
+    /// arm enters mode `Fault` with these bits and halts, as on any other fault.
+    pub fn inject_fault(&mut self, fault: proto::Faults) {
+        self.enter_fault(fault);
+    }
+
+    /// While `true`, every complete twist is dropped as if the FIFO were full (an injected
+    /// FIFO overflow: counted in [`Counters::twists_dropped_fifo_full`], flagged
+    /// [`proto::Flags::FIFO_OVERFLOW`]).
+    pub fn set_refuse_twists(&mut self, refuse: bool) {
+        self.refuse_twists = refuse;
+    }
+
+    /// The joint plant, to inject a slow velocity response or a joint held on its stop.
+    pub fn plant_mut(&mut self) -> &mut JointPlant<K> {
+        &mut self.plant
+    }
+
     fn enter_fault(&mut self, fault: proto::Faults) {
         if self.mode != proto::Mode::Fault {
             self.counters.faults += 1;
@@ -675,11 +696,13 @@ impl<K: kinematics::Kinematics> Firmware<K> {
         self.last_twist_at = Some(now);
         self.flags.set(proto::Flags::WATCHDOG, false);
         let twist = Vector6::new(lin.x, lin.y, lin.z, ang.x, ang.y, ang.z);
-        if self.fifo.push(QueuedTwist {
-            at: now,
-            twist,
-            frame,
-        }) {
+        if !self.refuse_twists
+            && self.fifo.push(QueuedTwist {
+                at: now,
+                twist,
+                frame,
+            })
+        {
             self.counters.twists_queued += 1;
         } else {
             self.counters.twists_dropped_fifo_full += 1;

@@ -30,6 +30,9 @@ pub struct JointPlant<K: Kinematics> {
     tau_s: f64,
     position_limits: [(usize, [f64; 2]); 2],
     limit_stop_hit: bool,
+    /// A joint held on a stop at the given angle (an injected fault: the joint reached its
+    /// limit), as (index, angle).
+    held: Option<(usize, f64)>,
     /// Pose and Jacobian at the current `q`, once computed (cleared whenever `q` moves), so a
     /// tick evaluates the kinematics once for the DSP cycle, the report and the rig.
     kin_at_q: Option<(Isometry3<f64>, Matrix6<f64>)>,
@@ -67,6 +70,7 @@ impl<K: Kinematics> JointPlant<K> {
             tau_s: velocity_time_constant_s,
             position_limits: [(1, joint2_limits_rad), (2, joint3_limits_rad)],
             limit_stop_hit: false,
+            held: None,
             kin_at_q: None,
             lag_decay: (0, 1.0),
         }
@@ -183,7 +187,33 @@ impl<K: Kinematics> JointPlant<K> {
         Step::Ok
     }
 
+    /// The velocity lag's time constant (s).
+    pub fn time_constant_s(&self) -> f64 {
+        self.tau_s
+    }
+
+    /// Changes the velocity lag's time constant (s; an injected slow response). Values that
+    /// are not finite and positive are ignored.
+    pub fn set_time_constant_s(&mut self, tau_s: f64) {
+        if tau_s.is_finite() && tau_s > 0.0 {
+            self.tau_s = tau_s;
+            self.lag_decay = (0, 1.0);
+        }
+    }
+
+    /// Holds joint `index` (0-based) on a stop at its present angle (`Some`), as if it had
+    /// reached its position limit there, or lets it go (`None`). An index above 5 is ignored.
+    pub fn hold_joint(&mut self, index: Option<usize>) {
+        self.held = index.filter(|&i| i < 6).map(|i| (i, self.q[i]));
+        self.kin_at_q = None;
+    }
+
     fn stop_at_limits(&mut self) {
+        if let Some((i, angle)) = self.held {
+            self.q[i] = angle;
+            self.qdot[i] = 0.0;
+            self.limit_stop_hit = true;
+        }
         for (i, lim) in self.position_limits {
             if self.q[i] > lim[1] {
                 self.q[i] = lim[1];

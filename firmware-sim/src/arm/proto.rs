@@ -413,11 +413,16 @@ macro_rules! bitset {
 bitset!(
     /// Fault bits (`ARM_STATUS` byte 1). Set together with mode `Fault`, cleared by
     /// `ClearFault`.
-    Faults, reserved = 0xFC, {
+    Faults, reserved = 0xF0, {
         /// Bit 0: forward kinematics, Jacobian or its inverse produced a non-finite number.
         KINEMATICS = 0,
         /// Bit 1: the joint state became non-finite.
         STATE = 1,
+        /// Bit 2: a joint's drive reports a fault (over-current, encoder or temperature on the
+        /// real arm); the arm halts.
+        JOINT = 2,
+        /// Bit 3: the emergency stop was pressed; the arm halts.
+        ESTOP = 3,
     }
 );
 

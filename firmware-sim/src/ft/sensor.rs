@@ -280,6 +280,25 @@ impl Sample {
     }
 }
 
+/// A fault of the transducer itself, injected by [`crate::fault`]: what the sensor reports
+/// while it lasts, on top of (or instead of) the imperfection model. Every value is in the
+/// sensor frame, `[fx fy fz tx ty tz]` in N and N m.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ValueFault {
+    /// The output freezes at the last sample before the fault, bit for bit.
+    Stuck,
+    /// A step added to every axis.
+    Bias([f64; 6]),
+    /// A ramp added to every axis: `rate` per second since the fault began.
+    Drift {
+        /// Rate of the ramp (N/s, N m/s).
+        rate: [f64; 6],
+    },
+    /// The axes set in the mask read their saturation limit (signed as the true value) and
+    /// are flagged saturated.
+    Saturate([bool; 6]),
+}
+
 /// The sensor imperfection model (see the module docs). Deterministic for a given seed,
 /// allocation-free per sample.
 #[derive(Debug, Clone)]
@@ -293,6 +312,10 @@ pub struct Model {
     drift_q: Vector6<f64>,
     drift: Vector6<f64>,
     non_finite_inputs: u64,
+    /// The injected fault and the samples taken since it began.
+    fault: Option<(ValueFault, u64)>,
+    /// The previous output, for [`ValueFault::Stuck`].
+    last: Sample,
 }
 
 fn join(a: &[f64; 3], b: &[f64; 3]) -> Vector6<f64> {
@@ -316,7 +339,23 @@ impl Model {
             drift_q: join(&config.drift_std_force_n, &config.drift_std_torque_nm) * q_scale,
             drift: Vector6::zeros(),
             non_finite_inputs: 0,
+            fault: None,
+            last: Sample::default(),
         })
+    }
+
+    /// Starts (`Some`) or ends (`None`) an injected transducer fault. Setting the fault that
+    /// is already active keeps its clock (a drift keeps ramping).
+    pub fn set_fault(&mut self, fault: Option<ValueFault>) {
+        match (fault, self.fault) {
+            (Some(f), Some((g, _))) if f == g => {}
+            (f, _) => self.fault = f.map(|f| (f, 0)),
+        }
+    }
+
+    /// The injected fault, if any.
+    pub fn fault(&self) -> Option<ValueFault> {
+        self.fault.map(|(f, _)| f)
     }
 
     /// The configuration the model was built from.
@@ -370,13 +409,62 @@ impl Model {
             }
             out[i] = raw.clamp(-lim, lim);
         }
-        Sample {
+        let mut sample = Sample {
             wrench: Wrench {
                 force_n: Vector3::new(out[0], out[1], out[2]),
                 torque_nm: Vector3::new(out[3], out[4], out[5]),
             },
             saturated,
+        };
+        if let Some((fault, n)) = &mut self.fault {
+            let dt_s = self.config.sample_period_ns() as f64 * 1e-9;
+            sample = apply_fault(*fault, *n, dt_s, &self.limit, &self.last, sample);
+            *n += 1;
         }
+        self.last = sample;
+        sample
+    }
+}
+
+/// `sample` as the fault `fault` makes it, `n` samples after the fault began.
+fn apply_fault(
+    fault: ValueFault,
+    n: u64,
+    dt_s: f64,
+    limit: &Vector6<f64>,
+    last: &Sample,
+    sample: Sample,
+) -> Sample {
+    let mut v = sample.wrench.to_vector();
+    let mut saturated = sample.saturated;
+    let add = |v: &mut Vector6<f64>, sat: &mut [bool; 6], d: [f64; 6]| {
+        for i in 0..6 {
+            let raw = v[i] + d[i];
+            if raw.abs() > limit[i] {
+                sat[i] = true;
+            }
+            v[i] = raw.clamp(-limit[i], limit[i]);
+        }
+    };
+    match fault {
+        ValueFault::Stuck => return *last,
+        ValueFault::Bias(b) => add(&mut v, &mut saturated, b),
+        ValueFault::Drift { rate } => {
+            let t = (n + 1) as f64 * dt_s;
+            add(&mut v, &mut saturated, rate.map(|r| r * t));
+        }
+        ValueFault::Saturate(mask) => {
+            for i in 0..6 {
+                if mask[i] {
+                    v[i] = if v[i] < 0.0 { -limit[i] } else { limit[i] };
+                    saturated[i] = true;
+                }
+            }
+        }
+    }
+    Sample {
+        wrench: Wrench::from_vector(&v),
+        saturated,
     }
 }
 

@@ -270,6 +270,11 @@ impl Ft300 {
         })
     }
 
+    /// Starts (`Some`) or ends (`None`) an injected transducer fault ([`sensor::ValueFault`]).
+    pub fn set_value_fault(&mut self, fault: Option<sensor::ValueFault>) {
+        self.model.set_fault(fault);
+    }
+
     /// Sets the true wrench (environment on tool, sensor frame, N and N m) the next samples
     /// measure.
     pub fn set_load(&mut self, wrench_sensor: &Wrench) {

@@ -216,6 +216,16 @@ impl NetCanOem {
         })
     }
 
+    /// Starts (`Some`) or ends (`None`) an injected transducer fault ([`sensor::ValueFault`]).
+    pub fn set_value_fault(&mut self, fault: Option<sensor::ValueFault>) {
+        self.model.set_fault(fault);
+    }
+
+    /// The injected transducer fault, if any.
+    pub fn sensor_fault(&self) -> Option<sensor::ValueFault> {
+        self.model.fault()
+    }
+
     /// Sets the true wrench (environment on tool, sensor frame, N and N m) the next samples
     /// measure. Non-finite components are read as zero and flagged (range exceeded).
     pub fn set_load(&mut self, wrench_sensor: &Wrench) {
