@@ -43,6 +43,7 @@ fn nominal(now: SimTime) -> Inputs {
                 now.as_nanos().saturating_sub(5_000_000),
             )),
             fault: false,
+            joint_limit: false,
             q_rad: Vector6::from(firmware_sim::arm::chain::MICO_READY_Q),
             qdot_radps: Vector6::repeat(0.01),
             tool_pose_base: Isometry3::from_parts(
@@ -266,7 +267,7 @@ fn before_arming_present_bad_data_still_faults() {
 #[test]
 fn fault_codes_are_stable_unique_and_named() {
     let codes: Vec<u32> = FaultCause::ALL.iter().map(|c| c.code()).collect();
-    assert_eq!(codes, (1..=12).collect::<Vec<_>>());
+    assert_eq!(codes, (1..=15).collect::<Vec<_>>());
     for c in FaultCause::ALL {
         assert_eq!(FaultCause::from_code(c.code()), Some(c));
         assert!(!c.name().is_empty());

@@ -1,5 +1,6 @@
 //! The `hilbench` command line.
 
+mod faults;
 mod jitter;
 mod output;
 #[cfg(feature = "plot")]
@@ -32,6 +33,7 @@ struct Cli {
 /// What the exit status says, for `--help`.
 const EXIT_STATUS: &str = "\
 Exit status: 0 the run passed (or the command did its job); 1 the run was judged and failed;
+4 it failed with a supervisor fault latched (the arm was stopped: a fault it did not expect);
 3 a stop signal interrupted the run (INTERRUPTED: never a pass, whatever its criteria); 2 an error (arguments, scenario, bus, recording), or standard output could not be written
 (a full disk: said once on stderr; a failed run stays 1). A reader that closes standard
 output early (`| head`) is not an error: the output stops and the status is the run's.
@@ -57,6 +59,10 @@ enum Command {
     /// Measure how precisely the real-time executor keeps time: wake-up latency and execution
     /// time per tick, as cyclictest reports them.
     Jitter(jitter::JitterArgs),
+    /// Run the built-in fault matrix against a scenario: each cell injects one fault and
+    /// checks what it must lead to (ride through, or a safe stop within its bounds); one
+    /// table, exit 0 only when every cell met its expectation.
+    Faults(faults::FaultsArgs),
     /// Draw the paper's figures from a recording (Fig. 2: commanded vs executed velocity of a
     /// step run; Fig. 3: force, torque, misalignment and gate of a grasp), or the latency
     /// histogram of a `jitter --json` report. Prints the files it wrote.
@@ -221,6 +227,7 @@ fn dispatch(command: Command) -> u8 {
         Command::Emulate(args) => ("hilbench emulate", split::emulate(&args).map(|()| 0)),
         Command::Control(args) => ("hilbench control", split::control(&args)),
         Command::Run(args) => ("hilbench", run(&args)),
+        Command::Faults(args) => ("hilbench faults", faults::faults(&args)),
         #[cfg(feature = "plot")]
         Command::Plot(args) => ("hilbench plot", plot::plot(&args)),
     };

@@ -26,11 +26,18 @@ pub fn report_and_verdict(
             serde_json::to_string(report).context("serialising the summary")?
         );
     }
-    Ok(match report.summary.verdict {
+    Ok(exit_status(report))
+}
+
+/// The exit status of a run's verdict: 0 PASS, 1 FAIL, 4 FAIL with a supervisor fault
+/// latched, 3 INTERRUPTED.
+pub fn exit_status(report: &RunReport) -> u8 {
+    match report.summary.verdict {
         RunVerdict::Pass => 0,
+        RunVerdict::Fail if report.fault.is_some() => 4,
         RunVerdict::Fail => 1,
         RunVerdict::Interrupted => 3,
-    })
+    }
 }
 
 /// The human summary, one line per figure, ending with the verdict.
@@ -40,7 +47,53 @@ fn summary(origin: &str, r: &RunReport, wall_s: f64) -> String {
     out.push_str(&step_response(r));
     out.push_str(&counts(r));
     out.push_str(&recording_and_setup(r));
+    out.push_str(&faults(r));
     out.push_str(&criteria(r));
+    out
+}
+
+/// One line per injected fault: when, what it hit, what it expected, what happened, and the
+/// latencies.
+fn faults(r: &RunReport) -> String {
+    if r.faults.is_empty() {
+        return String::new();
+    }
+    let mut out = String::from("  faults injected:\n");
+    let s = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3} s"));
+    for f in &r.faults {
+        let expected = match (f.expect, &f.expect_fault) {
+            (None, _) => "-".to_string(),
+            (Some(e), None) => e.to_string(),
+            (Some(e), Some(c)) => format!("{e} ({c})"),
+        };
+        let observed = match f.latched {
+            Some(c) => format!("{} ({c})", f.observed),
+            None => f.observed.to_string(),
+        };
+        out.push_str(&format!(
+            "    {} {} [{}], started {}, ended {}, hit {}: expected {expected}, observed {observed}; \
+             detection {}, zero twist {}, stop {}, peak joint speed after {}{}\n",
+            match f.met {
+                Some(true) => "MET ",
+                Some(false) => "MISS",
+                None => "    ",
+            },
+            escape_controls(&f.label),
+            f.trigger,
+            s(f.started_s),
+            s(f.ended_s),
+            f.affected,
+            s(f.detection_latency_s),
+            s(f.zero_twist_latency_s),
+            s(f.stop_latency_s),
+            f.peak_speed_after_detection_radps
+                .map_or("-".to_string(), |v| format!("{v:.4} rad/s")),
+            match f.detection_bound_s.zip(f.stop_bound_s) {
+                Some((d, st)) => format!(" (bounds {d:.3} s, {st:.3} s)"),
+                None => String::new(),
+            },
+        ));
+    }
     out
 }
 

@@ -388,6 +388,11 @@ impl Controller {
             c.handle_tick(now);
         }
         let measurement = self.ft.latest().copied();
+        // A client that gave up starting never delivers: that is a fault, not a silent wait.
+        if self.ft.state() == FtClientState::Failed {
+            self.supervisor
+                .latch(crate::control::supervisor::FaultCause::FtStartupFailed, now);
+        }
         // Armed with the first sample of a running client: a client that skips the tare
         // (`tare_at_start = false`) runs before any sample has arrived, and arming then would
         // call the sensor stale before it could have answered.

@@ -22,6 +22,13 @@
 //! | 10 | [`FaultCause::CommandOverspeed`] | commanded `|v| > max_tool_speed_mps` (when set) |
 //! | 11 | [`FaultCause::CommandAngularOverspeed`] | commanded `|w| > max_tool_angular_speed_radps` (when set) |
 //! | 12 | [`FaultCause::BusFault`] | the bus backend failed (bus-off, link down); latched by the caller with [`Supervisor::latch`] |
+//! | 13 | [`FaultCause::FtFrozen`] | `ft_frozen_samples` new F/T samples in a row, bit for bit the same (when set) |
+//! | 14 | [`FaultCause::ArmJointLimit`] | the arm reports a joint on its position limit |
+//! | 15 | [`FaultCause::FtStartupFailed`] | the F/T client gave up starting (a calibration that fails its checks, a sensor that never answers); latched by the controller with [`Supervisor::latch`] |
+//!
+//! Cause 13 is tried after all the others (it needs the run of samples); causes 13 and 14 come
+//! from the fault matrix: a sensor that freezes reads plausible forces while the arm presses
+//! on, and a joint on its stop cannot follow the policy, so both must stop the arm.
 //!
 //! `|F|` and `|tau|` are Euclidean norms of the force and moment vectors.
 //!
@@ -66,6 +73,12 @@ pub struct SupervisorConfig {
     /// Largest commanded tool angular speed `|w|` (rad/s), checked on the policy's twist.
     /// Default none (unchecked); bounds (0, 32.767].
     pub max_tool_angular_speed_radps: Option<f64>,
+    /// A frozen sensor: this many new F/T samples in a row, each bit for bit the same as the
+    /// one before, is a fault ([`FaultCause::FtFrozen`]). A real sensor's noise spans many
+    /// counts, so its readings never repeat for long; a noise-free simulated sensor at rest
+    /// repeats itself forever, so leave this off (0) there. Default 0 (off); bounds
+    /// [0, 100000].
+    pub ft_frozen_samples: u32,
 }
 
 impl Default for SupervisorConfig {
@@ -77,6 +90,7 @@ impl Default for SupervisorConfig {
             arm_timeout_s: 0.05,
             max_tool_speed_mps: None,
             max_tool_angular_speed_radps: None,
+            ft_frozen_samples: 0,
         }
     }
 }
@@ -158,6 +172,12 @@ impl SupervisorConfig {
                 "(0, 32.767] rad/s, or omitted",
             )?;
         }
+        bound(
+            self.ft_frozen_samples <= 100_000,
+            "ft_frozen_samples",
+            f64::from(self.ft_frozen_samples),
+            "[0, 100000] samples (0: off)",
+        )?;
         Ok(())
     }
 }
@@ -191,11 +211,18 @@ pub enum FaultCause {
     CommandAngularOverspeed,
     /// The CAN bus failed: the controller went bus-off or the backend's link is down.
     BusFault,
+    /// The F/T sensor repeats the same reading bit for bit (`ft_frozen_samples` in a row).
+    FtFrozen,
+    /// The arm reports a joint on its position limit.
+    ArmJointLimit,
+    /// The F/T client gave up starting: the sensor's calibration failed the client's checks,
+    /// or the sensor never answered.
+    FtStartupFailed,
 }
 
 impl FaultCause {
     /// Every cause, in check order.
-    pub const ALL: [FaultCause; 12] = [
+    pub const ALL: [FaultCause; 15] = [
         FaultCause::CommandNonFinite,
         FaultCause::FtNonFinite,
         FaultCause::ArmNonFinite,
@@ -208,9 +235,12 @@ impl FaultCause {
         FaultCause::CommandOverspeed,
         FaultCause::CommandAngularOverspeed,
         FaultCause::BusFault,
+        FaultCause::FtFrozen,
+        FaultCause::ArmJointLimit,
+        FaultCause::FtStartupFailed,
     ];
 
-    /// The stable numeric code (1..=12, see the module table); 0 is never used.
+    /// The stable numeric code (1..=15, see the module table); 0 is never used.
     pub const fn code(self) -> u32 {
         match self {
             FaultCause::CommandNonFinite => 1,
@@ -225,12 +255,41 @@ impl FaultCause {
             FaultCause::CommandOverspeed => 10,
             FaultCause::CommandAngularOverspeed => 11,
             FaultCause::BusFault => 12,
+            FaultCause::FtFrozen => 13,
+            FaultCause::ArmJointLimit => 14,
+            FaultCause::FtStartupFailed => 15,
         }
     }
 
     /// The cause with `code`, if any.
     pub fn from_code(code: u32) -> Option<Self> {
         FaultCause::ALL.into_iter().find(|c| c.code() == code)
+    }
+
+    /// The name a scenario writes (`expect_fault = "ft_stale"`).
+    pub const fn key(self) -> &'static str {
+        match self {
+            FaultCause::CommandNonFinite => "command_non_finite",
+            FaultCause::FtNonFinite => "ft_non_finite",
+            FaultCause::ArmNonFinite => "arm_non_finite",
+            FaultCause::FtStatusError => "ft_status_error",
+            FaultCause::FtStale => "ft_stale",
+            FaultCause::FtForceOverload => "ft_force_overload",
+            FaultCause::FtTorqueOverload => "ft_torque_overload",
+            FaultCause::ArmFault => "arm_fault",
+            FaultCause::ArmLost => "arm_lost",
+            FaultCause::CommandOverspeed => "command_overspeed",
+            FaultCause::CommandAngularOverspeed => "command_angular_overspeed",
+            FaultCause::BusFault => "bus_fault",
+            FaultCause::FtFrozen => "ft_frozen",
+            FaultCause::ArmJointLimit => "arm_joint_limit",
+            FaultCause::FtStartupFailed => "ft_startup_failed",
+        }
+    }
+
+    /// The cause whose [`FaultCause::key`] is `key`.
+    pub fn from_key(key: &str) -> Option<Self> {
+        FaultCause::ALL.into_iter().find(|c| c.key() == key)
     }
 
     /// A short human-readable name.
@@ -248,6 +307,9 @@ impl FaultCause {
             FaultCause::CommandOverspeed => "commanded linear speed too high",
             FaultCause::CommandAngularOverspeed => "commanded angular speed too high",
             FaultCause::BusFault => "CAN bus failed (bus-off or link down)",
+            FaultCause::FtFrozen => "F/T reading frozen",
+            FaultCause::ArmJointLimit => "arm joint on its limit",
+            FaultCause::FtStartupFailed => "F/T start-up failed",
         }
     }
 }
@@ -286,6 +348,8 @@ pub struct ArmInput {
     pub rx_time: Option<SimTime>,
     /// The arm reports a fault (mode `Fault` or any fault bit).
     pub fault: bool,
+    /// The arm reports a joint on its position limit.
+    pub joint_limit: bool,
     /// Joint angles (rad).
     pub q_rad: Vector6<f64>,
     /// Joint velocities (rad/s).
@@ -343,6 +407,10 @@ pub struct Supervisor {
     arm_timeout: Duration,
     armed_at: Option<SimTime>,
     fault: Option<Fault>,
+    /// The last F/T sample seen (its receive time and wrench) and how many new samples in a
+    /// row repeated it bit for bit.
+    last_ft: Option<(SimTime, [u64; 6])>,
+    repeats: u32,
 }
 
 fn all_finite<'a>(xs: impl IntoIterator<Item = &'a f64>) -> bool {
@@ -359,6 +427,8 @@ impl Supervisor {
             cfg: config,
             armed_at: None,
             fault: None,
+            last_ft: None,
+            repeats: 0,
         })
     }
 
@@ -443,6 +513,9 @@ impl Supervisor {
         if arm.fault {
             return Some(FaultCause::ArmFault);
         }
+        if arm.joint_limit {
+            return Some(FaultCause::ArmJointLimit);
+        }
         let arm_fresh = arm
             .rx_time
             .is_some_and(|t| now.saturating_since(t) <= self.arm_timeout);
@@ -466,6 +539,19 @@ impl Supervisor {
         None
     }
 
+    /// Counts a new F/T sample that repeats the previous one bit for bit.
+    fn count_repeats(&mut self, ft: Option<&FtInput>) {
+        let Some(s) = ft else { return };
+        let w = s.wrench.to_vector();
+        let bits = [0, 1, 2, 3, 4, 5].map(|i| w[i].to_bits());
+        match self.last_ft {
+            Some((t, _)) if t == s.rx_time => return,
+            Some((_, b)) if b == bits => self.repeats = self.repeats.saturating_add(1),
+            _ => self.repeats = 0,
+        }
+        self.last_ft = Some((s.rx_time, bits));
+    }
+
     /// Judges one tick: `ft` is the newest valid F/T sample (`None` if there never was one),
     /// `arm` the arm's last status, `command` the policy's twist. A failing check latches a
     /// [`Fault`]; while a fault is latched or the supervisor is disarmed the verdict is zero.
@@ -476,8 +562,14 @@ impl Supervisor {
         arm: &ArmInput,
         command: &Twist,
     ) -> Verdict {
+        self.count_repeats(ft);
         if self.fault.is_none() {
-            if let Some(cause) = self.diagnose(now, ft, arm, command) {
+            let frozen =
+                self.cfg.ft_frozen_samples > 0 && self.repeats >= self.cfg.ft_frozen_samples;
+            let cause = self
+                .diagnose(now, ft, arm, command)
+                .or(frozen.then_some(FaultCause::FtFrozen));
+            if let Some(cause) = cause {
                 self.fault = Some(Fault { cause, at: now });
             }
         }

@@ -139,6 +139,7 @@ impl JsonBuf {
             Record::CanRx(c) => self.can(c, "rx"),
             Record::CanTx(c) => self.can(c, "tx"),
             Record::Event(e) => self.event(time, e),
+            Record::Fault(f) => self.fault(time, f),
         }
     }
 
@@ -285,6 +286,19 @@ impl JsonBuf {
         self.f64(e.value);
         self.raw(",\"detail\":");
         self.string(e.detail);
+        self.buf.push(b'}');
+    }
+
+    fn fault(&mut self, time: SimTime, f: &super::payload::FaultRecord) {
+        self.open_stamped(time);
+        self.raw(",\"index\":");
+        self.u64(u64::from(f.index));
+        self.raw(",\"kind\":");
+        self.string(f.kind);
+        self.raw(",\"phase\":");
+        self.string(f.phase);
+        self.raw(",\"affected\":");
+        self.u64(f.affected);
         self.buf.push(b'}');
     }
 

@@ -42,8 +42,9 @@ use serde::{Deserialize, Serialize};
 
 pub use output::{OutputPlan, PARTIAL_SUFFIX, partial_path, prepare_output};
 pub use payload::{
-    CanRecord, ContactRecord, EventKind, EventRecord, FrameId, JointStateRecord, PolicyTermsRecord,
-    PoseRecord, RECORDED_TASKS_MAX, Record, TimingRecord, Topic, TwistRecord, WrenchRecord,
+    CanRecord, ContactRecord, EventKind, EventRecord, FaultRecord, FrameId, JointStateRecord,
+    PolicyTermsRecord, PoseRecord, RECORDED_TASKS_MAX, Record, TimingRecord, Topic, TwistRecord,
+    WrenchRecord,
 };
 pub use recover::{
     ChunkSpan, RECOVERY_METADATA, RecordingTail, Recovery, recover_recording, scan_recording,

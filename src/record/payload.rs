@@ -45,11 +45,13 @@ pub enum Topic {
     /// `/arm/tool_twist`: the tool twist the arm executed, `J(q) qdot` of the joint angles
     /// and velocities in its status report, in the frame `/cmd/twist` is commanded in.
     ToolTwist,
+    /// `/faults`: an injected fault began or ended (the scenario's `[[faults]]`).
+    Faults,
 }
 
 impl Topic {
     /// Number of topics.
-    pub const COUNT: usize = 14;
+    pub const COUNT: usize = 15;
 
     /// Every topic, in channel-id order (channel id = index + 1).
     pub const ALL: [Topic; Topic::COUNT] = [
@@ -67,6 +69,7 @@ impl Topic {
         Topic::Stats,
         Topic::ContactEstimate,
         Topic::ToolTwist,
+        Topic::Faults,
     ];
 
     /// The MCAP topic name, e.g. `/ft/measured`.
@@ -86,6 +89,7 @@ impl Topic {
             Topic::Stats => "/stats",
             Topic::ContactEstimate => "/estimate/contact",
             Topic::ToolTwist => "/arm/tool_twist",
+            Topic::Faults => "/faults",
         }
     }
 
@@ -106,6 +110,7 @@ impl Topic {
             Topic::Stats => "stats",
             Topic::ContactEstimate => "estimate_contact",
             Topic::ToolTwist => "arm_tool_twist",
+            Topic::Faults => "faults",
         }
     }
 
@@ -408,6 +413,20 @@ impl EventRecord {
     }
 }
 
+/// An injected fault began or ended (`/faults`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FaultRecord {
+    /// The fault's position in the scenario's `[[faults]]`, from 1 (the scenario's TOML is in
+    /// the recording's metadata).
+    pub index: u32,
+    /// Its kind, as the scenario writes it (`drop`, `ft_stuck`, ...).
+    pub kind: &'static str,
+    /// `"start"` or `"end"`.
+    pub phase: &'static str,
+    /// Frames (or bytes) it had hit by then.
+    pub affected: u64,
+}
+
 /// One value to record. Each variant goes to one [`Topic`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[non_exhaustive]
@@ -438,6 +457,8 @@ pub enum Record {
     CanTx(CanRecord),
     /// To `/events`.
     Event(EventRecord),
+    /// To `/faults`.
+    Fault(FaultRecord),
 }
 
 impl Record {
@@ -457,6 +478,7 @@ impl Record {
             Record::CanRx(_) => Topic::CanRx,
             Record::CanTx(_) => Topic::CanTx,
             Record::Event(_) => Topic::Events,
+            Record::Fault(_) => Topic::Faults,
         }
     }
 }

@@ -73,9 +73,12 @@ pub(crate) fn schema_for(topic: Topic) -> (&'static str, Vec<u8>) {
         | Topic::PolicyTerms
         | Topic::Contact
         | Topic::ContactEstimate => state_schema(topic),
-        Topic::Timing | Topic::CanRx | Topic::CanTx | Topic::Events | Topic::Stats => {
-            run_schema(topic)
-        }
+        Topic::Timing
+        | Topic::CanRx
+        | Topic::CanTx
+        | Topic::Events
+        | Topic::Stats
+        | Topic::Faults => run_schema(topic),
     };
     // Serialising a Value into a Vec cannot fail.
     (name, serde_json::to_vec(&schema).unwrap_or_default())
@@ -272,6 +275,26 @@ fn run_schema(topic: Topic) -> (&'static str, Value) {
                         "code": int("kind-specific code"),
                         "value": num("kind-specific value"),
                         "detail": {"type": "string"},
+                    }),
+                ),
+            )
+        }
+        Topic::Faults => {
+            let kinds: Vec<&str> = firmware_sim::fault::FaultKind::ALL
+                .iter()
+                .map(|k| k.as_str())
+                .collect();
+            (
+                "hilbench.Fault",
+                object(
+                    "hilbench.Fault",
+                    "An injected fault began or ended (the scenario's [[faults]] entry `index`)",
+                    json!({
+                        "timestamp": time(),
+                        "index": int("position in the scenario's [[faults]], from 1"),
+                        "kind": {"type": "string", "enum": kinds},
+                        "phase": {"type": "string", "enum": ["start", "end"]},
+                        "affected": int("frames (or bytes) the fault had hit by then"),
                     }),
                 ),
             )

@@ -97,6 +97,7 @@ const MESSAGE_RECORD_OVERHEAD: u64 = 31;
 /// | `/exec/timing` | `hilbench.ExecTiming` | `tick`, `wake_latency_ns`, `task_exec_ns[]`, `overrun` |
 /// | `/can/rx`, `/can/tx` | `hilbench.CanFrame` | `bus`, `direction`, `id`, `extended`, `rtr`, `dlc`, `data[]` (bytes), `data_hex` |
 /// | `/events` | `hilbench.Event` | `kind` ([`EventKind::as_str`](crate::record::EventKind::as_str)), `code`, `value`, `detail` |
+/// | `/faults` | `hilbench.Fault` | `index` (in the scenario's `[[faults]]`, from 1), `kind`, `phase` (`start`, `end`), `affected` |
 /// | `/stats` | `hilbench.RecorderStats` | `dropped_records`, `records_written`, `messages.<topic key>` |
 ///
 /// # Finishing

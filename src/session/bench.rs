@@ -20,7 +20,10 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
+use firmware_sim::CanFrame;
 use firmware_sim::device::Device;
+use firmware_sim::fault::Events as FaultEvents;
+use firmware_sim::fault::Injector;
 use firmware_sim::rig::Rig;
 use firmware_sim::util::time::SimTime;
 use serde::Serialize;
@@ -47,6 +50,7 @@ use crate::record::CanRecord;
 use crate::record::ContactRecord;
 use crate::record::EventKind;
 use crate::record::EventRecord;
+use crate::record::FaultRecord;
 use crate::record::FrameId;
 use crate::record::JointStateRecord;
 use crate::record::PolicyTermsRecord;
@@ -74,6 +78,8 @@ use crate::runtime::exec::System;
 use crate::runtime::exec::TaskId;
 use crate::runtime::exec::TickTiming;
 use crate::runtime::exec::TimingReport;
+use crate::session::faults::FaultReport;
+use crate::session::faults::FaultWatch;
 use crate::session::scenario::LoadedScenario;
 use crate::session::stop::Stoppable;
 use crate::session::stop::stop;
@@ -226,6 +232,9 @@ pub struct RunReport {
     /// "open_loop"` runs only): the first-order-plus-dead-time model of the executed tool
     /// twist ([`crate::control::identify::fit_steps`]).
     pub step_response: Option<Vec<StepFit>>,
+    /// What each injected fault (`[[faults]]`) did and what came of it, judged
+    /// ([`crate::session::faults`]); empty without faults.
+    pub faults: Vec<FaultReport>,
 }
 
 /// The state of one run: everything the two tasks touch.
@@ -249,6 +258,14 @@ struct Loop {
     out: Option<PathBuf>,
     /// Commands and executed twists for the step-response fit (open-loop runs only).
     response: Option<ResponseLog>,
+    /// The scenario's `[[faults]]` between the rig and the bus (`None` without faults).
+    faults: Option<Injector>,
+    /// Frames the fault layer lets through now: (to the rig, to the controller).
+    fault_frames: (Vec<CanFrame>, Vec<CanFrame>),
+    /// What the run did after the supervisor latched.
+    watch: FaultWatch,
+    /// The scenario (the fault judge's bounds come from its timeouts and rates).
+    scenario_full: Box<crate::session::scenario::Scenario>,
 }
 
 #[derive(Debug, Default)]
@@ -303,41 +320,49 @@ impl System for Loop {
 
     fn run_task(&mut self, task: TaskId, now: SimTime, _tick: u64) -> Result<(), BusError> {
         if task == self.device_task {
-            {
-                self.bus.advance(now);
-                let mut ep = self.bus.endpoint(EndpointId::DEVICE);
-                while let Some(rx) = ep.receive()? {
-                    self.rig.handle_frame(rx.timestamp, &rx.frame);
+            if self.faults.is_some() {
+                return self.device_with_faults(now);
+            }
+            self.bus.advance(now);
+            let mut ep = self.bus.endpoint(EndpointId::DEVICE);
+            while let Some(rx) = ep.receive()? {
+                self.rig.handle_frame(rx.timestamp, &rx.frame);
+            }
+            if let Some((dev, _)) = self.serial.as_mut() {
+                ft300_receive(&mut self.rig, dev, now);
+            }
+            self.rig.handle_tick(now);
+            while let Some(f) = self.rig.poll_transmit() {
+                if ep.transmit(&f).is_err() {
+                    self.device_tx_errors += 1;
                 }
-                if let Some((dev, _)) = self.serial.as_mut() {
-                    ft300_receive(&mut self.rig, dev, now);
-                }
-                self.rig.handle_tick(now);
-                while let Some(f) = self.rig.poll_transmit() {
-                    if ep.transmit(&f).is_err() {
-                        self.device_tx_errors += 1;
-                    }
-                }
-                if let Some((dev, _)) = self.serial.as_mut() {
-                    self.device_tx_errors += ft300_transmit(&mut self.rig, dev);
-                }
+            }
+            if let Some((dev, _)) = self.serial.as_mut() {
+                self.device_tx_errors += ft300_transmit(&mut self.rig, dev, None);
             }
         } else if task == self.controller_task {
-            {
-                let mut bus = RecordingBus {
-                    inner: self.bus.endpoint(EndpointId::CONTROLLER),
-                    sink: self.sink.as_mut(),
-                    now,
-                };
-                if self.stopping {
-                    self.ctrl.shutdown(now, &mut bus)?;
-                }
-                let t = match self.serial.as_mut() {
-                    Some((_, ctl)) => *self.ctrl.step_with_serial(now, &mut bus, ctl)?,
-                    None => *self.ctrl.step(now, &mut bus)?,
-                };
-                self.observe(now, &t);
+            // A stalled host runs nothing; a clock that jumped reads ahead of the bus.
+            let (stalled, ahead_ns) = self
+                .faults
+                .as_ref()
+                .map_or((false, 0), |f| (f.host_stalled(), f.clock_offset_ns()));
+            if stalled {
+                return Ok(());
             }
+            let clock = SimTime::from_nanos(now.as_nanos().saturating_add(ahead_ns));
+            let mut bus = RecordingBus {
+                inner: self.bus.endpoint(EndpointId::CONTROLLER),
+                sink: self.sink.as_mut(),
+                now,
+            };
+            if self.stopping {
+                self.ctrl.shutdown(clock, &mut bus)?;
+            }
+            let t = match self.serial.as_mut() {
+                Some((_, ctl)) => *self.ctrl.step_with_serial(clock, &mut bus, ctl)?,
+                None => *self.ctrl.step(clock, &mut bus)?,
+            };
+            self.observe(now, &t);
         }
         Ok(())
     }
@@ -358,22 +383,65 @@ pub(crate) fn ft300_receive<S: ByteIo>(rig: &mut Rig, link: &mut S, now: SimTime
     }
 }
 
-/// The FT 300 firmware's pending bytes go to the host; returns how many bytes the link
-/// refused (lost, as on a UART with a full FIFO).
-pub(crate) fn ft300_transmit<S: ByteIo>(rig: &mut Rig, link: &mut S) -> u64 {
+/// The FT 300 firmware's pending bytes go to the host, through the fault layer when there is
+/// one; returns how many bytes the link refused (lost, as on a UART with a full FIFO).
+pub(crate) fn ft300_transmit<S: ByteIo>(
+    rig: &mut Rig,
+    link: &mut S,
+    mut faults: Option<&mut Injector>,
+) -> u64 {
     let Some(ft) = rig.ft300_mut() else {
         return 0;
     };
     let mut buf = [0u8; 256];
     let mut lost = 0;
+    let mut faulted = Vec::new();
     loop {
         let n = ft.poll_tx(&mut buf);
         if n == 0 {
             break;
         }
-        lost += (n - link.write(&buf[..n])) as u64;
+        let bytes = match faults.as_deref_mut() {
+            Some(inj) => {
+                faulted.clear();
+                faulted.extend_from_slice(&buf[..n]);
+                inj.serial_to_controller(&mut faulted);
+                &faulted[..]
+            }
+            None => &buf[..n],
+        };
+        lost += (bytes.len() - link.write(bytes)) as u64;
     }
     lost
+}
+
+/// What the fault triggers see of the run: the plant's contact and alignment (the same
+/// 1 deg as the `aligned` event) and whether the gate is closed.
+pub(crate) fn fault_events(truth: &firmware_sim::rig::Truth, gated: bool) -> FaultEvents {
+    let c = &truth.contact;
+    FaultEvents {
+        contact: c.in_contact,
+        aligned: c.in_contact && c.misalignment_rad < 1f64.to_radians(),
+        gated,
+    }
+}
+
+/// Records the fault layer's starts and ends on `/faults`.
+pub(crate) fn record_fault_log(inj: &mut Injector, sink: Option<&mut RecordSink>) {
+    let mut sink = sink;
+    for e in inj.drain_log() {
+        if let Some(s) = sink.as_deref_mut() {
+            s.push(
+                e.at,
+                Record::Fault(FaultRecord {
+                    index: e.index as u32 + 1,
+                    kind: e.kind.as_str(),
+                    phase: e.phase.as_str(),
+                    affected: e.affected,
+                }),
+            );
+        }
+    }
 }
 
 /// What the summary and the recording see of the world in one tick: the rig's ground truth
@@ -580,8 +648,64 @@ fn record_events(
 }
 
 impl Loop {
+    /// The device task with the fault layer between the rig and the bus (module docs of
+    /// [`firmware_sim::fault`]).
+    fn device_with_faults(&mut self, now: SimTime) -> Result<(), BusError> {
+        let Some(inj) = self.faults.as_mut() else {
+            return Ok(());
+        };
+        let (to_rig, to_ctl) = &mut self.fault_frames;
+        to_rig.clear();
+        to_ctl.clear();
+        inj.update(
+            now,
+            fault_events(self.rig.truth(), self.events.gated),
+            &mut self.rig,
+        );
+        record_fault_log(inj, self.sink.as_mut());
+        self.bus.advance(now);
+        let mut ep = self.bus.endpoint(EndpointId::DEVICE);
+        while let Some(rx) = ep.receive()? {
+            inj.to_device(rx.frame, to_rig);
+        }
+        inj.release(to_rig, to_ctl);
+        for f in to_rig.drain(..) {
+            self.rig.handle_frame(now, &f);
+        }
+        if let Some((dev, _)) = self.serial.as_mut() {
+            if inj.link_down() {
+                let mut sink = [0u8; 256];
+                while dev.read(&mut sink) > 0 {}
+            } else {
+                ft300_receive(&mut self.rig, dev, now);
+            }
+        }
+        self.rig.handle_tick(now);
+        while let Some(f) = self.rig.poll_transmit() {
+            inj.to_controller(f, to_ctl);
+        }
+        for f in to_ctl.drain(..) {
+            if ep.transmit(&f).is_err() {
+                self.device_tx_errors += 1;
+            }
+        }
+        if let Some((dev, _)) = self.serial.as_mut() {
+            self.device_tx_errors += ft300_transmit(&mut self.rig, dev, Some(inj));
+        }
+        record_fault_log(inj, self.sink.as_mut());
+        Ok(())
+    }
+
     fn observe(&mut self, now: SimTime, t: &ControllerTick) {
         log_response(self.response.as_mut(), now, t);
+        let truth = self.rig.truth();
+        self.watch.observe(
+            now.as_secs_f64(),
+            self.ctrl.fault(),
+            t.command_sent,
+            t.command.to_vector().iter().all(|v| *v == 0.0),
+            truth.qdot_radps.amax(),
+        );
         let view = TickView::from_truth(self.rig.truth());
         observe_tick(
             now,
@@ -909,6 +1033,27 @@ pub(crate) fn finish_recording<C: Clock>(
     Ok(Some(h.finish()?))
 }
 
+/// The fault layer of the scenario's `[[faults]]` (`None` without any), drawing from `seed`.
+pub(crate) fn injector_for(
+    loaded: &LoadedScenario,
+    seed: u64,
+) -> Result<Option<Injector>, BenchError> {
+    let sc = &loaded.scenario;
+    if sc.faults.is_empty() {
+        return Ok(None);
+    }
+    let ctx = firmware_sim::fault::Context {
+        tick_ns: sc.executor.period_us * 1000,
+        ft300: sc.controller.sensor == FtSensorKind::Ft300,
+    };
+    Injector::new(&sc.faults, seed, ctx)
+        .map(Some)
+        .map_err(|(i, e)| BenchError::Scenario {
+            origin: loaded.origin.clone(),
+            message: format!("faults[{i}].{}: {}", e.key, e.message),
+        })
+}
+
 fn build(
     loaded: &LoadedScenario,
     opts: &RunOptions<'_>,
@@ -948,6 +1093,7 @@ fn build(
         .map_err(|e| BenchError::Exec(e.to_string()))?;
     let serial = (sc.controller.sensor == FtSensorKind::Ft300)
         .then(|| BytePipe::pair(crate::can::serial::RING_BYTES));
+    let faults = injector_for(loaded, seed)?;
     let sys = Loop {
         bus,
         serial,
@@ -966,6 +1112,10 @@ fn build(
         out: opts.out.clone(),
         response: (law_name.is_none() && sc.controller.law == LawKind::OpenLoop)
             .then(|| response_log_for(sc, duration_s)),
+        faults,
+        fault_frames: (Vec::with_capacity(64), Vec::with_capacity(64)),
+        watch: FaultWatch::default(),
+        scenario_full: Box::new(sc.clone()),
     };
     let end = SimTime::from_nanos((duration_s * 1e9).round() as u64);
     Ok(Parts {
@@ -1176,6 +1326,25 @@ impl<C: Clock> Bench<C> {
         if ended_by == ENDED_BY_SIGNAL {
             summary.mark_interrupted();
         }
+        let faults = match &sys.faults {
+            Some(inj) => {
+                let specs: Vec<_> = inj.specs().cloned().collect();
+                let mut reports = crate::session::faults::reports(
+                    &specs,
+                    &inj.outcomes(),
+                    &sys.watch,
+                    &sys.scenario_full,
+                );
+                crate::session::faults::judge(
+                    &mut summary,
+                    &mut reports,
+                    &specs,
+                    inj.frames_made_bad(),
+                );
+                reports
+            }
+            None => Vec::new(),
+        };
         RunReport {
             scenario: sys.scenario.clone(),
             seed: self.seed,
@@ -1193,6 +1362,7 @@ impl<C: Clock> Bench<C> {
             overrun_policy: self.exec.config().overrun,
             errors,
             step_response,
+            faults,
         }
     }
 

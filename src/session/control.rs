@@ -449,6 +449,8 @@ impl ControlLoop {
             overrun_policy: end.overrun_policy,
             errors,
             step_response,
+            // The faults of a split run are the emulator's (device side).
+            faults: Vec::new(),
         }
     }
 }

@@ -407,7 +407,7 @@ impl System for EmuLoop {
         self.rig.handle_tick(now);
         self.transmit_pending();
         if let Some(link) = self.serial.as_mut() {
-            self.counters.serial_bytes_lost += ft300_transmit(&mut self.rig, link);
+            self.counters.serial_bytes_lost += ft300_transmit(&mut self.rig, link, None);
         }
         Ok(())
     }

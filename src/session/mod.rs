@@ -8,6 +8,7 @@
 pub mod bench;
 pub mod control;
 pub mod emulate;
+pub mod faults;
 pub mod judge;
 pub mod scenario;
 pub mod split;

@@ -150,6 +150,11 @@ struct Held {
     next: usize,
 }
 
+/// Frames a second a 1 Mbit/s CAN bus carries at most: an 8-byte standard data frame is
+/// 111 bits before stuffing plus 3 bits of interframe space, about 114 bits (a calculation
+/// from the frame format, not a measurement).
+pub const BUS_FRAMES_PER_S: f64 = 1e6 / 114.0;
+
 /// The random stream of fault `index` (one per fault, apart from the rig's own streams).
 const STREAM_FAULTS: u64 = 0x4641_554C_5400_0000;
 
@@ -437,6 +442,17 @@ impl Injector {
                 FaultKind::BusOff | FaultKind::LinkDisconnect => {
                     self.hit(i);
                     return;
+                }
+                FaultKind::Babble => {
+                    // A babbler that fills the bus wins every arbitration against a frame
+                    // of lower priority (a higher id): that frame never gets on the bus.
+                    let spec = &self.slots[i].spec;
+                    let full = spec.rate_hz.unwrap_or(2000.0) >= BUS_FRAMES_PER_S;
+                    if full && id.is_some_and(|id| id > spec.babble_id.unwrap_or(0)) {
+                        self.hit(i);
+                        return;
+                    }
+                    continue;
                 }
                 FaultKind::ErrorPassive if way == Way::ToController => {
                     self.hit(i);
@@ -757,8 +773,10 @@ impl Injector {
     }
 
     /// Frames the faults changed so that a receiver must refuse them (corrupted bits, a
-    /// wrong DLC, a bad CRC, a repeated counter, a babbler's random frames on a device's id,
-    /// garbage calibration), for the judge: a receiver refusing these is doing its job.
+    /// wrong DLC, a bad CRC, a repeated counter, a duplicate or a late frame whose counter is
+    /// stale, a babbler's random frames, garbage calibration, a lost or corrupted FT 300 byte
+    /// spoiling the stream frame it is in), for the judge: a receiver refusing these is
+    /// doing its job.
     pub fn frames_made_bad(&self) -> u64 {
         self.slots
             .iter()
@@ -777,6 +795,8 @@ impl Injector {
                         | FaultKind::Delay
                         | FaultKind::ErrorFrames
                         | FaultKind::ErrorPassive
+                        | FaultKind::Ft300ByteLoss
+                        | FaultKind::Ft300Corrupt
                 )
             })
             .map(|s| s.affected)

@@ -27,7 +27,9 @@ pub enum FaultKind {
     /// (CRC recomputed, so only the counter check can catch them).
     RepeatCounter,
     /// Bus: a babbling node floods `babble_id` with `rate_hz` frames per second of random
-    /// data, heard by both sides.
+    /// data, heard by both sides. At or above the bus's capacity
+    /// ([`crate::fault::BUS_FRAMES_PER_S`]) it starves every frame of lower priority (a
+    /// higher id): those never get on the bus.
     Babble,
     /// Bus: the device's node is bus-off: it sends and receives nothing.
     BusOff,

@@ -303,6 +303,7 @@ impl From<&ArmState> for ArmInput {
         ArmInput {
             rx_time: s.complete.then_some(s.rx_time),
             fault: s.mode == proto::Mode::Fault || !s.faults.is_empty(),
+            joint_limit: s.flags.contains(proto::Flags::JOINT_LIMIT),
             q_rad: s.q_rad,
             qdot_radps: s.qdot_radps,
             tool_pose_base: s.tool_pose_base,
@@ -335,6 +336,10 @@ pub struct ClientCounters {
     pub reports_incomplete: u64,
     /// Reports lost between two complete ones, from gaps in the report counter (mod 16).
     pub reports_missed: u64,
+    /// Complete reports with the same counter as the previous one: a frozen arm repeating
+    /// itself (or a bus replaying it). Not published: the state stays as old as it is, so a
+    /// frozen arm goes stale and trips the supervisor's arm timeout.
+    pub reports_repeated: u64,
     /// Status frames received twice within one report (the later copy is used).
     pub duplicate_frames: u64,
     /// Frames on arm status ids refused for a bad CRC.
@@ -616,11 +621,15 @@ impl Client {
     }
 
     fn publish(&mut self, now: SimTime) {
+        self.assembly_mask = 0;
         if self.state.complete {
             let gap = self.assembly.counter.delta_since(self.state.counter);
+            if gap == 0 {
+                self.counters.reports_repeated += 1;
+                return;
+            }
             self.counters.reports_missed += u64::from(gap.saturating_sub(1));
         }
-        self.assembly_mask = 0;
         let (tool_twist_base, tool_twist_tool) =
             executed_twists(&self.chain, &self.assembly.q_rad, &self.assembly.qdot_radps);
         self.state = ArmState {

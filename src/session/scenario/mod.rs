@@ -125,6 +125,10 @@ pub struct Scenario {
     pub bus: BusParams,
     /// Pass/fail criteria.
     pub acceptance: Acceptance,
+    /// Faults injected into the run (`[[faults]]`, none by default), each with what it must
+    /// lead to: see [`firmware_sim::fault`] and `hil/scenarios/README.md`.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<firmware_sim::fault::FaultSpec>,
 }
 
 impl Default for Scenario {
@@ -146,6 +150,7 @@ impl Default for Scenario {
             supervisor: SupervisorConfig::default(),
             bus: BusParams::default(),
             acceptance: Acceptance::default(),
+            faults: Vec::new(),
         }
     }
 }
@@ -290,7 +295,49 @@ impl Scenario {
         self.check_control()?;
         self.check_open_loop()?;
         self.check_bus_and_acceptance()?;
+        self.check_faults()?;
         self.check_start_pose()
+    }
+
+    /// Every `[[faults]]` entry: its own bounds and keys, a start within the run, and a
+    /// supervisor fault name that exists.
+    fn check_faults(&self) -> Result<(), Problem> {
+        let ft300 = self.controller.sensor == crate::control::controller::FtSensorKind::Ft300;
+        for (i, f) in self.faults.iter().enumerate() {
+            let at = |key: &str, message: String| {
+                Problem::new(
+                    format!("faults[{i}].{key}"),
+                    format!("fault {}: {message}", i + 1),
+                )
+            };
+            f.validate(ft300).map_err(|e| at(e.key, e.message))?;
+            if f.on.is_none() && f.at_s.unwrap_or(0.0) >= self.duration_s {
+                return Err(at(
+                    "at_s",
+                    format!(
+                        "starts at {} s, at or after the end of the run ({} s)",
+                        f.at_s.unwrap_or(0.0),
+                        self.duration_s
+                    ),
+                ));
+            }
+            if let Some(name) = &f.expect_fault {
+                if crate::control::supervisor::FaultCause::from_key(name).is_none() {
+                    let names: Vec<&str> = crate::control::supervisor::FaultCause::ALL
+                        .iter()
+                        .map(|c| c.key())
+                        .collect();
+                    return Err(at(
+                        "expect_fault",
+                        format!(
+                            "no supervisor fault is named '{name}': use one of {}",
+                            names.join(", ")
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
     }
     /// The initial joint angles (rad): `start.q0_deg`, or the ready pose rotated by
     /// `start.tilt_deg` and shifted by `start.offset_m`, solved by inverse kinematics.
