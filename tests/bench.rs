@@ -144,8 +144,11 @@ fn the_recording_ends_with_the_wake_latency_histogram_of_every_tick() {
 fn a_sensor_that_goes_silent_faults_the_supervisor_and_stops_the_arm() {
     // The sensor answers at 1 kHz until a RESET puts its firmware into a 10 ms reboot window,
     // longer than the supervisor's 5 ms F/T timeout.
-    let mut text = Scenario::resolve("bottle").unwrap().text;
-    text.push_str("\n[supervisor]\nft_timeout_s = 0.005\n");
+    let text = Scenario::resolve("bottle").unwrap().text.replacen(
+        "\n[supervisor]",
+        "\n[supervisor]\nft_timeout_s = 0.005\n",
+        1,
+    );
     let loaded = Scenario::from_toml_str(&text, "silent.toml").unwrap();
     let mut bench = Bench::simulated(&loaded, &RunOptions::default()).unwrap();
     bench.run_until(SimTime::from_millis(1000), None).unwrap();

@@ -143,6 +143,12 @@ fn surf() -> impl Strategy<Value = Surf> {
 }
 
 /// The grasping scenario of a case, with its acceptance criteria.
+/// The fraction of the default sensor noise below which the property cases turn the
+/// frozen-sensor check off: at 0.015x a plane case trips it in free space, before contact
+/// (`at_the_edge_a_quiet_sensor_trips_the_frozen_check`), so the check keeps a margin of
+/// about 7x above that.
+const FROZEN_CHECK_MIN_NOISE: f64 = 0.1;
+
 fn grasp_scenario(
     tilt: [f64; 2],
     s: &Surf,
@@ -200,6 +206,14 @@ fn grasp_scenario(
     sc.sensor.noise_std_torque_nm = d.noise_std_torque_nm.map(|x| x * noise);
     sc.sensor.drift_std_force_n = d.drift_std_force_n.map(|x| x * noise);
     sc.sensor.drift_std_torque_nm = d.drift_std_torque_nm.map(|x| x * noise);
+    if noise < FROZEN_CHECK_MIN_NOISE {
+        // A quiet sensor repeats its reading at rest, bit for bit, as only a frozen real one
+        // does: its noise no longer spans a count of the gauges. The frozen-sensor check is
+        // for sensors as noisy as real ones, so it is off below this fraction of the default
+        // noise (the scenario loader refuses it with no noise at all);
+        // `at_the_edge_a_quiet_sensor_trips_the_frozen_check` pins what it does there.
+        sc.supervisor.ft_frozen_samples = 0;
+    }
     sc.policy.b_f_linear = sc.policy.b_f_linear.map(|x| x * gain);
     sc.policy.b_f_angular = sc.policy.b_f_angular.map(|x| x * gain);
     sc.acceptance = Acceptance {
@@ -484,6 +498,34 @@ fn the_envelope_corners_meet_property_2() {
 
 /// The edges of property 1's envelope, pinned: what the bench does just outside it.
 ///
+/// The frozen-sensor check (`[supervisor] ft_frozen_samples`, on in bottle) needs a sensor
+/// whose noise spans a count of its gauges. At 0.015x the default noise, with the tool in free
+/// space (no load), 50 readings in a row come out bit for bit the same, as a frozen sensor's
+/// would, and the check latches `ft_frozen` before contact; at 0.1x and above the property
+/// cases keep it on.
+#[test]
+fn at_the_edge_a_quiet_sensor_trips_the_frozen_check() {
+    let mut sc = grasp_scenario([0.0, 0.0], &Surf::Plane, 0.010, 0.0148, 0.75, 1);
+    sc.supervisor.ft_frozen_samples = 50;
+    let loaded = Scenario::from_toml_str(&sc.to_toml(), "edge").unwrap();
+    let report = run(&loaded, &RunOptions::default()).unwrap();
+    let fault = report.fault.expect("the check latches");
+    assert_eq!(fault.cause, hilbench::FaultCause::FtFrozen);
+    assert!(report.summary.time_to_contact_s.is_none(), "before contact");
+    let mut sc = grasp_scenario(
+        [0.0, 0.0],
+        &Surf::Plane,
+        0.010,
+        FROZEN_CHECK_MIN_NOISE,
+        0.75,
+        1,
+    );
+    sc.supervisor.ft_frozen_samples = 50;
+    let loaded = Scenario::from_toml_str(&sc.to_toml(), "edge").unwrap();
+    let report = run(&loaded, &RunOptions::default()).unwrap();
+    assert!(report.fault.is_none(), "{:?}", report.fault);
+}
+
 /// Spheres start at two plate radii (0.07 m). With the bristle friction a 0.05 m sphere also
 /// converges at all four tilt corners (aligned by 8.0-15.5 s at gain 0.75, printed by this
 /// test), but at 0.04 m a 30 deg start tilt lets the plate roll off the cap: contact is lost,

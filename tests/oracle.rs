@@ -118,6 +118,8 @@ fn in_paper_mode_the_plate_turns_flat_at_the_rate_r_f_dz_gives() {
         s.sensor.noise_std_torque_nm = [0.0; 3];
         s.sensor.drift_std_force_n = [0.0; 3];
         s.sensor.drift_std_torque_nm = [0.0; 3];
+        // A noise-free sensor repeats itself at rest: no frozen-sensor check.
+        s.supervisor.ft_frozen_samples = 0;
     });
     let sc = &loaded.scenario;
     let k_rot = sc.contact.plate_radius_m * sc.policy.f_dz_n;

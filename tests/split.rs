@@ -528,3 +528,49 @@ fn the_stop_window_records_the_zero_command_it_sends() {
     );
     assert!(commands_zero_after(&rec, stop_ns));
 }
+
+#[test]
+fn the_emulator_injects_the_scenarios_faults_device_side() {
+    // The same `[[faults]]` as in-process, carried out by the emulator: an emergency stop
+    // 2 s in reaches the controller as the arm's own fault report.
+    let mut text = scenario().text;
+    text.push_str("\n[[faults]]\nkind = \"arm_estop\"\nat_s = 2.0\n");
+    let loaded = Scenario::from_toml_str(&text, "split-faults.toml").unwrap();
+    let emu = RunningEmulator::start(&loaded, slcan_tcp_any_port(), None, None);
+    let can = can_of(&emu.endpoints);
+    let out = tmp("slcan-tcp-faults.mcap");
+    let ctrl = run_controller(&loaded, can, None, &out, Some(4.0)).unwrap();
+    let emu = emu.finish();
+    assert_eq!(
+        ctrl.fault.map(|f| f.cause),
+        Some(FaultCause::ArmFault),
+        "{:?}",
+        ctrl.errors
+    );
+    assert!(!ctrl.summary.passed, "a run with an unexpected fault fails");
+    let started: Vec<_> = emu
+        .faults
+        .iter()
+        .filter(|f| f.kind == "arm_estop" && f.phase == "start")
+        .collect();
+    assert_eq!(started.len(), 1, "{:?}", emu.faults);
+    assert!((started[0].at_s - 2.0).abs() < 0.01, "{:?}", started[0]);
+    assert!(emu.final_joint_speed_radps < 1e-3, "the faulted arm halted");
+}
+
+#[test]
+fn the_emulator_refuses_a_fault_of_the_controllers_host() {
+    let mut text = scenario().text;
+    text.push_str("\n[[faults]]\nkind = \"host_stall\"\nat_s = 1.0\nduration_s = 0.1\n");
+    let loaded = Scenario::from_toml_str(&text, "split-host-fault.toml").unwrap();
+    let opts = emulate::Options {
+        can: Some(slcan_tcp_any_port()),
+        ..emulate::Options::default()
+    };
+    let e = Emulator::open(&loaded, &opts).err().expect("refused");
+    let e = e.to_string();
+    assert!(
+        e.contains("faults[0].kind") && e.contains("controller's host"),
+        "{e}"
+    );
+}

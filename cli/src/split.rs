@@ -226,6 +226,12 @@ fn emulate_summary(report: &hilbench::session::emulate::Report) -> Vec<String> {
         report.timing.clock.wake_latency.max_ns / 1000,
     )];
     lines.push(format!("  {}", link_line(&report.link)));
+    for f in &report.faults {
+        lines.push(format!(
+            "  fault {} ({}) {} at {:.3} s, {} hit",
+            f.index, f.kind, f.phase, f.at_s, f.affected
+        ));
+    }
     if let Some(h) = &report.slcan_hosts {
         lines.push(format!(
             "  SLCAN hosts: {} served, {} refused (busy), disconnected {} idle, {} mid-line, {} \

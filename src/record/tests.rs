@@ -88,6 +88,12 @@ fn tick_records(k: u64) -> Vec<Record> {
             value: x,
             detail: "first touch",
         }),
+        Record::Fault(crate::record::FaultRecord {
+            index: 1,
+            kind: "drop",
+            phase: if k % 2 == 0 { "start" } else { "end" },
+            affected: k,
+        }),
     ]
 }
 
@@ -157,8 +163,8 @@ fn round_trip_preserves_topics_schemas_counts_and_fields() {
     );
 
     let file_stats = summary.stats.as_ref().expect("statistics");
-    assert_eq!(file_stats.message_count, 20 * 13 + 1);
-    assert_eq!(stats.records_written, 20 * 13);
+    assert_eq!(file_stats.message_count, 20 * 14 + 1);
+    assert_eq!(stats.records_written, 20 * 14);
     assert_eq!(stats.dropped_records, 0);
     for t in Topic::ALL {
         let want = if t == Topic::Stats { 1 } else { 20 };
@@ -170,7 +176,7 @@ fn round_trip_preserves_topics_schemas_counts_and_fields() {
     assert_eq!(file_stats.message_end_time, 19_000_000);
 
     let msgs = messages(&bytes);
-    assert_eq!(msgs.len(), 20 * 13 + 1);
+    assert_eq!(msgs.len(), 20 * 14 + 1);
     for m in &msgs {
         assert_eq!(m.log_time, m.publish_time);
         let v = json_of(m);
@@ -227,9 +233,10 @@ fn round_trip_preserves_topics_schemas_counts_and_fields() {
     assert_eq!(last.log_time, 19_000_000);
     let s = json_of(last);
     assert_eq!(s["dropped_records"], 0);
-    assert_eq!(s["records_written"], 260);
+    assert_eq!(s["records_written"], 280);
     assert_eq!(s["messages"]["estimate_contact"], 20);
     assert_eq!(s["messages"]["arm_tool_twist"], 20);
+    assert_eq!(s["messages"]["faults"], 20);
     assert_eq!(s["messages"]["can_tx"], 20);
 }
 
@@ -262,7 +269,7 @@ fn small_chunks_still_deterministic_and_readable() {
     assert!(a == b);
     let summary = mcap::Summary::read(&a).expect("summary").expect("some");
     assert!(summary.chunk_indexes.len() > 1, "expected several chunks");
-    assert_eq!(messages(&a).len(), 200 * 13 + 1);
+    assert_eq!(messages(&a).len(), 200 * 14 + 1);
 }
 
 #[test]
@@ -824,8 +831,8 @@ fn a_full_disk_is_visible_on_the_sink_at_once_and_what_came_before_reads_back() 
     let (mut sink, handle) =
         Recorder::create_with_writer(out.clone(), &meta(0), opts).expect("create");
     assert!(!sink.writer_failed());
-    // Push until the sink reports the failure. One tick is 13 records; a 50 ms chunk is
-    // 650. When the failing chunk was taken from the ring, at most the ring and one chunk
+    // Push until the sink reports the failure. One tick is 14 records; a 50 ms chunk is
+    // 700. When the failing chunk was taken from the ring, at most the ring and one chunk
     // more can have been pushed.
     let mut pushed = 0u64;
     let mut failed_at = None;

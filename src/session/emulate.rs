@@ -7,6 +7,7 @@ use crate::can::CanBus;
 use crate::can::Received;
 use crate::can::bridge::TransportError;
 use crate::can::serial;
+use crate::can::serial::ByteIo;
 use crate::can::slcan;
 use crate::can::spec::BusOptions;
 use crate::can::spec::BusSpec;
@@ -27,12 +28,16 @@ use crate::runtime::exec::TaskId;
 use crate::runtime::exec::TickTiming;
 use crate::runtime::exec::TimingReport;
 use crate::session::bench::BenchError;
+use crate::session::bench::fault_events;
 use crate::session::bench::ft300_receive;
 use crate::session::bench::ft300_transmit;
+use crate::session::bench::injector_for;
 use crate::session::bench::realtime_executor;
 use crate::session::scenario::LoadedScenario;
 use crate::session::stop::{self as stop_path, Stoppable};
+use firmware_sim::CanFrame;
 use firmware_sim::device::Device;
+use firmware_sim::fault::Injector;
 use firmware_sim::rig::Rig;
 use firmware_sim::util::time::SimTime;
 use serde::Serialize;
@@ -307,19 +312,101 @@ struct EmuLoop {
     hosts_seen: u64,
     /// Start each new controller session from the scenario's start (the default).
     reset_between_sessions: bool,
+    /// The scenario's `[[faults]]`, device side (`None` without faults); built again with
+    /// the rig for a new session.
+    faults: Option<Injector>,
+    /// The injector as built, to start it again for a new session.
+    faults_fresh: Option<Injector>,
+    /// Frames the fault layer lets through now: (to the rig, to the host).
+    fault_frames: (Vec<CanFrame>, Vec<CanFrame>),
+    /// The policy's gate parameters `(alpha, F_s)`, for the `gated` trigger: the device
+    /// has no controller to ask, so it computes the gate from the true lateral force.
+    gate: (f64, f64),
+    /// The faults' starts and ends so far (at most [`FAULT_LOG_MAX`]).
+    fault_log: Vec<FaultLine>,
+}
+
+/// Most fault starts and ends an emulator's report keeps (every session's).
+pub const FAULT_LOG_MAX: usize = 4096;
+
+/// An injected fault began or ended, device side.
+#[derive(Debug, Clone, Serialize)]
+pub struct FaultLine {
+    /// Position in the scenario's `[[faults]]`, from 1.
+    pub index: usize,
+    /// The kind.
+    pub kind: &'static str,
+    /// `start` or `end`.
+    pub phase: &'static str,
+    /// When, on the rig's clock of its session (s).
+    pub at_s: f64,
+    /// Frames or bytes it had hit by then.
+    pub affected: u64,
 }
 
 /// Silence from the host longer than this, then a frame, is a new controller session.
 pub const SESSION_GAP_S: f64 = 1.0;
 
 impl EmuLoop {
-    /// Puts what the rig has to send on the bus.
+    /// Puts what the rig has to send on the bus, through the fault layer when there is one.
     fn transmit_pending(&mut self) {
+        let out = &mut self.fault_frames.1;
         while let Some(f) = self.rig.poll_transmit() {
+            match self.faults.as_mut() {
+                Some(inj) => inj.to_controller(f, out),
+                None => out.push(f),
+            }
+        }
+        for f in out.drain(..) {
             match self.bus.transmit(&f) {
                 Ok(()) => self.counters.frames_sent += 1,
                 Err(_) => self.counters.transmit_errors += 1,
             }
+        }
+    }
+
+    /// A frame from the host, through the fault layer, to the rig at `at`.
+    fn deliver(&mut self, at: SimTime, frame: CanFrame) {
+        match self.faults.as_mut() {
+            Some(inj) => {
+                let into = &mut self.fault_frames.0;
+                inj.to_device(frame, into);
+                for f in into.drain(..) {
+                    self.rig.handle_frame(at, &f);
+                }
+            }
+            None => self.rig.handle_frame(at, &frame),
+        }
+    }
+
+    /// The fault layer's tick at rig time `now`: starts and ends faults (the `gated` trigger
+    /// from the true lateral force through the policy's gate), and hands over the frames
+    /// that come due; each start and end goes into the report.
+    fn faults_tick(&mut self, now: SimTime) {
+        let Some(inj) = self.faults.as_mut() else {
+            return;
+        };
+        let truth = self.rig.truth();
+        let (alpha, f_s) = self.gate;
+        let f_y = truth.contact.wrench_sensor.force_n.y;
+        let gate = 1.0 - alpha * (f_y.abs() / f_s).tanh();
+        let gated = truth.contact.in_contact && gate < crate::session::summary::GATED_BELOW;
+        inj.update(now, fault_events(truth, gated), &mut self.rig);
+        for e in inj.drain_log() {
+            if self.fault_log.len() < FAULT_LOG_MAX {
+                self.fault_log.push(FaultLine {
+                    index: e.index + 1,
+                    kind: e.kind.as_str(),
+                    phase: e.phase.as_str(),
+                    at_s: e.at.as_secs_f64(),
+                    affected: e.affected,
+                });
+            }
+        }
+        let (into, out) = &mut self.fault_frames;
+        inj.release(into, out);
+        for f in into.drain(..) {
+            self.rig.handle_frame(now, &f);
         }
     }
 }
@@ -358,6 +445,7 @@ impl EmuLoop {
         match Rig::new(&self.rig_config, self.seed) {
             Ok(rig) => {
                 self.rig = rig;
+                self.faults.clone_from(&self.faults_fresh);
                 self.origin = now;
                 self.counters.rig_resets += 1;
             }
@@ -385,7 +473,7 @@ impl System for EmuLoop {
                             .saturating_since(self.origin)
                             .as_nanos() as u64,
                     );
-                    self.rig.handle_frame(at, &rx.frame);
+                    self.deliver(at, rx.frame);
                     // A board puts each reply on the bus before the next request arrives;
                     // after a stall many requests arrive in one tick, and holding all their
                     // replies until the end of it would overflow the firmware's reply queue
@@ -401,13 +489,21 @@ impl System for EmuLoop {
         }
         self.watch_session(now, false);
         let now = SimTime::from_nanos(now.saturating_since(self.origin).as_nanos() as u64);
+        self.faults_tick(now);
+        let link_down = self.faults.as_ref().is_some_and(Injector::link_down);
         if let Some(link) = self.serial.as_mut() {
-            ft300_receive(&mut self.rig, link, now);
+            if link_down {
+                let mut sink = [0u8; 256];
+                while link.read(&mut sink) > 0 {}
+            } else {
+                ft300_receive(&mut self.rig, link, now);
+            }
         }
         self.rig.handle_tick(now);
         self.transmit_pending();
         if let Some(link) = self.serial.as_mut() {
-            self.counters.serial_bytes_lost += ft300_transmit(&mut self.rig, link, None);
+            self.counters.serial_bytes_lost +=
+                ft300_transmit(&mut self.rig, link, self.faults.as_mut());
         }
         Ok(())
     }
@@ -460,6 +556,8 @@ pub struct Report {
     pub arm_rejected: u64,
     /// Frames the NETCANOEM firmware refused.
     pub netcanoem_rejected: u64,
+    /// The scenario's `[[faults]]` as they began and ended, device side.
+    pub faults: Vec<FaultLine>,
     /// Ground truth at the end: in contact.
     pub final_in_contact: bool,
     /// Ground truth at the end: misalignment (deg).
@@ -528,6 +626,26 @@ impl Emulator {
         let mut rig_cfg = sc.rig_config().map_err(scenario_err)?;
         rig_cfg.ft300_enabled = opts.ft300.is_some();
         let rig = Rig::new(&rig_cfg, seed).map_err(|e| scenario_err(e.to_string()))?;
+        // The controller's host is not the emulator's: its faults cannot run here.
+        if let Some((i, f)) = sc
+            .faults
+            .iter()
+            .enumerate()
+            .find(|(_, f)| f.kind.group() == firmware_sim::fault::FaultGroup::Host)
+        {
+            return Err(scenario_err(format!(
+                "faults[{i}].kind: fault {}: `{}` acts on the controller's host, and the \
+                 emulator is the device: run it in-process with `hilbench run`",
+                i + 1,
+                f.kind
+            )));
+        }
+        let mut device_side = loaded.clone();
+        if opts.ft300.is_some() {
+            device_side.scenario.controller.sensor =
+                crate::control::controller::FtSensorKind::Ft300;
+        }
+        let faults = injector_for(&device_side, seed)?;
         let bus_opts = io_off_rt_core(&opts.bus, &opts.setup);
         let (bus, can_ep) = open_device_bus(
             spec,
@@ -582,6 +700,11 @@ impl Emulator {
                 last_rx: None,
                 hosts_seen: 0,
                 reset_between_sessions: !opts.keep_state,
+                faults_fresh: faults.clone(),
+                faults,
+                fault_frames: (Vec::with_capacity(64), Vec::with_capacity(64)),
+                gate: (sc.policy.alpha, sc.policy.f_s_n),
+                fault_log: Vec::new(),
             },
             task,
             endpoints,
@@ -660,6 +783,7 @@ impl Emulator {
             final_misalignment_deg: c.misalignment_rad.to_degrees(),
             final_contact_force_n: -c.wrench_sensor.force_n.z,
             final_joint_speed_radps: truth.qdot_radps.amax(),
+            faults: std::mem::take(&mut self.sys.fault_log),
             timing,
             realtime: self.realtime,
             errors,

@@ -53,9 +53,15 @@ fn scenario() -> LoadedScenario {
         1,
     );
     text = text_;
+    // bottle.toml has a [supervisor] table (its frozen-sensor check): the timeouts join it.
+    assert!(text.contains("\n[supervisor]"), "bottle.toml has a [supervisor] table");
+    text = text.replacen(
+        "\n[supervisor]",
+        "\n[supervisor]\nft_timeout_s = 0.5\narm_timeout_s = 0.5\n",
+        1,
+    );
     text.push_str(
         "\n[executor]\noverrun = \"log_only\"\n\
-         \n[supervisor]\nft_timeout_s = 0.5\narm_timeout_s = 0.5\n\
          \n[controller.ft]\nstale_timeout_ms = 500\ntare_samples = 50\n\
          \n[controller.arm]\nstatus_timeout_s = 0.5\n",
     );

@@ -302,6 +302,20 @@ impl Scenario {
     /// Every `[[faults]]` entry: its own bounds and keys, a start within the run, and a
     /// supervisor fault name that exists.
     fn check_faults(&self) -> Result<(), Problem> {
+        let s = &self.sensor;
+        let noise_free = s
+            .noise_std_force_n
+            .iter()
+            .chain(&s.noise_std_torque_nm)
+            .all(|&x| x == 0.0);
+        if self.supervisor.ft_frozen_samples > 0 && noise_free {
+            return Err(Problem::new(
+                "supervisor.ft_frozen_samples",
+                "the [sensor] has no noise (noise_std_force_n and noise_std_torque_nm all 0), so \
+                 its readings repeat bit for bit at rest as only a frozen sensor's do: set \
+                 ft_frozen_samples = 0 with a noise-free sensor",
+            ));
+        }
         let ft300 = self.controller.sensor == crate::control::controller::FtSensorKind::Ft300;
         for (i, f) in self.faults.iter().enumerate() {
             let at = |key: &str, message: String| {
