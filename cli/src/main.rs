@@ -1,5 +1,6 @@
 //! The `hilbench` command line.
 
+mod batch;
 mod jitter;
 mod output;
 #[cfg(feature = "plot")]
@@ -7,6 +8,7 @@ mod plot;
 mod report;
 mod signals;
 mod split;
+mod sweep;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -18,6 +20,7 @@ use hilbench::RealClockConfig;
 use hilbench::RtSetup;
 use hilbench::RunOptions;
 use hilbench::Scenario;
+use hilbench::session::scenario::overrides::{self, Override};
 
 use crate::output::{errln, outln};
 
@@ -36,7 +39,8 @@ Exit status: 0 the run passed (or the command did its job); 1 the run was judged
 (a full disk: said once on stderr; a failed run stays 1). A reader that closes standard
 output early (`| head`) is not an error: the output stops and the status is the run's.
 SIGINT, SIGTERM, SIGHUP and SIGQUIT stop a run through its stop path (zero velocity, the
-recording finished); `nohup` keeps SIGHUP ignored.";
+recording finished); `nohup` keeps SIGHUP ignored. `sweep` and `merge`: 0 every cell passed,
+1 a cell failed, 2 an error (a merge with cells missing included), 3 interrupted.";
 
 #[derive(Debug, Subcommand)]
 enum Command {
@@ -62,6 +66,13 @@ enum Command {
     /// histogram of a `jitter --json` report. Prints the files it wrote.
     #[cfg(feature = "plot")]
     Plot(plot::PlotArgs),
+    /// Run a scenario over a grid (or random points) of values of some of its keys, each
+    /// cell simulated with recording off and judged: a table, JUnit, CSV, `--jobs`,
+    /// `--shard K/N` for a CI matrix.
+    Sweep(sweep::SweepArgs),
+    /// Join the `--json` result files of a batch's shards into what one unsharded run writes
+    /// (table, JUnit, CSV); fails naming the cells no file holds.
+    Merge(batch::MergeArgs),
 }
 
 /// What `run` and `control` share: the recording, the seed, the duration.
@@ -143,6 +154,11 @@ struct RunArgs {
     scenario: String,
     #[command(flatten)]
     common: RunCommon,
+    /// Set a scenario key for this run (repeatable): KEY is dotted, array elements in
+    /// brackets (policy.f_dz_n=4, seed=3, 'start.tilt_deg[1]=-10', contact.model=paper);
+    /// VALUE is a TOML value. Checked as the scenario file is.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<Override>,
     /// Run on the real-time clock (CPU 1, SCHED_FIFO 80, mlockall, cpu_dma_latency held)
     /// instead of the simulated lockstep clock.
     #[arg(long)]
@@ -221,6 +237,8 @@ fn dispatch(command: Command) -> u8 {
         Command::Emulate(args) => ("hilbench emulate", split::emulate(&args).map(|()| 0)),
         Command::Control(args) => ("hilbench control", split::control(&args)),
         Command::Run(args) => ("hilbench", run(&args)),
+        Command::Sweep(args) => ("hilbench sweep", sweep::sweep(&args)),
+        Command::Merge(args) => ("hilbench merge", batch::merge(&args)),
         #[cfg(feature = "plot")]
         Command::Plot(args) => ("hilbench plot", plot::plot(&args)),
     };
@@ -253,13 +271,20 @@ fn scenarios(template: bool) {
 
 fn run(args: &RunArgs) -> anyhow::Result<u8> {
     let loaded = Scenario::resolve(&args.scenario)?;
+    let loaded = overrides::apply(&loaded, &args.sets)?;
     let mut opts = args.common.options(&loaded)?;
     opts.realtime = args
         .realtime
         .then(|| (RtSetup::recommended(), RealClockConfig::default()));
     let wall = Instant::now();
     let mut report = hilbench::run(&loaded, &opts).map_err(|e| naming(e, &loaded.origin))?;
-    let verdict = report::report_and_verdict(&loaded, &mut report, wall, args.json)?;
+    let origin = if args.sets.is_empty() {
+        loaded.origin.clone()
+    } else {
+        let sets: Vec<String> = args.sets.iter().map(Override::to_arg).collect();
+        format!("{} with {}", loaded.origin, sets.join(" "))
+    };
+    let verdict = report::report_and_verdict(&origin, &mut report, wall, args.json)?;
     #[cfg(feature = "plot")]
     if args.plot {
         plot_after_run(args, &report)?;

@@ -9,16 +9,16 @@ use hilbench::session::summary::RunVerdict;
 use crate::output::{escape_controls, outln};
 
 /// Prints the summary (and the JSON object with `--json`) and returns the exit status of the
-/// verdict: 0 PASS, 1 FAIL, 3 INTERRUPTED. The summary's "ended by" names the stop signal
-/// that came, if one did.
+/// verdict: 0 PASS, 1 FAIL, 3 INTERRUPTED. `origin` names the scenario in the header. The
+/// summary's "ended by" names the stop signal that came, if one did.
 pub fn report_and_verdict(
-    loaded: &hilbench::LoadedScenario,
+    origin: &str,
     report: &mut RunReport,
     wall: Instant,
     json: bool,
 ) -> anyhow::Result<u8> {
     report.ended_by = crate::signals::ended_by(report.ended_by);
-    let text = summary(&loaded.origin, report, wall.elapsed().as_secs_f64());
+    let text = summary(origin, report, wall.elapsed().as_secs_f64());
     crate::output::human(json, format_args!("{text}"));
     if json {
         outln!(
@@ -222,7 +222,7 @@ fn criteria(r: &RunReport) -> String {
 }
 
 /// A figure with four significant digits, whole numbers as such, NaN as `none`.
-fn number(x: f64) -> String {
+pub fn number(x: f64) -> String {
     if x.is_nan() {
         "none".to_string()
     } else if x == x.trunc() && x.abs() < 1e9 {

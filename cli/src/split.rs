@@ -281,5 +281,5 @@ pub fn control(args: &ControlArgs) -> anyhow::Result<u8> {
     };
     let wall = Instant::now();
     let mut report = hilbench::session::control::run(&loaded, &opts)?;
-    crate::report::report_and_verdict(&loaded, &mut report, wall, args.json)
+    crate::report::report_and_verdict(&loaded.origin, &mut report, wall, args.json)
 }

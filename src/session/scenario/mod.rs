@@ -9,6 +9,7 @@
 //! the key. A scenario file is at most [`MAX_SCENARIO_BYTES`] long.
 
 mod builder;
+pub mod overrides;
 mod span;
 
 pub use crate::session::judge::Acceptance;
