@@ -367,7 +367,10 @@ pub fn report(results: &BatchResults, out: &OutputArgs) -> anyhow::Result<u8> {
         outln!("PASS: {n} of {n} cells passed{of}");
         return Ok(0);
     }
-    outln!("FAIL: {} of {n} cells failed{of}; each reruns alone with:", failed.len());
+    outln!(
+        "FAIL: {} of {n} cells failed{of}; each reruns alone with:",
+        failed.len()
+    );
     for o in &failed {
         outln!("  {}", escape_controls(&o.reproduce));
     }
@@ -417,7 +420,8 @@ fn column<'o>(o: &'o CellOutcome, name: &str) -> &'o str {
         .map_or("", |(_, v)| v.as_str())
 }
 
-/// The summary table: index, id, verdict, the failing criteria, then the cells' columns.
+/// The summary table: index, id, verdict, the first failing criterion (`+N` more: the JUnit
+/// and the CSV name them all), then the cells' columns.
 pub fn table(outcomes: &[CellOutcome]) -> String {
     let names = column_names(outcomes);
     let mut rows: Vec<Vec<String>> = vec![
@@ -428,10 +432,10 @@ pub fn table(outcomes: &[CellOutcome]) -> String {
             .collect(),
     ];
     for o in outcomes {
-        let failed = if o.failed.is_empty() {
-            "-".to_string()
-        } else {
-            o.failed.join(",")
+        let failed = match o.failed.as_slice() {
+            [] => "-".to_string(),
+            [one] => one.clone(),
+            [first, rest @ ..] => format!("{first} +{}", rest.len()),
         };
         let mut row = vec![
             o.index.to_string(),
@@ -476,7 +480,11 @@ pub fn junit(results: &BatchResults) -> String {
     let time: f64 = results.outcomes.iter().map(|o| o.seconds).sum();
     let classname = format!(
         "hilbench.{}",
-        results.batch.split_whitespace().collect::<Vec<_>>().join(".")
+        results
+            .batch
+            .split_whitespace()
+            .collect::<Vec<_>>()
+            .join(".")
     );
     let mut x = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
     x.push_str(&format!(
@@ -628,7 +636,10 @@ fn read_results(path: &Path) -> anyhow::Result<BatchResults> {
         format.as_deref() == Some(RESULTS_FORMAT),
         "{shown}: not a batch result file (format {}; expected `{RESULTS_FORMAT}`, as `--json` \
          of sweep writes it)",
-        format.map_or("missing".to_string(), |f| format!("`{}`", escape_controls(&f)))
+        format.map_or("missing".to_string(), |f| format!(
+            "`{}`",
+            escape_controls(&f)
+        ))
     );
     let r: BatchResults =
         serde_json::from_str(&text).with_context(|| format!("{shown}: not a batch result file"))?;
@@ -932,8 +943,10 @@ mod tests {
         }
         let paths: Vec<PathBuf> = (1..=3).map(|k| PathBuf::from(format!("s{k}"))).collect();
         // In any order.
-        let files: Vec<(&PathBuf, BatchResults)> =
-            [2, 0, 1].iter().map(|&k| (&paths[k], parts[k].clone())).collect();
+        let files: Vec<(&PathBuf, BatchResults)> = [2, 0, 1]
+            .iter()
+            .map(|&k| (&paths[k], parts[k].clone()))
+            .collect();
         let merged = join(&files).unwrap();
         assert_eq!(no_times(merged), no_times(whole.results));
         // One shard missing: its cells are named.

@@ -217,7 +217,10 @@ fn points(args: &SweepArgs, integer: &[bool]) -> anyhow::Result<Vec<Vec<f64>>> {
                 overrides::number_text(p.to)
             );
         }
-        ensure!(n as usize <= MAX_CELLS, "--random {n}: at most {MAX_CELLS} cells");
+        ensure!(
+            n as usize <= MAX_CELLS,
+            "--random {n}: at most {MAX_CELLS} cells"
+        );
         let mut rng = Rng::seed_from_u64(args.seed.unwrap_or(1));
         return Ok((0..n)
             .map(|_| {
@@ -443,11 +446,7 @@ fn figures(s: &Summary) -> Vec<(String, String)> {
         crate::report::number(s.final_fz_error),
         crate::report::number(s.hold.force_pp_n[0].max(s.hold.force_pp_n[1])),
     ];
-    FIGURES
-        .iter()
-        .map(|n| n.to_string())
-        .zip(values)
-        .collect()
+    FIGURES.iter().map(|n| n.to_string()).zip(values).collect()
 }
 
 /// The verdict of a run: each failing criterion with its value and limit.
@@ -533,10 +532,7 @@ mod tests {
 
     #[test]
     fn grid_values_are_even_rounded_and_whole_where_they_must_be() {
-        assert_eq!(
-            grid_values(&param("k=0:1:11"), false, 11).unwrap()[3],
-            0.3
-        );
+        assert_eq!(grid_values(&param("k=0:1:11"), false, 11).unwrap()[3], 0.3);
         assert_eq!(
             grid_values(&param("k=7:3:3"), false, 3).unwrap(),
             vec![7.0, 5.0, 3.0]
@@ -573,7 +569,10 @@ mod tests {
     fn shell_quoting() {
         assert_eq!(shell_quote("bottle"), "bottle");
         assert_eq!(shell_quote("policy.f_dz_n=4"), "policy.f_dz_n=4");
-        assert_eq!(shell_quote("start.tilt_deg[1]=-10"), "'start.tilt_deg[1]=-10'");
+        assert_eq!(
+            shell_quote("start.tilt_deg[1]=-10"),
+            "'start.tilt_deg[1]=-10'"
+        );
         assert_eq!(shell_quote("my file.toml"), "'my file.toml'");
         assert_eq!(shell_quote("it's"), "'it'\\''s'");
         assert_eq!(shell_quote(""), "''");

@@ -154,7 +154,9 @@ fn junit(path: &Path) -> Suite {
                 }
             }
             Event::GeneralRef(r) => {
-                let f = failure_text.as_mut().expect("references only in failure text");
+                let f = failure_text
+                    .as_mut()
+                    .expect("references only in failure text");
                 match r.resolve_char_ref().unwrap() {
                     Some(c) => f.push(c),
                     None => f.push_str(
@@ -216,7 +218,14 @@ const MIXED: [&str; 5] = [
 /// `MIXED` plus `extra`, writing junit.xml, cells.csv and results.json in `dir`.
 fn mixed(dir: &Path, extra: &[&str]) -> Ran {
     let mut args: Vec<&str> = MIXED.to_vec();
-    args.extend(["--junit", "junit.xml", "--csv", "cells.csv", "--json", "results.json"]);
+    args.extend([
+        "--junit",
+        "junit.xml",
+        "--csv",
+        "cells.csv",
+        "--json",
+        "results.json",
+    ]);
     args.extend(extra);
     hilbench(dir, &args)
 }
@@ -317,7 +326,10 @@ fn a_failing_cell_names_its_criterion_and_a_command_that_fails_the_same_way() {
         .collect();
     assert_eq!(failing.len(), 1, "{}", again.stdout);
     let words: Vec<&str> = failing[0].split_whitespace().collect();
-    assert_eq!(&words[..5], ["FAIL", "contact_within_s", "1.217", "<=", "1"]);
+    assert_eq!(
+        &words[..5],
+        ["FAIL", "contact_within_s", "1.217", "<=", "1"]
+    );
     assert!(
         again
             .stdout
@@ -341,7 +353,10 @@ fn jobs_change_nothing_but_the_timing() {
         without_xml_times(&read(&one, "junit.xml")),
         without_xml_times(&read(&two, "junit.xml"))
     );
-    assert_ne!(read(&one, "junit.xml"), without_xml_times(&read(&one, "junit.xml")));
+    assert_ne!(
+        read(&one, "junit.xml"),
+        without_xml_times(&read(&one, "junit.xml"))
+    );
     assert_eq!(
         without_csv_times(&read(&one, "cells.csv")),
         without_csv_times(&read(&two, "cells.csv"))
@@ -379,10 +394,21 @@ fn shards_merge_into_the_unsharded_run_and_a_missing_shard_is_named() {
     let (r1, r2) = (r1.to_str().unwrap(), r2.to_str().unwrap());
     let m = hilbench(
         &merged,
-        &["merge", r2, r1, "--junit", "junit.xml", "--csv", "cells.csv"],
+        &[
+            "merge",
+            r2,
+            r1,
+            "--junit",
+            "junit.xml",
+            "--csv",
+            "cells.csv",
+        ],
     );
     assert_eq!(m.code, Some(1), "{m:?}");
-    assert_eq!(m.stdout, w.stdout, "the merged table is the unsharded run's");
+    assert_eq!(
+        m.stdout, w.stdout,
+        "the merged table is the unsharded run's"
+    );
     let read = |d: &Path, f: &str| std::fs::read_to_string(d.join(f)).unwrap();
     assert_eq!(
         without_xml_times(&read(&merged, "junit.xml")),
@@ -476,7 +502,12 @@ fn random_points_are_drawn_reproducibly_from_the_seed() {
     for (k, id) in a.iter().enumerate() {
         let prefix = format!("{k},\"draw={k},policy.f_dz_n=");
         assert!(id.starts_with(&prefix), "{id}");
-        let f: f64 = id[prefix.len()..].split(',').next().unwrap().parse().unwrap();
+        let f: f64 = id[prefix.len()..]
+            .split(',')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
         assert!((4.0..6.0).contains(&f), "{id}");
         let seed: u64 = id.rsplit("seed=").next().unwrap().parse().unwrap();
         assert!((1..=1000).contains(&seed), "{id}");
@@ -495,7 +526,10 @@ fn bad_params_and_shards_are_refused_before_any_cell_runs() {
             &["--param", "nothing=1:2:2"],
             "nothing: unknown field `nothing`",
         ),
-        (&["--param", "policy.f_dz_n=4:x:2"], "`x` is not a finite number"),
+        (
+            &["--param", "policy.f_dz_n=4:x:2"],
+            "`x` is not a finite number",
+        ),
         (&["--param", "policy.f_dz_n=4:6:0"], "N = 0 values"),
         (&["--param", "policy.f_dz_n=4:6"], "give KEY=A:B:N"),
         (&["--param", "policy.f_dz_n"], "expected KEY=A:B:N"),
@@ -504,7 +538,10 @@ fn bad_params_and_shards_are_refused_before_any_cell_runs() {
             "cell 2 (policy.f_dz_n=60): builtin:bottle with policy.f_dz_n=60: policy.f_dz_n:",
         ),
         (&["--param", "seed=1:2:3"], "seed takes whole numbers"),
-        (&["--param", "contact.model=1:2:2"], "contact.model is a string"),
+        (
+            &["--param", "contact.model=1:2:2"],
+            "contact.model is a string",
+        ),
         (&["--param", "start.tilt_deg=1:2:2"], "sweep one element"),
         (
             &["--param", "seed=1:2:2", "--param", "seed=3:4:2"],
@@ -541,7 +578,10 @@ fn bad_params_and_shards_are_refused_before_any_cell_runs() {
         assert!(!dir.join("junit.xml").exists());
     }
     // `run --set` takes the same keys and says the same.
-    let ran = hilbench(&dir, &["run", "--no-record", "--set", "policy.no_such_gain=1"]);
+    let ran = hilbench(
+        &dir,
+        &["run", "--no-record", "--set", "policy.no_such_gain=1"],
+    );
     assert_eq!(ran.code, Some(2), "{ran:?}");
     assert_eq!(ran.stderr.lines().count(), 1, "{ran:?}");
     assert!(

@@ -131,7 +131,8 @@ fn value_text(v: &toml::Value) -> String {
         toml::Value::String(s) => {
             let bare = !s.is_empty()
                 && s.parse::<toml::Value>().is_err()
-                && s.chars().all(|c| c.is_ascii_graphic() && c != '"' && c != '\'');
+                && s.chars()
+                    .all(|c| c.is_ascii_graphic() && c != '"' && c != '\'');
             if bare { s.clone() } else { v.to_string() }
         }
         other => other.to_string(),
@@ -387,7 +388,10 @@ mod tests {
         assert_eq!(s.policy.f_dz_n, 4.0);
         assert_eq!(s.seed, 3);
         assert_eq!(s.start.tilt_deg, [4.0, -10.0]);
-        assert_eq!(s.contact.model, firmware_sim::plant::contact::ModelKind::Paper);
+        assert_eq!(
+            s.contact.model,
+            firmware_sim::plant::contact::ModelKind::Paper
+        );
         assert_eq!(s.bus.latency_ticks, 2);
         assert_eq!(done.origin, "builtin:bottle");
         // Untouched keys keep their values.
@@ -412,7 +416,10 @@ mod tests {
             assert_eq!(o, again, "{text} -> {}", o.to_arg());
         }
         assert_eq!(Override::number("k", 5.0).to_arg(), "k=5");
-        assert_eq!(Override::number("k", 0.1 + 0.2).to_arg(), "k=0.30000000000000004");
+        assert_eq!(
+            Override::number("k", 0.1 + 0.2).to_arg(),
+            "k=0.30000000000000004"
+        );
         assert_eq!(Override::number("k", 1e-7).to_arg(), "k=0.0000001");
         assert_eq!(Override::number("k", 1e-12).to_arg(), "k=1e-12");
         assert_eq!(Override::number("k", 2e300).to_arg(), "k=2e300");
@@ -429,14 +436,23 @@ mod tests {
         assert!(err("policy..x=1").contains("not a scenario key"));
         assert!(err("start.tilt_deg[x]=1").contains("not a scenario key"));
         let e = err("policy.no_such_gain=1");
-        assert!(e.contains("builtin:bottle with policy.no_such_gain=1"), "{e}");
+        assert!(
+            e.contains("builtin:bottle with policy.no_such_gain=1"),
+            "{e}"
+        );
         assert!(e.contains("no_such_gain"), "{e}");
         let e = err("policy.f_dz_n=-5");
         assert!(e.contains("policy.f_dz_n: "), "{e}");
         let e = err("start.tilt_deg[2]=1");
-        assert!(e.contains("has 2 elements ([0] to [1]); [2] is past its end"), "{e}");
+        assert!(
+            e.contains("has 2 elements ([0] to [1]); [2] is past its end"),
+            "{e}"
+        );
         let e = err("seed=2.5");
-        assert!(e.contains("seed: takes a whole number; 2.5 is not one"), "{e}");
+        assert!(
+            e.contains("seed: takes a whole number; 2.5 is not one"),
+            "{e}"
+        );
         let e = err("policy.f_dz_n.x=1");
         assert!(e.contains("is a float, which has no keys"), "{e}");
     }
