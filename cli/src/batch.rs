@@ -473,7 +473,8 @@ fn verdict(o: &CellOutcome) -> &'static str {
 
 /// The JUnit XML of `results`: one `<testsuite>` named after the batch, one `<testcase>`
 /// per cell, a `<failure>` whose message names the failing criteria with their values and
-/// limits and whose text ends with the command that reruns the cell.
+/// limits and whose text ends with the command that reruns the cell. The suite's `time` is
+/// the sum of its cells' wall times, so merged shards add up as the unsharded run does.
 pub fn junit(results: &BatchResults) -> String {
     let tests = results.outcomes.len();
     let failures = results.outcomes.iter().filter(|o| !o.pass).count();

@@ -304,6 +304,12 @@ pub fn sweep(args: &SweepArgs) -> anyhow::Result<u8> {
             p.key
         );
     }
+    if args.duration.is_some() {
+        ensure!(
+            !keys.contains("duration_s") && !args.sets.iter().any(|s| s.key == "duration_s"),
+            "--duration and the key duration_s both set the duration: drop one"
+        );
+    }
     let integer: Vec<bool> = args
         .params
         .iter()

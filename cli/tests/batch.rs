@@ -562,6 +562,10 @@ fn bad_params_and_shards_are_refused_before_any_cell_runs() {
             "builtin:bottle with policy.f_dz_n=-1: policy.f_dz_n:",
         ),
         (
+            &["--param", "duration_s=2:4:2", "--duration", "3"],
+            "--duration and the key duration_s both set the duration",
+        ),
+        (
             &["--param", "seed=1:2:2", "--duration", "0"],
             "--duration 0: expected seconds in (0, 3600]",
         ),
