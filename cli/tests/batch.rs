@@ -16,12 +16,30 @@ struct Ran {
     stderr: String,
 }
 
-/// A fresh scratch folder for one test.
-fn scratch(name: &str) -> PathBuf {
+/// A fresh scratch folder for one test, removed when the test passes (kept to look at when
+/// it fails).
+struct Scratch(PathBuf);
+
+impl std::ops::Deref for Scratch {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+fn scratch(name: &str) -> Scratch {
     let dir = std::env::temp_dir().join(format!("hilbench-batch-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    dir
+    Scratch(dir)
 }
 
 /// Runs `hilbench ARGS` in `dir`.
@@ -293,8 +311,30 @@ fn a_small_sweep_passes_and_its_junit_reads_back() {
 #[test]
 fn a_failing_cell_names_its_criterion_and_a_command_that_fails_the_same_way() {
     let dir = scratch("fail");
-    let ran = mixed(&dir, &["--jobs", "2"]);
+    let ran = mixed(&dir, &["--jobs", "2", "--out", "failed"]);
     assert_eq!(ran.code, Some(1), "{ran:?}");
+    // --out kept a recording of each failed cell, and of no other.
+    let mut kept: Vec<String> = std::fs::read_dir(dir.join("failed"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    kept.sort();
+    assert_eq!(
+        kept,
+        [
+            "cell-0000-acceptance.contact_within_s=1_seed=1.mcap",
+            "cell-0001-acceptance.contact_within_s=1_seed=2.mcap"
+        ]
+    );
+    for name in &kept {
+        let bytes = std::fs::read(dir.join("failed").join(name)).unwrap();
+        assert!(
+            bytes.starts_with(b"\x89MCAP0\r\n"),
+            "{name} is an MCAP file"
+        );
+        assert!(bytes.len() > 100_000, "{name}: {} bytes", bytes.len());
+    }
+    assert!(ran.stdout.contains("failed/cell-0000-"), "{ran:?}");
     assert!(
         ran.stdout
             .contains("FAIL: 2 of 4 cells failed; each reruns alone with:"),

@@ -114,5 +114,9 @@ fn the_readme_sweep_table_is_what_a_fresh_sweep_prints() {
     std::fs::remove_dir_all(&dir).ok();
     let fresh = String::from_utf8_lossy(&out.stdout).into_owned();
     assert_eq!(fresh, table, "hilbench {}", args.join(" "));
-    assert_eq!(out.status.code(), Some(1), "the README's sweep has failing cells");
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "the README's sweep has failing cells"
+    );
 }
