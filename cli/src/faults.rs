@@ -1,15 +1,13 @@
 //! `hilbench faults`: the built-in fault matrix against a scenario, one table.
 
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::Context;
 use hilbench::Scenario;
 use hilbench::session::faults::{MatrixCell, cell_scenario, matrix};
-use serde::Serialize;
 
-use crate::output::{errln, outln};
+use crate::batch::{BatchArgs, Cell, CellVerdict};
+use crate::output::outln;
 
 /// Arguments of `hilbench faults`.
 #[derive(Debug, clap::Args)]
@@ -18,35 +16,31 @@ pub struct FaultsArgs {
     /// by each cell's).
     #[arg(default_value = hilbench::DEFAULT_SCENARIO)]
     scenario: String,
-    /// Run only the cells of this fault kind (`drop`, `ft_stuck`, ...) or group (`bus`,
-    /// `sensor`, `arm`, `link`, `host`); repeatable.
+    /// Run only the cells of this fault kind (`drop`, `ft_stuck`, ...), group (`bus`,
+    /// `sensor`, `arm`, `link`, `host`) or cell name; repeatable.
     #[arg(long, value_name = "KIND")]
     only: Vec<String>,
-    /// Print the results as one JSON object on stdout (the table goes to stderr).
-    #[arg(long)]
-    json: bool,
     /// Keep each failed cell's recording and scenario TOML in this folder (with --keep-all,
-    /// every cell's).
+    /// every cell's); `hilbench run DIR/CELL.toml` reruns one.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
     /// With --out: keep the recordings of the cells that met their expectation too.
     #[arg(long, requires = "out")]
     keep_all: bool,
-    /// Cells run at once (default: every core).
-    #[arg(long, value_name = "N")]
-    jobs: Option<usize>,
     /// Override the scenario's seed.
     #[arg(long, value_name = "N")]
     seed: Option<u64>,
     /// List the cells and exit.
     #[arg(long)]
     list: bool,
+    /// Jobs, shards and the JUnit, CSV and JSON result files, as every batch has them.
+    #[command(flatten)]
+    batch: BatchArgs,
 }
 
-/// One cell's result, a row of the table.
-#[derive(Debug, Clone, Serialize)]
+/// One cell's result, the columns of its row.
+#[derive(Debug, Clone)]
 struct CellResult {
-    cell: String,
     kind: &'static str,
     trigger: String,
     expected: String,
@@ -54,12 +48,11 @@ struct CellResult {
     detection_latency_s: Option<f64>,
     stop_latency_s: Option<f64>,
     peak_speed_after_detection_radps: Option<f64>,
-    /// The criteria that failed, `name value (limit)`.
-    failed: Vec<String>,
+    /// The criteria that failed, by name, and with their values and limits.
+    failed: Vec<&'static str>,
+    failed_text: Vec<String>,
     recording: String,
     met: bool,
-    /// The command that reruns this cell alone (with --out, from its kept TOML).
-    reproduce: String,
 }
 
 fn selected(cell: &MatrixCell, only: &[String]) -> bool {
@@ -67,101 +60,105 @@ fn selected(cell: &MatrixCell, only: &[String]) -> bool {
         || only.iter().any(|o| {
             let group = serde_json::to_value(cell.spec.kind.group()).ok();
             o == cell.spec.kind.as_str()
+                || o == cell.name
                 || group.as_ref().and_then(|g| g.as_str()) == Some(o.as_str())
         })
 }
 
-/// Runs the matrix; the exit status: 0 when every cell met its expectation, 1 otherwise.
+/// Runs the matrix through the batch runner; the exit status: 0 when every cell met its
+/// expectation, 1 otherwise, 3 when a signal stopped it.
 pub fn faults(args: &FaultsArgs) -> anyhow::Result<u8> {
     let base = Scenario::resolve(&args.scenario)?;
-    let cells: Vec<MatrixCell> = matrix(&base.scenario)
+    let matrix: Vec<MatrixCell> = matrix(&base.scenario)
         .into_iter()
         .filter(|c| selected(c, &args.only))
         .collect();
-    if cells.is_empty() {
+    if matrix.is_empty() {
         let kinds: Vec<&str> = hilbench::firmware_sim::fault::FaultKind::ALL
             .iter()
             .map(|k| k.as_str())
             .collect();
         anyhow::bail!(
-            "--only {}: no cell of that kind or group; kinds: {}; groups: bus, sensor, arm, link, host",
+            "--only {}: no cell of that kind, group or name; kinds: {}; groups: bus, sensor, \
+             arm, link, host (`hilbench faults --list` lists the cells)",
             args.only.join(","),
             kinds.join(", ")
         );
     }
     if args.list {
-        for c in &cells {
+        for c in &matrix {
             outln!("{:<30} {:<20} {}", c.name, c.spec.kind.as_str(), c.what);
         }
         return Ok(0);
     }
     let scratch = match &args.out {
-        Some(dir) => {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-            dir.clone()
-        }
+        Some(dir) => dir.clone(),
         None => std::env::temp_dir().join(format!("hilbench-faults-{}", std::process::id())),
     };
     std::fs::create_dir_all(&scratch).with_context(|| format!("creating {}", scratch.display()))?;
-    let jobs = args
-        .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .clamp(1, cells.len());
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<CellResult>>> = Mutex::new(vec![None; cells.len()]);
-    let errors: Mutex<Vec<String>> = Mutex::new(Vec::new());
-    std::thread::scope(|s| {
-        for _ in 0..jobs {
-            s.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(cell) = cells.get(i) else { break };
-                    match run_cell(&base, cell, &scratch, args) {
-                        Ok(r) => {
-                            errln!(
-                                "[{}/{}] {} {}",
-                                i + 1,
-                                cells.len(),
-                                r.cell,
-                                if r.met { "MET" } else { "MISS" }
-                            );
-                            results.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(r);
-                        }
-                        Err(e) => errors
-                            .lock()
-                            .unwrap_or_else(|e| e.into_inner())
-                            .push(format!("{}: {e:#}", cell.name)),
-                    }
-                }
-            });
-        }
-    });
+    let seed = args
+        .seed
+        .map(|s| format!(" --seed {s}"))
+        .unwrap_or_default();
+    let cells: Vec<Cell<MatrixCell>> = matrix
+        .into_iter()
+        .map(|c| Cell {
+            id: c.name.to_string(),
+            reproduce: match &args.out {
+                Some(dir) => format!(
+                    "hilbench run {}{seed}",
+                    dir.join(format!("{}.toml", c.name)).display()
+                ),
+                None => format!("hilbench faults {} --only {}{seed}", args.scenario, c.name),
+            },
+            payload: c,
+        })
+        .collect();
+    let name = format!("faults {}", args.scenario);
+    let status =
+        crate::batch::run(
+            &name,
+            &cells,
+            &args.batch,
+            &crate::signals::STOP,
+            |c| match run_cell(&base, &c.payload, &scratch, args) {
+                Ok(r) => verdict(&r),
+                Err(e) => CellVerdict {
+                    pass: false,
+                    failed: vec!["error".into()],
+                    failure: Some(format!("{e:#}")),
+                    columns: Vec::new(),
+                },
+            },
+        );
     if args.out.is_none() {
         let _ignored = std::fs::remove_dir_all(&scratch);
     }
-    let errors = errors.into_inner().unwrap_or_else(|e| e.into_inner());
-    if let Some(e) = errors.first() {
-        anyhow::bail!("{} cell(s) could not run; first: {e}", errors.len());
+    status
+}
+
+/// A cell's row for the batch: its columns and, when it missed, the criteria.
+fn verdict(r: &CellResult) -> CellVerdict {
+    let ms = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{:.1}", v * 1e3));
+    CellVerdict {
+        pass: r.met,
+        failed: r.failed.iter().map(|s| s.to_string()).collect(),
+        failure: (!r.met).then(|| r.failed_text.join(", ")),
+        columns: vec![
+            ("fault".into(), r.kind.to_string()),
+            ("trigger".into(), r.trigger.clone()),
+            ("expected".into(), r.expected.clone()),
+            ("observed".into(), r.observed.clone()),
+            ("detect_ms".into(), ms(r.detection_latency_s)),
+            ("stop_ms".into(), ms(r.stop_latency_s)),
+            (
+                "peak_radps".into(),
+                r.peak_speed_after_detection_radps
+                    .map_or("-".to_string(), |v| format!("{v:.4}")),
+            ),
+            ("recording".into(), r.recording.clone()),
+        ],
     }
-    let results: Vec<CellResult> = results
-        .into_inner()
-        .unwrap_or_else(|e| e.into_inner())
-        .into_iter()
-        .flatten()
-        .collect();
-    let table = table(&results);
-    crate::output::human(args.json, format_args!("{table}"));
-    let met = results.iter().filter(|r| r.met).count();
-    if args.json {
-        let doc = serde_json::json!({
-            "scenario": base.origin,
-            "cells": results,
-            "met": met,
-            "total": results.len(),
-        });
-        outln!("{doc}");
-    }
-    Ok(if met == results.len() { 0 } else { 1 })
 }
 
 fn run_cell(
@@ -181,11 +178,10 @@ fn run_cell(
     let report = hilbench::run(&loaded, &opts)?;
     let recording = check_recording(&mcap_path);
     let f = report.faults.first();
-    let mut failed: Vec<String> = report
-        .summary
-        .criteria
+    let missed: Vec<_> = report.summary.criteria.iter().filter(|c| !c.pass).collect();
+    let mut failed: Vec<&'static str> = missed.iter().map(|c| c.name).collect();
+    let mut failed_text: Vec<String> = missed
         .iter()
-        .filter(|c| !c.pass)
         .map(|c| {
             format!(
                 "{} {} ({} {})",
@@ -196,8 +192,17 @@ fn run_cell(
             )
         })
         .collect();
+    if f.and_then(|f| f.met) != Some(true) {
+        failed.push("expectation");
+        failed_text.push(format!(
+            "expected {}, observed {}",
+            f.and_then(|f| f.expect).unwrap_or("-"),
+            f.map_or("-", |f| f.observed)
+        ));
+    }
     if let Err(e) = &recording {
-        failed.push(format!("recording: {e}"));
+        failed.push("recording");
+        failed_text.push(format!("recording: {e}"));
     }
     let met = report.summary.passed && f.and_then(|f| f.met) == Some(true) && recording.is_ok();
     let keep = args.out.is_some() && (!met || args.keep_all);
@@ -207,23 +212,12 @@ fn run_cell(
     } else {
         let _ignored = std::fs::remove_file(&mcap_path);
     }
-    let reproduce = if keep {
-        format!("hilbench run {}", toml_path.display())
-    } else {
-        format!(
-            "hilbench faults {} --only {} --out DIR  (then hilbench run DIR/{}.toml)",
-            args.scenario,
-            cell.spec.kind.as_str(),
-            cell.name
-        )
-    };
     let expected = match (&cell.spec.expect, &cell.spec.expect_fault) {
         (Some(e), Some(c)) => format!("{} ({c})", e.as_str()),
         (Some(e), None) => e.as_str().to_string(),
         (None, _) => "-".into(),
     };
     Ok(CellResult {
-        cell: cell.name.to_string(),
         kind: cell.spec.kind.as_str(),
         trigger: cell.spec.trigger_text(),
         expected,
@@ -235,12 +229,12 @@ fn run_cell(
         stop_latency_s: f.and_then(|f| f.stop_latency_s),
         peak_speed_after_detection_radps: f.and_then(|f| f.peak_speed_after_detection_radps),
         failed,
+        failed_text,
         recording: match recording {
-            Ok(n) => format!("complete, {n} fault records"),
+            Ok(n) => format!("complete, /faults {n}"),
             Err(e) => e,
         },
         met,
-        reproduce,
     })
 }
 
@@ -263,45 +257,4 @@ fn num(v: f64) -> String {
     } else {
         format!("{v:.4}")
     }
-}
-
-fn table(results: &[CellResult]) -> String {
-    let ms = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{:.1}", v * 1e3));
-    let mut out = format!(
-        "{:<30} {:<20} {:<18} {:<30} {:<30} {:>8} {:>8} {:>10}  {}\n",
-        "cell",
-        "fault",
-        "trigger",
-        "expected",
-        "observed",
-        "det ms",
-        "stop ms",
-        "peak rad/s",
-        "verdict"
-    );
-    for r in results {
-        out.push_str(&format!(
-            "{:<30} {:<20} {:<18} {:<30} {:<30} {:>8} {:>8} {:>10}  {}\n",
-            r.cell,
-            r.kind,
-            r.trigger,
-            r.expected,
-            r.observed,
-            ms(r.detection_latency_s),
-            ms(r.stop_latency_s),
-            r.peak_speed_after_detection_radps
-                .map_or("-".to_string(), |v| format!("{v:.4}")),
-            if r.met {
-                "MET".to_string()
-            } else {
-                format!("MISS: {}; rerun: {}", r.failed.join(", "), r.reproduce)
-            }
-        ));
-    }
-    let met = results.iter().filter(|r| r.met).count();
-    out.push_str(&format!(
-        "{met} of {} cells met their expectation\n",
-        results.len()
-    ));
-    out
 }

@@ -34,45 +34,63 @@ fn bottle_with(dir: &Path, fault: &str) -> PathBuf {
     path
 }
 
+/// A column of a result file's outcome.
+fn column<'a>(outcome: &'a serde_json::Value, name: &str) -> &'a str {
+    outcome["columns"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c[0] == name)
+        .and_then(|c| c[1].as_str())
+        .unwrap_or_else(|| panic!("no column {name} in {outcome}"))
+}
+
 #[test]
 fn the_built_in_matrix_passes_on_bottle_and_covers_every_kind() {
     let dir = scratch("matrix");
-    let out = hilbench(&["faults", "--json"], &dir);
-    let stdout = text(&out.stdout);
-    let doc: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| {
-        panic!(
-            "--json prints one JSON object ({e}): {stdout}\n{}",
-            text(&out.stderr)
-        )
-    });
-    let cells = doc["cells"].as_array().expect("a cells array");
+    let out = hilbench(
+        &["faults", "--json", "results.json", "--junit", "faults.xml"],
+        &dir,
+    );
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stdout));
+    let doc: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("results.json")).unwrap()).unwrap();
+    let cells = doc["outcomes"].as_array().expect("an outcomes array");
     assert!(cells.len() >= 30, "{} cells", cells.len());
+    assert_eq!(doc["total"], cells.len());
     let missed: Vec<String> = cells
         .iter()
-        .filter(|c| c["met"] != true)
-        .map(|c| format!("{}: {}", c["cell"], c["failed"]))
+        .filter(|c| c["pass"] != true)
+        .map(|c| format!("{}: {}", c["id"], c["failure"]))
         .collect();
     assert!(missed.is_empty(), "cells that missed: {missed:#?}");
-    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     for kind in hilbench::firmware_sim::fault::FaultKind::ALL {
         assert!(
-            cells.iter().any(|c| c["kind"] == kind.as_str()),
+            cells.iter().any(|c| column(c, "fault") == kind.as_str()),
             "no cell injects {kind}"
         );
     }
-    // Both expectations are exercised, and every safe stop reports its latencies.
-    for c in cells
+    // Both expectations are exercised, and every safe stop reports its latencies and a
+    // complete recording.
+    let stops: Vec<_> = cells
         .iter()
-        .filter(|c| c["expected"].as_str().unwrap().starts_with("safe_stop"))
-    {
-        assert!(c["detection_latency_s"].is_number(), "{c}");
-        assert!(c["stop_latency_s"].is_number(), "{c}");
-        assert!(
-            c["recording"].as_str().unwrap().starts_with("complete"),
-            "{c}"
-        );
+        .filter(|c| column(c, "expected").starts_with("safe_stop"))
+        .collect();
+    assert!(stops.len() >= 10, "{} safe stops", stops.len());
+    for c in stops {
+        assert!(column(c, "detect_ms").parse::<f64>().is_ok(), "{c}");
+        assert!(column(c, "stop_ms").parse::<f64>().is_ok(), "{c}");
+        assert!(column(c, "recording").starts_with("complete"), "{c}");
     }
-    assert!(cells.iter().any(|c| c["expected"] == "ride_through"));
+    assert!(
+        cells
+            .iter()
+            .any(|c| column(c, "expected") == "ride_through")
+    );
+    // The JUnit file has one test case per cell and no failure.
+    let xml = std::fs::read_to_string(dir.join("faults.xml")).unwrap();
+    assert_eq!(xml.matches("<testcase ").count(), cells.len(), "{xml}");
+    assert!(!xml.contains("<failure"), "{xml}");
 }
 
 #[test]
@@ -92,7 +110,7 @@ fn a_kept_cell_reproduces_with_hilbench_run() {
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     let table = text(&out.stdout);
     assert!(
-        table.contains("arm_estop") && table.contains("1 of 1 cells met"),
+        table.contains("arm_estop") && table.contains("PASS: 1 of 1 cells passed"),
         "{table}"
     );
     let toml = dir.join("cells/arm_estop.toml");
