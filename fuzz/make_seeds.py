@@ -148,8 +148,11 @@ def device_rx(data):
     return out
 
 
-def tick(step_quarter_ms):
-    return bytes([0, step_quarter_ms])
+def tick(ms):
+    """A time step (op 0) of `ms` milliseconds, at most 12.75, in the targets' 50 us units."""
+    units = round(ms * 20)
+    assert 0 <= units <= 255, ms
+    return bytes([0, units])
 
 
 def ft300_device():
@@ -157,9 +160,9 @@ def ft300_device():
     read_fw = modbus(bytes([9, 3, 0x01, 0xF4, 0, 3]))
     read_sn = modbus(bytes([9, 3, 0x01, 0xFE, 0, 5]))
     load = bytes([1]) + struct.pack("<6h", 5, -3, -20, 10, 0, -10)
-    modbus_session = device_rx(read_fw + read_sn) + load + tick(40) + device_rx(read_ft)
+    modbus_session = device_rx(read_fw + read_sn) + load + tick(10) + device_rx(read_ft)
     write("ft300_device", "modbus-reads", modbus_session)
-    stream = device_rx(FC16_START) + tick(40) * 5 + device_rx(b"\xff" * 50) + device_rx(read_ft)
+    stream = device_rx(FC16_START) + tick(10) * 5 + device_rx(b"\xff" * 50) + device_rx(read_ft)
     write("ft300_device", "stream-and-jam", load + stream)
     write("ft300_device", "exceptions", device_rx(modbus(bytes([9, 3, 0, 0, 0, 1])) + modbus(bytes([9, 6, 0, 1, 0, 1]))))
 
@@ -224,15 +227,15 @@ def netcanoem_device():
         + nc(0xE, [0])
     )
     load = bytes([1, 10, 0xF6, 0x80, 1, 2, 3])
-    write("netcanoem_device", "every-request", requests + load + tick(4) + nc(0x0))
-    reset = nc(0xD, [0x21]) + nc(0xC) + nc(0x0) + tick(255) + tick(255)
+    write("netcanoem_device", "every-request", requests + load + tick(1) + nc(0x0))
+    reset = nc(0xD, [0x21]) + nc(0xC) + nc(0x0) + tick(12.75) + tick(12.75) + nc(0x0)
     write("netcanoem_device", "base-id-and-reset", reset)
     write("netcanoem_device", "bad-requests", nc(0x2, [6]) + nc(0x1) + nc(0xA) + nc(0x0, [1]) + bytes([2, 0x02, 0x00, 0x02]))
 
 
 def netcanoem_client():
     # Selector 9: tare over 1 reading, tare at start, 2 READ_SG in flight.
-    s = bytes([9]) + tick(4)
+    s = bytes([9]) + tick(1)
     for row in range(6):
         coeffs = [1000.0 if col == row else 0.0 for col in range(6)]
         for part in range(3):
@@ -242,9 +245,9 @@ def netcanoem_client():
     s += nc(0xF, [5, 4, 0, 1])
     s += nc(0x5, b"FT12345\x00")
     for k in range(3):
-        s += tick(4) + nc(0x0, struct.pack(">Hhhh", 0, 100 * k, -50, 2000)) + nc(0x1, struct.pack(">hhh", 7, -7, 0))
+        s += tick(1) + nc(0x0, struct.pack(">Hhhh", 0, 100 * k, -50, 2000)) + nc(0x1, struct.pack(">hhh", 7, -7, 0))
     write("netcanoem_client", "startup-tare-samples", s)
-    write("netcanoem_client", "singular-matrix", bytes([9]) + tick(4) + nc(0x2, bytes(8)) * 3)
+    write("netcanoem_client", "singular-matrix", bytes([9]) + tick(1) + nc(0x2, bytes(8)) * 3)
 
 
 # --- the arm ---------------------------------------------------------------------------------
@@ -264,13 +267,13 @@ def twist_pair(counter, v, w, tool=True):
 def arm_device():
     s = b""
     for k in range(20):
-        s += twist_pair(k % 16, (0, 0, 100), (0, 0, 0)) + tick(40)
+        s += twist_pair(k % 16, (0, 0, 100), (0, 0, 0)) + tick(10)
     control = arm_cmd(0x04, [4, 0, 0, 0, 0, 0], 0) + arm_cmd(0x04, [2, 0, 0, 0, 0, 0], 1)
-    s += control + tick(40) + arm_cmd(0x04, [1, 0, 0, 0, 0, 0], 2) + tick(40)
+    s += control + tick(10) + arm_cmd(0x04, [1, 0, 0, 0, 0, 0], 2) + tick(10)
     write("arm_device", "twists-stop-disable-enable", s)
     bad = arm_cmd(0x80, [1, 0, 0, 0, 0, 0], 0) + arm_cmd(0x00, [0, 0, 0, 0, 0, 0x80], 0xC0)
     bad += bytes([1, 0x80]) + struct.pack("<H", 0x100) + bytes(8)  # bad CRC
-    write("arm_device", "refused-frames", bad + twist_pair(3, (0, 0, 0), (0, 0, 0)) + twist_pair(3, (1, 1, 1), (0, 0, 0)) + tick(255))
+    write("arm_device", "refused-frames", bad + twist_pair(3, (0, 0, 0), (0, 0, 0)) + twist_pair(3, (1, 1, 1), (0, 0, 0)) + tick(12.75))
 
 
 def status_report(counter, mode=1):
@@ -289,22 +292,22 @@ def status_report(counter, mode=1):
 
 def arm_client():
     twist = bytes([3]) + struct.pack("<6h", 0, 0, 100, 0, 0, 0) + bytes([7])
-    s = bytes([0]) + status_report(0, mode=0) + tick(4)
+    s = bytes([0]) + status_report(0, mode=0) + tick(1)
     for k in range(1, 6):
-        s += twist + tick(40) + status_report(k)
-    s += bytes([7]) + tick(4)  # command zero: stop at once
-    s += bytes([11, 3]) + tick(4)  # clear-fault request
+        s += twist + tick(10) + status_report(k)
+    s += bytes([7]) + tick(1)  # command zero: stop at once
+    s += bytes([11, 3]) + tick(1)  # clear-fault request
     write("arm_client", "reports-and-twists", s)
-    write("arm_client", "torn-report", bytes([2]) + status_report(1)[:30] + status_report(2) + tick(200))
+    write("arm_client", "torn-report", bytes([2]) + status_report(1)[:30] + status_report(2) + tick(12.75))
 
 
 def rig_frames():
     # Descend at 30 mm/s in the tool frame (the surface is 20 mm below) and poll the sensor.
     s = b""
     for k in range(90):
-        s += twist_pair(k % 16, (0, 0, 300), (0, 0, 0)) + tick(40) + nc(0x0)
+        s += twist_pair(k % 16, (0, 0, 300), (0, 0, 0)) + tick(10) + nc(0x0)
     write("rig_frames", "descend-to-contact", s)
-    write("rig_frames", "foreign-and-bad", bytes([1, 0x81, 1, 2, 3, 4]) + bytes([1, 0x00, 0x00, 0x03]) + nc(0x2, [9]) + tick(255))
+    write("rig_frames", "foreign-and-bad", bytes([1, 0x81, 1, 2, 3, 4]) + bytes([1, 0x00, 0x00, 0x03]) + nc(0x2, [9]) + tick(12.75))
 
 
 def scenario_toml():

@@ -67,9 +67,10 @@ impl<'a> Ops<'a> {
         out
     }
 
-    /// A time step of 0 to 63.75 ms in 0.25 ms steps.
+    /// A time step of 0 to 12.75 ms in 50 us steps: at least one DSP cycle and status report
+    /// of the arm (10 ms), short enough that an event costs little simulated time.
     pub fn step(&mut self) -> Option<Duration> {
-        Some(Duration::from_micros(250 * u64::from(self.u8()?)))
+        Some(Duration::from_micros(50 * u64::from(self.u8()?)))
     }
 
     /// A raw classic CAN frame: a flags byte (bit 0 extended, bit 1 remote, bits 4-7 the
