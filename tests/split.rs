@@ -567,7 +567,7 @@ fn the_emulator_refuses_a_fault_of_the_controllers_host() {
         can: Some(slcan_tcp_any_port()),
         ..emulate::Options::default()
     };
-    let e = Emulator::open(&loaded, &opts).err().expect("refused");
+    let e = Emulator::open(&loaded, &opts).expect_err("refused");
     let e = e.to_string();
     assert!(
         e.contains("faults[0].kind") && e.contains("controller's host"),
