@@ -26,7 +26,11 @@ fn seeds(target: &str) -> Vec<(String, Vec<u8>)> {
         .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
         .map(|entry| {
             let path = entry.expect("a directory entry").path();
-            let name = path.file_name().expect("a file name").to_string_lossy().into_owned();
+            let name = path
+                .file_name()
+                .expect("a file name")
+                .to_string_lossy()
+                .into_owned();
             (name, std::fs::read(&path).expect("a readable seed"))
         })
         .collect();
@@ -97,9 +101,24 @@ macro_rules! decoder {
     };
 }
 
-decoder!(slcan_line, max = 512, cases = 512, seeds = [("session", 7), ("line-0", 1)]);
-decoder!(slcan_adapter, max = 512, cases = 512, seeds = [("python-can-and-slcand", 1)]);
-decoder!(slcan_client, max = 512, cases = 512, seeds = [("open-send-receive", 3)]);
+decoder!(
+    slcan_line,
+    max = 512,
+    cases = 512,
+    seeds = [("session", 7), ("line-0", 1)]
+);
+decoder!(
+    slcan_adapter,
+    max = 512,
+    cases = 512,
+    seeds = [("python-can-and-slcand", 1)]
+);
+decoder!(
+    slcan_client,
+    max = 512,
+    cases = 512,
+    seeds = [("open-send-receive", 3)]
+);
 decoder!(
     cannelloni_packet,
     max = 512,
@@ -122,7 +141,11 @@ decoder!(
     ft300_device,
     max = 512,
     cases = 256,
-    seeds = [("modbus-reads", 3), ("stream-and-jam", 2), ("exceptions", 2)]
+    seeds = [
+        ("modbus-reads", 3),
+        ("stream-and-jam", 2),
+        ("exceptions", 2)
+    ]
 );
 decoder!(
     ft300_client,
