@@ -56,13 +56,11 @@ struct CellResult {
 }
 
 fn selected(cell: &MatrixCell, only: &[String]) -> bool {
+    let kind = cell.spec.kind;
     only.is_empty()
-        || only.iter().any(|o| {
-            let group = serde_json::to_value(cell.spec.kind.group()).ok();
-            o == cell.spec.kind.as_str()
-                || o == cell.name
-                || group.as_ref().and_then(|g| g.as_str()) == Some(o.as_str())
-        })
+        || only
+            .iter()
+            .any(|o| o == kind.as_str() || o == cell.name || o == kind.group().as_str())
 }
 
 /// Runs the matrix through the batch runner; the exit status: 0 when every cell met its

@@ -395,21 +395,16 @@ pub(crate) fn ft300_transmit<S: ByteIo>(
     };
     let mut buf = [0u8; 256];
     let mut lost = 0;
-    let mut faulted = Vec::new();
     loop {
         let n = ft.poll_tx(&mut buf);
         if n == 0 {
             break;
         }
-        let bytes = match faults.as_deref_mut() {
-            Some(inj) => {
-                faulted.clear();
-                faulted.extend_from_slice(&buf[..n]);
-                inj.serial_to_controller(&mut faulted);
-                &faulted[..]
-            }
-            None => &buf[..n],
+        let n = match faults.as_deref_mut() {
+            Some(inj) => inj.serial_to_controller(&mut buf[..n]),
+            None => n,
         };
+        let bytes = &buf[..n];
         lost += (bytes.len() - link.write(bytes)) as u64;
     }
     lost

@@ -141,6 +141,20 @@ enum Way {
     ToController,
 }
 
+impl Way {
+    /// The one of the two output lists this way goes to.
+    fn pick<'a>(
+        self,
+        to_device: &'a mut Vec<CanFrame>,
+        to_controller: &'a mut Vec<CanFrame>,
+    ) -> &'a mut Vec<CanFrame> {
+        match self {
+            Way::ToDevice => to_device,
+            Way::ToController => to_controller,
+        }
+    }
+}
+
 /// A frame held back until `at`, to continue through the faults from `next`.
 #[derive(Debug, Clone, Copy)]
 struct Held {
@@ -165,6 +179,9 @@ pub struct Injector {
     ctx: Context,
     now: SimTime,
     held: Vec<Held>,
+    /// The held frames that came due, reused every tick so releasing allocates nothing once
+    /// it has grown to the most frames held at once.
+    due: Vec<Held>,
     log: Vec<LogEntry>,
     /// The last frame seen on each arm id (`0x100..=0x10F`, then `0x180..=0x18F`).
     last_arm: [Option<CanFrame>; 32],
@@ -224,6 +241,7 @@ impl Injector {
             },
             now: SimTime::ZERO,
             held: Vec::new(),
+            due: Vec::new(),
             log: Vec::new(),
             last_arm: [None; 32],
             frozen: [None; 16],
@@ -643,29 +661,20 @@ impl Injector {
     /// Frames for the rig go to `to_device`, frames for the controller to `to_controller`.
     pub fn release(&mut self, to_device: &mut Vec<CanFrame>, to_controller: &mut Vec<CanFrame>) {
         let now = self.now;
-        let due: Vec<Held> = {
-            let (due, keep): (Vec<Held>, Vec<Held>) =
-                self.held.drain(..).partition(|h| h.at <= now);
-            self.held = keep;
-            due
-        };
-        for h in due {
-            let out = match h.way {
-                Way::ToDevice => &mut *to_device,
-                Way::ToController => &mut *to_controller,
-            };
-            self.pass(h.way, h.frame, h.next, out);
+        let mut due = std::mem::take(&mut self.due);
+        due.clear();
+        due.extend(self.held.iter().filter(|h| h.at <= now).copied());
+        self.held.retain(|h| h.at > now);
+        for h in &due {
+            self.pass(h.way, h.frame, h.next, h.way.pick(to_device, to_controller));
         }
+        self.due = due;
         for i in 0..self.slots.len() {
             let s = &mut self.slots[i];
             if let Some((f, t, w)) = s.held {
                 if t < now || s.ended_at.is_some() {
                     s.held = None;
-                    let out = match w {
-                        Way::ToDevice => &mut *to_device,
-                        Way::ToController => &mut *to_controller,
-                    };
-                    self.pass(w, f, i + 1, out);
+                    self.pass(w, f, i + 1, w.pick(to_device, to_controller));
                 }
             }
             let s = &mut self.slots[i];
@@ -689,23 +698,32 @@ impl Injector {
     }
 
     /// The FT 300's bytes on their way to the host: lost or corrupted in place by the active
-    /// sensor faults.
-    pub fn serial_to_controller(&mut self, bytes: &mut Vec<u8>) {
+    /// sensor faults. The bytes that go on are moved to the front of `bytes`; returns how
+    /// many there are. Allocates nothing.
+    pub fn serial_to_controller(&mut self, bytes: &mut [u8]) -> usize {
+        let mut n = bytes.len();
         for s in self.slots.iter_mut().filter(|s| s.active()) {
             match s.spec.kind {
                 FaultKind::FtNoReply | FaultKind::BusOff | FaultKind::LinkDisconnect => {
-                    s.affected += bytes.len() as u64;
-                    bytes.clear();
+                    s.affected += n as u64;
+                    n = 0;
                 }
                 FaultKind::Ft300ByteLoss => {
                     let p = s.spec.probability.unwrap_or(1.0);
-                    let before = bytes.len();
-                    bytes.retain(|_| !(p >= 1.0 || s.rng.uniform() < p));
-                    s.affected += (before - bytes.len()) as u64;
+                    let mut kept = 0;
+                    for k in 0..n {
+                        if p >= 1.0 || s.rng.uniform() < p {
+                            s.affected += 1;
+                        } else {
+                            bytes[kept] = bytes[k];
+                            kept += 1;
+                        }
+                    }
+                    n = kept;
                 }
                 FaultKind::Ft300Corrupt => {
                     let p = s.spec.probability.unwrap_or(1.0);
-                    for b in bytes.iter_mut() {
+                    for b in bytes[..n].iter_mut() {
                         if p >= 1.0 || s.rng.uniform() < p {
                             *b ^= 1 << (s.rng.next_u64() % 8);
                             s.affected += 1;
@@ -715,13 +733,7 @@ impl Injector {
                 _ => {}
             }
         }
-    }
-
-    /// The host's bytes on their way to the FT 300: lost while the link is down.
-    pub fn serial_to_device(&mut self, bytes: &mut Vec<u8>) {
-        if self.link_down() {
-            bytes.clear();
-        }
+        n
     }
 
     /// True while a `host_stall` is on: the caller does not run the controller.

@@ -98,6 +98,19 @@ pub enum FaultGroup {
     Host,
 }
 
+impl FaultGroup {
+    /// The name `hilbench faults --only` takes (`bus`, `sensor`, `arm`, `link`, `host`).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            FaultGroup::Bus => "bus",
+            FaultGroup::Sensor => "sensor",
+            FaultGroup::Arm => "arm",
+            FaultGroup::Link => "link",
+            FaultGroup::Host => "host",
+        }
+    }
+}
+
 impl FaultKind {
     /// Every kind, grouped as the module docs list them.
     pub const ALL: [FaultKind; 31] = [
