@@ -63,18 +63,16 @@
 
 use std::path::PathBuf;
 
-use firmware_sim::arm::chain::Chain;
-use firmware_sim::ft::sensor;
-use firmware_sim::plant::surface::Shape;
 use hilbench::Acceptance;
 use hilbench::RunOptions;
 use hilbench::Scenario;
 use hilbench::run;
-use nalgebra::Vector6;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, TestCaseError};
 
-const PLATE_RADIUS_M: f64 = 0.035;
+use hilbench::session::explore::{
+    self, FROZEN_CHECK_MIN_NOISE, Perturbation, SurfaceDraw as Surf, top_limited_c,
+};
 
 fn cases(default: u32) -> Config {
     let n = std::env::var("PROPTEST_CASES")
@@ -86,35 +84,6 @@ fn cases(default: u32) -> Config {
         max_shrink_iters: 64,
         ..Config::default()
     }
-}
-
-#[derive(Debug, Clone)]
-enum Surf {
-    Plane,
-    Sphere {
-        radius_m: f64,
-    },
-    Cylinder {
-        radius_m: f64,
-        yaw_rad: f64,
-    },
-    Superquadric {
-        a: f64,
-        b: f64,
-        c: f64,
-        e1: f64,
-        e2: f64,
-        yaw_rad: f64,
-    },
-}
-
-/// Smallest radius of curvature the envelope's curved tops have: two plate radii.
-const MIN_TOP_RADIUS_M: f64 = 2.0 * PLATE_RADIUS_M;
-
-/// The largest half height `c` that keeps a superquadric's top radius (about
-/// `min(a, b)^2 / c`, exact for the ellipsoid) at [`MIN_TOP_RADIUS_M`] or more.
-fn top_limited_c(a: f64, b: f64) -> f64 {
-    a.min(b).powi(2) / MIN_TOP_RADIUS_M
 }
 
 fn surf() -> impl Strategy<Value = Surf> {
@@ -143,12 +112,6 @@ fn surf() -> impl Strategy<Value = Surf> {
 }
 
 /// The grasping scenario of a case, with its acceptance criteria.
-/// The fraction of the default sensor noise below which the property cases turn the
-/// frozen-sensor check off: at 0.015x a plane case trips it in free space, before contact
-/// (`at_the_edge_a_quiet_sensor_trips_the_frozen_check`), so the check keeps a margin of
-/// about 7x above that.
-const FROZEN_CHECK_MIN_NOISE: f64 = 0.1;
-
 fn grasp_scenario(
     tilt: [f64; 2],
     s: &Surf,
@@ -164,58 +127,14 @@ fn grasp_scenario(
     sc.duration_s = 22.0;
     sc.start.tilt_deg = tilt;
     sc.start.offset_m = [0.0, 0.10, -0.05];
-    let pose = Chain::mico().fk(&Vector6::from(
-        sc.initial_q().expect("start pose inside the envelope"),
-    ));
-    let p = pose.translation.vector;
-    let tilt_total = (pose.rotation * nalgebra::Vector3::z()).angle(&-nalgebra::Vector3::z());
-    let below = gap_m + PLATE_RADIUS_M * tilt_total.sin();
-    let (shape, depth, rpy) = match *s {
-        Surf::Plane => (Shape::Plane, 0.0, [0.0; 3]),
-        Surf::Sphere { radius_m } => (Shape::Sphere { radius_m }, radius_m, [0.0; 3]),
-        Surf::Cylinder { radius_m, yaw_rad } => (
-            Shape::Cylinder {
-                radius_m,
-                half_height_m: 0.15,
-            },
-            radius_m,
-            [0.0, std::f64::consts::FRAC_PI_2, yaw_rad],
-        ),
-        Surf::Superquadric {
-            a,
-            b,
-            c,
-            e1,
-            e2,
-            yaw_rad,
-        } => (
-            Shape::Superquadric {
-                half_extents_m: [a, b, c],
-                e1,
-                e2,
-            },
-            c,
-            [0.0, 0.0, yaw_rad],
-        ),
+    let p = Perturbation {
+        tilt_deg: None,
+        surface: Some((s.clone(), gap_m)),
+        noise: Some(noise),
+        gain: Some(gain),
+        sensor: None,
     };
-    sc.surface.shape = shape;
-    sc.surface.pose.position_m = [p.x, p.y, p.z - below - depth];
-    sc.surface.pose.rpy_rad = rpy;
-    let d = sensor::Config::default();
-    sc.sensor.noise_std_force_n = d.noise_std_force_n.map(|x| x * noise);
-    sc.sensor.noise_std_torque_nm = d.noise_std_torque_nm.map(|x| x * noise);
-    sc.sensor.drift_std_force_n = d.drift_std_force_n.map(|x| x * noise);
-    sc.sensor.drift_std_torque_nm = d.drift_std_torque_nm.map(|x| x * noise);
-    if noise < FROZEN_CHECK_MIN_NOISE {
-        // A quiet sensor repeats its reading at rest, bit for bit, as only a frozen real one
-        // does: its noise no longer spans a count of the gauges. The frozen-sensor check is
-        // for sensors as noisy as real ones, so it is off below this fraction of the default
-        // noise (the scenario loader refuses it with no noise at all);
-        // `at_the_edge_a_quiet_sensor_trips_the_frozen_check` pins what it does there.
-        sc.supervisor.ft_frozen_samples = 0;
-    }
-    sc.policy.b_f_linear = sc.policy.b_f_linear.map(|x| x * gain);
-    sc.policy.b_f_angular = sc.policy.b_f_angular.map(|x| x * gain);
+    let mut sc = explore::grasp(&sc, &p).expect("start pose inside the envelope");
     sc.acceptance = Acceptance {
         contact_within_s: Some(3.5),
         aligned_within_s: Some(18.0),

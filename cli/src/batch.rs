@@ -305,6 +305,7 @@ fn run_one<P>(
 /// the table of the cells that ran, writes no result file and exits 3.
 pub fn run<P: Sync>(
     name: &str,
+    noun: &str,
     cells: &[Cell<P>],
     args: &BatchArgs,
     stop: &AtomicBool,
@@ -313,7 +314,7 @@ pub fn run<P: Sync>(
     let done = execute(name, cells, args, stop, run_cell)?;
     let ran = done.results.outcomes.len();
     errln!(
-        "hilbench: {name}: {ran} cell{} in {:.2} s wall ({:.2} cells/s, {} job{})",
+        "hilbench: {name}: {ran} {noun}{} in {:.2} s wall ({:.2} {noun}s/s, {} job{})",
         plural(ran),
         done.wall_s,
         ran as f64 / done.wall_s.max(1e-9),

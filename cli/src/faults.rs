@@ -113,22 +113,22 @@ pub fn faults(args: &FaultsArgs) -> anyhow::Result<u8> {
         })
         .collect();
     let name = format!("faults {}", args.scenario);
-    let status =
-        crate::batch::run(
-            &name,
-            &cells,
-            &args.batch,
-            &crate::signals::STOP,
-            |c| match run_cell(&base, &c.payload, &scratch, args) {
-                Ok(r) => verdict(&r),
-                Err(e) => CellVerdict {
-                    pass: false,
-                    failed: vec!["error".into()],
-                    failure: Some(format!("{e:#}")),
-                    columns: Vec::new(),
-                },
+    let status = crate::batch::run(
+        &name,
+        "cell",
+        &cells,
+        &args.batch,
+        &crate::signals::STOP,
+        |c| match run_cell(&base, &c.payload, &scratch, args) {
+            Ok(r) => verdict(&r),
+            Err(e) => CellVerdict {
+                pass: false,
+                failed: vec!["error".into()],
+                failure: Some(format!("{e:#}")),
+                columns: Vec::new(),
             },
-        );
+        },
+    );
     if args.out.is_none() {
         let _ignored = std::fs::remove_dir_all(&scratch);
     }

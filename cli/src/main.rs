@@ -1,6 +1,7 @@
 //! The `hilbench` command line.
 
 mod batch;
+mod explore;
 mod faults;
 mod jitter;
 mod output;
@@ -67,6 +68,10 @@ enum Command {
     /// checks what it must lead to (ride through, or a safe stop within its bounds); one
     /// table, exit 0 only when every cell met its expectation.
     Faults(faults::FaultsArgs),
+    /// Simulation testing: each seed draws a perturbed scenario and a random fault schedule
+    /// and runs it with the safety invariants checked on every tick; a seed that breaks one
+    /// is shrunk to a scenario TOML that `hilbench run FILE --invariants` reproduces.
+    Explore(explore::ExploreArgs),
     /// Draw the paper's figures from a recording (Fig. 2: commanded vs executed velocity of a
     /// step run; Fig. 3: force, torque, misalignment and gate of a grasp), or the latency
     /// histogram of a `jitter --json` report. Prints the files it wrote.
@@ -148,6 +153,7 @@ impl RunCommon {
             recorder: None,
             overrun: self.overrun,
             skip_gain_check: self.no_gain_check,
+            invariants: false,
         })
     }
 }
@@ -172,6 +178,11 @@ struct RunArgs {
     /// Print the summary as one JSON object on stdout (human text goes to stderr).
     #[arg(long)]
     json: bool,
+    /// Check the safety invariants on every tick, as `hilbench explore` does (a zero twist
+    /// after any fault, twists within their limits, the recording whole): the run fails on
+    /// the criterion `safety_invariants` when one breaks, and each break is printed.
+    #[arg(long)]
+    invariants: bool,
     /// After the run, draw the figures its recording allows (as `hilbench plot` does): Fig. 2
     /// for a step run, Fig. 3 for a grasp. Needs the recording (not with --no-record).
     #[cfg(feature = "plot")]
@@ -244,6 +255,7 @@ fn dispatch(command: Command) -> u8 {
         Command::Control(args) => ("hilbench control", split::control(&args)),
         Command::Run(args) => ("hilbench", run(&args)),
         Command::Faults(args) => ("hilbench faults", faults::faults(&args)),
+        Command::Explore(args) => ("hilbench explore", explore::explore(&args)),
         Command::Sweep(args) => ("hilbench sweep", sweep::sweep(&args)),
         Command::Merge(args) => ("hilbench merge", batch::merge(&args)),
         #[cfg(feature = "plot")]
@@ -283,6 +295,7 @@ fn run(args: &RunArgs) -> anyhow::Result<u8> {
     opts.realtime = args
         .realtime
         .then(|| (RtSetup::recommended(), RealClockConfig::default()));
+    opts.invariants = args.invariants;
     let wall = Instant::now();
     let mut report = hilbench::run(&loaded, &opts).map_err(|e| naming(e, &loaded.origin))?;
     let origin = if args.sets.is_empty() {

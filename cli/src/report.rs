@@ -48,7 +48,37 @@ fn summary(origin: &str, r: &RunReport, wall_s: f64) -> String {
     out.push_str(&counts(r));
     out.push_str(&recording_and_setup(r));
     out.push_str(&faults(r));
+    out.push_str(&invariants(r));
     out.push_str(&criteria(r));
+    out
+}
+
+/// The safety invariants' findings, when the run checked them (`run --invariants`).
+fn invariants(r: &RunReport) -> String {
+    let Some(inv) = &r.invariants else {
+        return String::new();
+    };
+    let mut out = format!(
+        "  safety invariants: {} ticks and {} twist halves checked{}: {}\n",
+        inv.ticks_checked,
+        inv.twists_checked,
+        if inv.recording_checked {
+            ", and the recording"
+        } else {
+            ""
+        },
+        if inv.held() {
+            "all held".to_string()
+        } else {
+            format!("{} broken", inv.total)
+        }
+    );
+    for v in &inv.violations {
+        out.push_str(&format!(
+            "    BROKEN {} at {:.4} s: {}\n",
+            v.invariant, v.at_s, v.detail
+        ));
+    }
     out
 }
 

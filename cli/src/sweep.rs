@@ -364,6 +364,7 @@ pub fn sweep(args: &SweepArgs) -> anyhow::Result<u8> {
     let swept: Vec<String> = args.params.iter().map(|p| p.key.clone()).collect();
     batch::run(
         &name,
+        "cell",
         &cells,
         &args.batch,
         &crate::signals::STOP,

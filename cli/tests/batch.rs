@@ -636,3 +636,83 @@ fn bad_params_and_shards_are_refused_before_any_cell_runs() {
         "{ran:?}"
     );
 }
+
+#[test]
+fn explore_holds_on_clean_seeds_writes_what_it_ran_and_shards() {
+    let dir = scratch("explore");
+    let ran = hilbench(
+        &dir,
+        &[
+            "explore",
+            "--seeds",
+            "1..=12",
+            "--junit",
+            "explore.xml",
+            "--keep-all",
+            "--out",
+            "cases",
+        ],
+    );
+    assert_eq!(ran.code, Some(0), "{ran:?}");
+    assert!(
+        ran.stdout.ends_with("PASS: 12 of 12 cells passed\n"),
+        "{ran:?}"
+    );
+    assert!(ran.stderr.contains("12 seeds in "), "{ran:?}");
+    assert!(ran.stderr.contains(" seeds/s, "), "{ran:?}");
+    let suite = junit(&dir.join("explore.xml"));
+    assert_eq!(suite.name, "explore bottle");
+    assert_eq!((suite.tests, suite.failures), (12, 0));
+    let names: Vec<String> = suite.cases.iter().map(|c| c.name.clone()).collect();
+    let want: Vec<String> = (1..=12).map(|s| format!("seed={s}")).collect();
+    assert_eq!(names, want);
+    // Every seed's case was written, and `hilbench run FILE --invariants` reruns it with
+    // the invariants judged as a criterion.
+    for s in 1..=12 {
+        assert!(
+            dir.join(format!("cases/seed-{s}-drawn.toml")).is_file(),
+            "{s}"
+        );
+    }
+    let rerun = hilbench(
+        &dir,
+        &[
+            "run",
+            "cases/seed-3-drawn.toml",
+            "--invariants",
+            "--no-record",
+        ],
+    );
+    assert!(
+        rerun.stdout.contains("twist halves checked: all held"),
+        "{rerun:?}"
+    );
+    assert!(rerun.stdout.contains("PASS safety_invariants"), "{rerun:?}");
+    // Without --invariants the criterion is not there.
+    let plain = hilbench(&dir, &["run", "cases/seed-3-drawn.toml", "--no-record"]);
+    assert!(!plain.stdout.contains("safety_invariants"), "{plain:?}");
+
+    // Two shards hold the twelve seeds between them, each once.
+    let mut seen: Vec<String> = Vec::new();
+    for k in ["1/2", "2/2"] {
+        let xml = format!("shard-{}.xml", &k[..1]);
+        let ran = hilbench(
+            &dir,
+            &["explore", "--seeds", "1..13", "--shard", k, "--junit", &xml],
+        );
+        assert_eq!(ran.code, Some(0), "{ran:?}");
+        let suite = junit(&dir.join(&xml));
+        assert_eq!(suite.tests, 6, "{k}");
+        seen.extend(suite.cases.into_iter().map(|c| c.name));
+    }
+    seen.sort();
+    let mut want = want;
+    want.sort();
+    assert_eq!(seen, want);
+
+    for bad in ["5..5", "9..3", "x"] {
+        let ran = hilbench(&dir, &["explore", "--seeds", bad]);
+        assert_eq!(ran.code, Some(2), "{bad}: {ran:?}");
+        assert!(ran.stderr.contains("--seeds"), "{bad}: {ran:?}");
+    }
+}

@@ -80,6 +80,7 @@ use crate::runtime::exec::TickTiming;
 use crate::runtime::exec::TimingReport;
 use crate::session::faults::FaultReport;
 use crate::session::faults::FaultWatch;
+use crate::session::invariants::{InvariantReport, Invariants};
 use crate::session::scenario::LoadedScenario;
 use crate::session::stop::Stoppable;
 use crate::session::stop::stop;
@@ -141,6 +142,9 @@ pub struct RunOptions<'a> {
     /// (`hilbench run --no-gain-check`): to watch an instability, never on hardware. Recorded
     /// in the metadata as `gain_check = "skipped"`; the oracle still judges the run.
     pub skip_gain_check: bool,
+    /// Check the safety invariants of [`crate::session::invariants`] on every tick (what
+    /// `hilbench explore` runs with); the findings are in [`RunReport::invariants`].
+    pub invariants: bool,
 }
 
 impl RunOptions<'_> {
@@ -235,6 +239,9 @@ pub struct RunReport {
     /// What each injected fault (`[[faults]]`) did and what came of it, judged
     /// ([`crate::session::faults`]); empty without faults.
     pub faults: Vec<FaultReport>,
+    /// What the per-tick safety invariants found ([`RunOptions::invariants`]); `None` when
+    /// they were not checked.
+    pub invariants: Option<InvariantReport>,
 }
 
 /// The state of one run: everything the two tasks touch.
@@ -266,6 +273,8 @@ struct Loop {
     watch: FaultWatch,
     /// The scenario (the fault judge's bounds come from its timeouts and rates).
     scenario_full: Box<crate::session::scenario::Scenario>,
+    /// The safety invariants, when the run checks them.
+    invariants: Option<Box<Invariants>>,
 }
 
 #[derive(Debug, Default)]
@@ -276,16 +285,21 @@ pub(crate) struct EventState {
     pub(crate) faulted: bool,
 }
 
-/// A bus endpoint that records every frame it moves.
+/// A bus endpoint that records every frame it moves (and shows every frame sent to the
+/// invariants, when the run checks them).
 pub(crate) struct RecordingBus<'a, B: CanBus> {
     pub inner: B,
     pub sink: Option<&'a mut RecordSink>,
     pub now: SimTime,
+    pub tap: Option<&'a mut Invariants>,
 }
 
 impl<B: CanBus> CanBus for RecordingBus<'_, B> {
     fn transmit(&mut self, frame: &firmware_sim::util::frame::CanFrame) -> Result<(), BusError> {
         self.inner.transmit(frame)?;
+        if let Some(t) = self.tap.as_deref_mut() {
+            t.sent(self.now, frame);
+        }
         if let Some(s) = self.sink.as_deref_mut() {
             s.push(
                 self.now,
@@ -354,6 +368,7 @@ impl System for Loop {
                 inner: self.bus.endpoint(EndpointId::CONTROLLER),
                 sink: self.sink.as_mut(),
                 now,
+                tap: self.invariants.as_deref_mut(),
             };
             if self.stopping {
                 self.ctrl.shutdown(clock, &mut bus)?;
@@ -692,6 +707,9 @@ impl Loop {
     }
 
     fn observe(&mut self, now: SimTime, t: &ControllerTick) {
+        if let Some(inv) = self.invariants.as_deref_mut() {
+            inv.tick(now, self.ctrl.fault().is_some());
+        }
         log_response(self.response.as_mut(), now, t);
         let truth = self.rig.truth();
         self.watch.observe(
@@ -1111,6 +1129,9 @@ fn build(
         fault_frames: (Vec::with_capacity(64), Vec::with_capacity(64)),
         watch: FaultWatch::default(),
         scenario_full: Box::new(sc.clone()),
+        invariants: opts
+            .invariants
+            .then(|| Box::new(Invariants::for_scenario(sc))),
     };
     let end = SimTime::from_nanos((duration_s * 1e9).round() as u64);
     Ok(Parts {
@@ -1340,6 +1361,16 @@ impl<C: Clock> Bench<C> {
             }
             None => Vec::new(),
         };
+        let invariants = sys.invariants.take().map(|inv| {
+            inv.finish(
+                self.exec.deadline(self.exec.next_tick()),
+                (cc.frames_sent, cc.frames_received),
+                stopped.record_stats.as_ref(),
+            )
+        });
+        if let Some(inv) = &invariants {
+            crate::session::invariants::judge(&mut summary, inv);
+        }
         RunReport {
             scenario: sys.scenario.clone(),
             seed: self.seed,
@@ -1358,6 +1389,7 @@ impl<C: Clock> Bench<C> {
             errors,
             step_response,
             faults,
+            invariants,
         }
     }
 

@@ -225,6 +225,7 @@ impl System for ControlLoop {
             inner: &mut self.bus,
             sink: self.sink.as_mut(),
             now,
+            tap: None,
         };
         if (self.stopping || self.bus_failed) && self.ctrl.shutdown(now, &mut bus).is_err() {
             // A failed bus refuses the zero command too; counted, and the arm's own
@@ -451,6 +452,7 @@ impl ControlLoop {
             step_response,
             // The faults of a split run are the emulator's (device side).
             faults: Vec::new(),
+            invariants: None,
         }
     }
 }

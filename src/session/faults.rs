@@ -33,7 +33,7 @@ use serde::Serialize;
 use crate::control::supervisor::{Fault, FaultCause};
 use crate::session::judge::CriterionResult;
 use crate::session::scenario::Scenario;
-use crate::session::summary::{RunVerdict, Summary};
+use crate::session::summary::Summary;
 
 /// A joint slower than this (rad/s, 0.06 deg/s) counts as stopped.
 pub const STOPPED_BELOW_RADPS: f64 = 1e-3;
@@ -327,15 +327,8 @@ pub fn judge(
             }
         });
     }
-    summary.passed = criteria.iter().all(|c| c.pass) && summary.verdict != RunVerdict::Interrupted;
-    if summary.verdict != RunVerdict::Interrupted {
-        summary.verdict = if summary.passed {
-            RunVerdict::Pass
-        } else {
-            RunVerdict::Fail
-        };
-    }
     summary.criteria = criteria;
+    summary.rejudge();
 }
 
 /// One cell of the built-in fault matrix: a fault, its trigger and what it must lead to.

@@ -8,7 +8,9 @@
 pub mod bench;
 pub mod control;
 pub mod emulate;
+pub mod explore;
 pub mod faults;
+pub mod invariants;
 pub mod judge;
 pub mod scenario;
 pub mod split;

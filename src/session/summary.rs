@@ -683,6 +683,21 @@ pub struct Summary {
 }
 
 impl Summary {
+    /// Sets `passed` and the verdict again from the criteria, after a later judge (the
+    /// fault expectations, the safety invariants) changed them. An interrupted run stays
+    /// interrupted.
+    pub fn rejudge(&mut self) {
+        self.passed =
+            self.criteria.iter().all(|c| c.pass) && self.verdict != RunVerdict::Interrupted;
+        if self.verdict != RunVerdict::Interrupted {
+            self.verdict = if self.passed {
+                RunVerdict::Pass
+            } else {
+                RunVerdict::Fail
+            };
+        }
+    }
+
     /// Marks the run as stopped before its end: never a pass, whatever its criteria say.
     pub fn mark_interrupted(&mut self) {
         self.passed = false;
