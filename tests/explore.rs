@@ -33,6 +33,17 @@ fn a_seeds_case_is_a_pure_function_of_the_seed() {
         assert_eq!(loaded.scenario.seed, seed);
         assert!(loaded.scenario.faults.iter().all(|f| f.expect.is_none()));
     }
+    // From slide's start many drawn tilts are out of reach (seed 8's, for one): they are
+    // drawn again, and every case still starts from a pose the arm reaches.
+    let slide = Scenario::resolve("slide").unwrap();
+    for seed in 1..60 {
+        let c = explore::draw(&slide.scenario, seed, &cfg);
+        let loaded = explore::case_scenario(&slide, &c).unwrap();
+        loaded
+            .scenario
+            .initial_q()
+            .unwrap_or_else(|e| panic!("slide seed {seed}: {e}"));
+    }
     let kinds: std::collections::BTreeSet<&str> = (1..200)
         .flat_map(|s| explore::draw(&base.scenario, s, &cfg).faults)
         .map(|f| f.kind.as_str())

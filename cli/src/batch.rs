@@ -339,12 +339,13 @@ pub fn run<P: Sync>(
         );
         return Ok(3);
     }
-    report(&done.results, &args.out)
+    report(&done.results, &args.out, noun)
 }
 
 /// Prints the summary table and the verdict on standard output and writes the files `out`
-/// asks for; the exit status: 0 when every cell passed, else 1.
-pub fn report(results: &BatchResults, out: &OutputArgs) -> anyhow::Result<u8> {
+/// asks for; the exit status: 0 when every cell passed, else 1. `noun` is what a cell is
+/// called in the verdict line (`cell`, `seed`).
+pub fn report(results: &BatchResults, out: &OutputArgs, noun: &str) -> anyhow::Result<u8> {
     let shard = &results.shard;
     if let Some(path) = &out.junit {
         write_file(path, "--junit", &junit(results))?;
@@ -365,11 +366,11 @@ pub fn report(results: &BatchResults, out: &OutputArgs) -> anyhow::Result<u8> {
         format!(" (shard {shard} of a batch of {} cells)", results.total)
     };
     if failed.is_empty() {
-        outln!("PASS: {n} of {n} cells passed{of}");
+        outln!("PASS: {n} of {n} {noun}s passed{of}");
         return Ok(0);
     }
     outln!(
-        "FAIL: {} of {n} cells failed{of}; each reruns alone with:",
+        "FAIL: {} of {n} {noun}s failed{of}; each reruns alone with:",
         failed.len()
     );
     for o in &failed {
@@ -614,7 +615,7 @@ pub fn merge(args: &MergeArgs) -> anyhow::Result<u8> {
         files.push((path, read_results(path)?));
     }
     let merged = join(&files)?;
-    report(&merged, &args.out)
+    report(&merged, &args.out, "cell")
 }
 
 /// Reads and checks one result file.
@@ -766,7 +767,9 @@ fn join(files: &[(&PathBuf, BatchResults)]) -> anyhow::Result<BatchResults> {
 
 /// The progress of a batch on standard error: on a terminal one line redrawn in place (a
 /// bar, done/total, failures, rate, ETA; a failed cell is said on a line of its own above
-/// it); otherwise one plain line per finished cell.
+/// it); otherwise plain lines: one per finished cell in a batch of up to
+/// [`EVERY_CELL_UP_TO`] cells, and in a larger one a line for each failed cell, the last
+/// one, and one a second at most for the rest (a CI log of 10 000 seeds stays readable).
 #[derive(Debug)]
 struct Progress {
     name: String,
@@ -775,7 +778,11 @@ struct Progress {
     done: usize,
     failed: usize,
     start: Instant,
+    last_line: Instant,
 }
+
+/// Batches up to this many cells get a progress line per cell when not on a terminal.
+const EVERY_CELL_UP_TO: usize = 100;
 
 impl Progress {
     fn new(name: &str, total: usize, tty: bool) -> Progress {
@@ -786,6 +793,7 @@ impl Progress {
             done: 0,
             failed: 0,
             start: Instant::now(),
+            last_line: Instant::now(),
         };
         p.draw();
         p
@@ -805,7 +813,12 @@ impl Progress {
                 errln!("\r\x1b[2KFAIL {}{failure}", escape_controls(&o.id));
             }
             self.draw();
-        } else {
+        } else if self.total <= EVERY_CELL_UP_TO
+            || !o.pass
+            || self.done == self.total
+            || self.last_line.elapsed().as_secs_f64() >= 1.0
+        {
+            self.last_line = Instant::now();
             errln!(
                 "[{}/{}] {} {} {:.1} s{failure}",
                 self.done,

@@ -655,7 +655,7 @@ fn explore_holds_on_clean_seeds_writes_what_it_ran_and_shards() {
     );
     assert_eq!(ran.code, Some(0), "{ran:?}");
     assert!(
-        ran.stdout.ends_with("PASS: 12 of 12 cells passed\n"),
+        ran.stdout.ends_with("PASS: 12 of 12 seeds passed\n"),
         "{ran:?}"
     );
     assert!(ran.stderr.contains("12 seeds in "), "{ran:?}");

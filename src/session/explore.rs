@@ -14,7 +14,8 @@
 //! [`grasp`] too):
 //!
 //! - the start tilt about tool x in [-15, 30] deg and about tool y in [-30, 30] deg, from the
-//!   base scenario's start position;
+//!   base scenario's start position (a tilt the arm cannot reach from there is drawn again,
+//!   up to 8 times, then the scenario's own tilt is kept);
 //! - the surface under the tool, 10-30 mm below the lowest point of the plate's rim: a plane,
 //!   a sphere of radius 0.07-0.3 m, a cylinder on its side of radius 0.05-0.15 m at any yaw,
 //!   or a superquadric with half extents 0.08-0.2 m (x, y) and 0.03-0.1 m (z, kept to a top
@@ -74,6 +75,9 @@ pub const FROZEN_CHECK_MIN_NOISE: f64 = 0.1;
 /// First contact within this (s) on a drawn surface, as property 1 asks: the base
 /// scenario's own limit is kept when it is longer.
 pub const ENVELOPE_CONTACT_WITHIN_S: f64 = 3.5;
+/// Draws of the perturbation before a seed whose tilted start the arm cannot reach keeps the
+/// scenario's own start tilt.
+const TILT_DRAWS: usize = 8;
 /// The most runs a shrink takes.
 pub const SHRINK_BUDGET: usize = 200;
 
@@ -279,16 +283,28 @@ pub fn draw(base: &Scenario, seed: u64, cfg: &Config) -> Case {
             FtSensorKind::Netcanoem => FtSensorKind::Ft300,
             FtSensorKind::Ft300 => FtSensorKind::Netcanoem,
         };
-        Perturbation {
-            tilt_deg: Some([
-                rng.uniform_range(-15.0, 30.0),
-                rng.uniform_range(-30.0, 30.0),
-            ]),
-            surface: Some((draw_surface(&mut rng), rng.uniform_range(0.010, 0.030))),
-            noise: Some(rng.uniform()),
-            gain: Some(rng.uniform_range(0.75, 1.0)),
-            sensor: (rng.next_u64() % 4 == 0).then_some(other),
+        let mut p = Perturbation::default();
+        for attempt in 1..=TILT_DRAWS {
+            p = Perturbation {
+                tilt_deg: Some([
+                    rng.uniform_range(-15.0, 30.0),
+                    rng.uniform_range(-30.0, 30.0),
+                ]),
+                surface: Some((draw_surface(&mut rng), rng.uniform_range(0.010, 0.030))),
+                noise: Some(rng.uniform()),
+                gain: Some(rng.uniform_range(0.75, 1.0)),
+                sensor: (rng.next_u64() % 4 == 0).then_some(other),
+            };
+            if grasp(base, &p).is_ok() {
+                break;
+            }
+            // The tilted start is out of the arm's reach from this scenario's start
+            // position: draw again; after TILT_DRAWS tries keep the scenario's tilt.
+            if attempt == TILT_DRAWS {
+                p.tilt_deg = None;
+            }
         }
+        p
     } else {
         Perturbation::default()
     };
