@@ -135,7 +135,6 @@ pub struct Rig {
     contact: contact::Model,
     /// The contact's friction state, relaxed when the rig is built.
     contact_state: contact::State,
-    ft_ids: (u16, u16),
     truth: Truth,
     counters: Counters,
 }
@@ -164,7 +163,6 @@ impl Rig {
         } else {
             None
         };
-        let base = u16::from(config.netcanoem.base_id) << 4;
         let mut rig = Rig {
             arm,
             ft,
@@ -172,7 +170,6 @@ impl Rig {
             surface,
             contact,
             contact_state: contact::State::new(),
-            ft_ids: (base, base | 0xF),
             truth: Truth {
                 time: SimTime::ZERO,
                 q_rad: Vector6::zeros(),
@@ -246,10 +243,12 @@ impl Rig {
         }
     }
 
-    /// The CAN ids the NETCANOEM answers on, `(first, last)`: its base id times 16 and the 15
-    /// after it.
+    /// The CAN ids the NETCANOEM answers on now, `(first, last)`: its base id times 16 and the
+    /// 15 after it. A SET_BASE_ID moves them at the board's next RESET, and the rig routes
+    /// frames to the board by the ids it answers on.
     pub fn ft_ids(&self) -> (u16, u16) {
-        self.ft_ids
+        let base = u16::from(self.ft.base_id()) << 4;
+        (base, base | 0xF)
     }
 
     /// The arm firmware's counters of accepted and rejected frames.
@@ -292,9 +291,7 @@ impl Device for Rig {
         self.counters.frames_in += 1;
         match frame.standard_id() {
             Some(id) if proto::is_arm_id(id) => self.arm.handle_frame(now, frame),
-            Some(id) if (self.ft_ids.0..=self.ft_ids.1).contains(&id) => {
-                self.ft.handle_frame(now, frame)
-            }
+            Some(id) if id >> 4 == u16::from(self.ft.base_id()) => self.ft.handle_frame(now, frame),
             _ => self.counters.foreign_frames += 1,
         }
     }

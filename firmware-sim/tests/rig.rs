@@ -105,6 +105,50 @@ fn frames_for_nobody_are_counted_as_foreign() {
     assert_eq!(rig.counters().foreign_frames, 2);
 }
 
+#[test]
+fn a_new_base_id_takes_effect_at_reset_and_the_rig_routes_by_it() {
+    let mut rig = Rig::new(&quiet_config(), 1).unwrap();
+    let mut now = SimTime::ZERO;
+    let replies = |rig: &mut Rig, now: SimTime, f: CanFrame| {
+        rig.handle_frame(now, &f);
+        rig.handle_tick(now);
+        // The arm's own status frames are not the sensor's answers.
+        std::iter::from_fn(|| rig.poll_transmit())
+            .filter(|f| {
+                !f.standard_id()
+                    .is_some_and(firmware_sim::arm::proto::is_arm_id)
+            })
+            .collect::<Vec<_>>()
+    };
+    let set = netcanoem::Request::SetBaseId { base: 0x21 }.to_frame(BASE);
+    let r = replies(&mut rig, now, set);
+    assert_eq!(r.len(), 1, "SET_BASE_ID is answered: {r:?}");
+    assert_eq!(rig.ft_ids(), (0x200, 0x20F), "the old base until the reset");
+    replies(&mut rig, now, netcanoem::Request::Reset.to_frame(BASE));
+    for _ in 0..50 {
+        now = SimTime(now.as_nanos() + 1_000_000);
+        rig.handle_tick(now);
+        while rig.poll_transmit().is_some() {}
+    }
+    assert_eq!(rig.netcanoem().base_id(), 0x21);
+    assert_eq!(rig.ft_ids(), (0x210, 0x21F));
+    let before = rig.counters().foreign_frames;
+    let r = replies(&mut rig, now, netcanoem::Request::ReadSg.to_frame(0x21));
+    let ids: Vec<_> = r.iter().filter_map(|f| f.standard_id()).collect();
+    assert_eq!(
+        ids,
+        [
+            netcanoem::can_id(0x21, netcanoem::Opcode::ReadSgA),
+            netcanoem::can_id(0x21, netcanoem::Opcode::ReadSgB)
+        ],
+        "READ_SG at the new base is answered there"
+    );
+    assert_eq!(rig.counters().foreign_frames, before);
+    let r = replies(&mut rig, now, netcanoem::Request::ReadSg.to_frame(BASE));
+    assert!(r.is_empty(), "nothing answers the old base: {r:?}");
+    assert_eq!(rig.counters().foreign_frames, before + 1);
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(64))]
     /// Any frames at any time never panic, never make the physics non-finite, and each one is
@@ -114,6 +158,8 @@ proptest! {
         frames in prop::collection::vec((0u16..0x800, prop::collection::vec(any::<u8>(), 0..=8), any::<bool>()), 0..200),
     ) {
         let mut rig = Rig::new(&RigConfig::default(), 3).unwrap();
+        // The sensor's ids when each frame arrived (a SET_BASE_ID and a RESET move them).
+        let mut ft_frames = 0u64;
         for (i, (id, data, rtr)) in frames.iter().enumerate() {
             let now = SimTime::from_millis(i as u64);
             let f = if *rtr {
@@ -121,6 +167,8 @@ proptest! {
             } else {
                 CanFrame::standard(*id, data).unwrap()
             };
+            let (first, last) = rig.ft_ids();
+            ft_frames += u64::from((first..=last).contains(id) && !firmware_sim::arm::proto::is_arm_id(*id));
             rig.handle_frame(now, &f);
             rig.handle_tick(now);
             while rig.poll_transmit().is_some() {}
@@ -130,7 +178,6 @@ proptest! {
         prop_assert!(t.contact.wrench_sensor.is_finite());
         let arm = rig.arm_counters();
         let ft = rig.netcanoem_status();
-        let ft_frames = frames.iter().filter(|(id, _, _)| (0x200..=0x20F).contains(id)).count() as u64;
         let arm_frames = frames.iter().filter(|(id, _, _)| firmware_sim::arm::proto::is_arm_id(*id)).count() as u64;
         prop_assert_eq!(rig.counters().foreign_frames, frames.len() as u64 - ft_frames - arm_frames);
         prop_assert_eq!(arm.frames_total(), arm_frames);
