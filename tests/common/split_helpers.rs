@@ -268,6 +268,7 @@ fn run_controller(
                 recorder: None,
                 overrun: None,
                 skip_gain_check: false,
+                invariants: false,
             },
         },
     )
