@@ -59,7 +59,7 @@ pub struct Violation {
 /// What the invariants found in one run.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct InvariantReport {
-    /// The first [`KEEP`] violations, and the first of every other invariant that broke, in
+    /// The first 16 violations, and the first of every other invariant that broke, in
     /// the order they happened.
     pub violations: Vec<Violation>,
     /// Every violation, counted.
