@@ -171,6 +171,7 @@ fn run_cell(
     let opts = hilbench::RunOptions {
         out: Some(mcap_path.clone()),
         seed: args.seed,
+        no_task_wall_timing: true,
         ..hilbench::RunOptions::default()
     };
     let report = hilbench::run(&loaded, &opts)?;

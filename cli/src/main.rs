@@ -154,6 +154,7 @@ impl RunCommon {
             overrun: self.overrun,
             skip_gain_check: self.no_gain_check,
             invariants: false,
+            no_task_wall_timing: false,
         })
     }
 }

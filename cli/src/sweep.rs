@@ -402,6 +402,7 @@ fn run_cell(
         out,
         duration_s: args.duration,
         stop: Some(&crate::signals::STOP),
+        no_task_wall_timing: true,
         ..RunOptions::default()
     };
     let report = match hilbench::run(&loaded, &options(None)) {

@@ -557,6 +557,8 @@ pub struct Executor<C: Clock> {
     consecutive: u64,
     stats: TimingStats,
     last: Option<TickTiming>,
+    /// Whether each task's run is also timed on the wall clock (two clock reads a task).
+    wall_timing: bool,
 }
 
 impl<C: Clock> Executor<C> {
@@ -575,7 +577,17 @@ impl<C: Clock> Executor<C> {
             halted_at: None,
             consecutive: 0,
             last: None,
+            wall_timing: true,
         })
+    }
+
+    /// Turns timing each task on the wall clock off (`false`) or on (the default). Off, a
+    /// task's wall time is 0 in [`TickTiming`] and the report's wall figures hold no samples;
+    /// the executor's own clock figures (overruns, execution times on its clock) are
+    /// unchanged. For batches of simulated runs, where nobody reads a task's wall time and
+    /// its two clock reads a task are a few per cent of a tick.
+    pub fn set_wall_timing(&mut self, on: bool) {
+        self.wall_timing = on;
     }
 
     /// The clock.
@@ -686,9 +698,13 @@ impl<C: Clock> Executor<C> {
             }
             let id = TaskId(i as u8);
             let clock_before = self.clock.now();
-            let wall_before = monotonic_ns();
+            let wall_before = if self.wall_timing { monotonic_ns() } else { 0 };
             let result = sys.run_task(id, deadline, tick);
-            let wall_ns = monotonic_ns().saturating_sub(wall_before);
+            let wall_ns = if self.wall_timing {
+                monotonic_ns().saturating_sub(wall_before)
+            } else {
+                0
+            };
             let clock_ns = self
                 .clock
                 .now()
@@ -697,7 +713,8 @@ impl<C: Clock> Executor<C> {
             timing.clock.ran_mask |= 1 << i;
             timing.clock.exec_ns[i] = clock_ns;
             timing.wall.exec_ns[i] = wall_ns;
-            self.stats.record_task(i, clock_ns, wall_ns);
+            self.stats
+                .record_task(i, clock_ns, self.wall_timing.then_some(wall_ns));
             result.map_err(|source| ExecError::Task {
                 task: id,
                 name: spec.name,
@@ -1110,6 +1127,39 @@ mod tests {
         assert_eq!(r.overruns, 0);
         let json = serde_json::to_string(&report).unwrap();
         assert!(json.contains("\"p999_ns\"") && json.contains("\"third\""));
+    }
+
+    #[test]
+    fn wall_timing_off_leaves_the_wall_figures_empty_and_the_clock_figures_as_they_were() {
+        let run = |wall: bool| {
+            let (clock, handle) = SimClock::mock();
+            let mut exec =
+                Executor::new(clock, three_tasks(), cfg(OverrunPolicy::LogOnly, 0)).unwrap();
+            exec.set_wall_timing(wall);
+            let mut sys = Tracer::slow(handle, Duration::from_micros(700), 0..30);
+            let mut wall_sum = 0u64;
+            exec.run_until(&mut sys, StopWhen::ticks(30), |_, t| {
+                wall_sum += t.wall.exec_ns.iter().sum::<u64>();
+                ControlFlow::Continue(())
+            })
+            .unwrap();
+            (exec.report(), wall_sum)
+        };
+        let (on, on_sum) = run(true);
+        let (off, off_sum) = run(false);
+        assert!(
+            on_sum > 0,
+            "timed on the wall clock: the tasks took some time"
+        );
+        assert_eq!(off_sum, 0);
+        let counts =
+            |r: &TimingReport| -> Vec<u64> { r.wall.tasks.iter().map(|t| t.exec.count).collect() };
+        assert_eq!(counts(&on), vec![30, 15, 10]);
+        assert_eq!(counts(&off), vec![0, 0, 0]);
+        assert_eq!(
+            serde_json::to_value(&on.clock).unwrap(),
+            serde_json::to_value(&off.clock).unwrap()
+        );
     }
 
     #[test]

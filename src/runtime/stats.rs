@@ -202,12 +202,13 @@ impl TimingStats {
         self.wake_latency.record(ns);
     }
 
-    /// Task `i` ran for `clock_ns` on the executor's clock and `wall_ns` on the wall clock.
-    pub(crate) fn record_task(&mut self, i: usize, clock_ns: u64, wall_ns: u64) {
+    /// Task `i` ran for `clock_ns` on the executor's clock and `wall_ns` on the wall clock
+    /// (`None`: not timed there).
+    pub(crate) fn record_task(&mut self, i: usize, clock_ns: u64, wall_ns: Option<u64>) {
         self.task_runs[i] += 1;
         self.task_max_clock_ns[i] = self.task_max_clock_ns[i].max(clock_ns);
-        if let Some(d) = self.task_wall.get_mut(i) {
-            d.record(wall_ns);
+        if let (Some(d), Some(ns)) = (self.task_wall.get_mut(i), wall_ns) {
+            d.record(ns);
         }
     }
 

@@ -145,6 +145,10 @@ pub struct RunOptions<'a> {
     /// Check the safety invariants of [`crate::session::invariants`] on every tick (what
     /// `hilbench explore` runs with); the findings are in [`RunReport::invariants`].
     pub invariants: bool,
+    /// Do not time each task on the wall clock (simulated runs only; a real-time run always
+    /// does): what batches of many runs (`sweep`, `faults`, `explore`) ask, since their
+    /// reports never show it. The report's `timing.wall` then holds no samples.
+    pub no_task_wall_timing: bool,
 }
 
 impl RunOptions<'_> {
@@ -1181,8 +1185,9 @@ impl Bench<SimClock> {
         let config = opts.exec_config(&loaded.scenario);
         build(loaded, opts, false, law)?.into_bench(|schedule| {
             let (clock, _handle) = SimClock::mock();
-            let exec = Executor::new(clock, schedule, config)
+            let mut exec = Executor::new(clock, schedule, config)
                 .map_err(|e| BenchError::Exec(e.to_string()))?;
+            exec.set_wall_timing(!opts.no_task_wall_timing);
             Ok((exec, None))
         })
     }

@@ -425,6 +425,7 @@ pub fn run_case(
     let opts = RunOptions {
         out,
         invariants: true,
+        no_task_wall_timing: true,
         ..RunOptions::default()
     };
     let ran = std::panic::catch_unwind(AssertUnwindSafe(|| match law {

@@ -269,6 +269,7 @@ fn run_controller(
                 overrun: None,
                 skip_gain_check: false,
                 invariants: false,
+                no_task_wall_timing: false,
             },
         },
     )
