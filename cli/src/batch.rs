@@ -277,11 +277,7 @@ fn run_one<P>(
     let t0 = Instant::now();
     let verdict = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_cell(cell)))
         .unwrap_or_else(|panic| {
-            let what = panic
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| panic.downcast_ref::<String>().cloned())
-                .unwrap_or_default();
+            let what = hilbench::session::explore::panic_message(panic.as_ref());
             CellVerdict {
                 pass: false,
                 failed: vec!["error".into()],

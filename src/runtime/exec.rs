@@ -698,13 +698,9 @@ impl<C: Clock> Executor<C> {
             }
             let id = TaskId(i as u8);
             let clock_before = self.clock.now();
-            let wall_before = if self.wall_timing { monotonic_ns() } else { 0 };
+            let wall_before = self.wall_timing.then(monotonic_ns);
             let result = sys.run_task(id, deadline, tick);
-            let wall_ns = if self.wall_timing {
-                monotonic_ns().saturating_sub(wall_before)
-            } else {
-                0
-            };
+            let wall_ns = wall_before.map(|t| monotonic_ns().saturating_sub(t));
             let clock_ns = self
                 .clock
                 .now()
@@ -712,9 +708,8 @@ impl<C: Clock> Executor<C> {
                 .saturating_sub(clock_before.as_nanos());
             timing.clock.ran_mask |= 1 << i;
             timing.clock.exec_ns[i] = clock_ns;
-            timing.wall.exec_ns[i] = wall_ns;
-            self.stats
-                .record_task(i, clock_ns, self.wall_timing.then_some(wall_ns));
+            timing.wall.exec_ns[i] = wall_ns.unwrap_or(0);
+            self.stats.record_task(i, clock_ns, wall_ns);
             result.map_err(|source| ExecError::Task {
                 task: id,
                 name: spec.name,

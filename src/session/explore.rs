@@ -432,7 +432,6 @@ pub fn run_case(
         None => run(loaded, &opts),
         Some(make) => run_with_law(loaded, &opts, make()),
     }));
-    let mut invariants = InvariantReport::default();
     match ran {
         Ok(Ok(report)) => CaseResult {
             seed,
@@ -452,34 +451,37 @@ pub fn run_case(
             faults,
             latched: report.fault.map(|f| f.cause.key()),
         },
-        Ok(Err(e)) => {
-            invariants.push("no_panic", 0.0, format!("the run could not start: {e}"));
-            CaseResult {
-                seed,
-                invariants,
-                criteria_failed: vec!["run"],
-                faults_started: 0,
-                faults,
-                latched: None,
-            }
-        }
-        Err(panic) => {
-            let what = panic
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| panic.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "a panic without a message".into());
-            invariants.push("no_panic", 0.0, format!("the run panicked: {what}"));
-            CaseResult {
-                seed,
-                invariants,
-                criteria_failed: vec!["run"],
-                faults_started: 0,
-                faults,
-                latched: None,
-            }
-        }
+        Ok(Err(e)) => not_run(seed, faults, format!("the run could not start: {e}")),
+        Err(panic) => not_run(
+            seed,
+            faults,
+            format!("the run panicked: {}", panic_message(panic.as_ref())),
+        ),
     }
+}
+
+/// The result of a case whose run never finished: a `no_panic` violation with `detail`.
+fn not_run(seed: u64, faults: usize, detail: String) -> CaseResult {
+    let mut invariants = InvariantReport::default();
+    invariants.push("no_panic", 0.0, detail);
+    CaseResult {
+        seed,
+        invariants,
+        criteria_failed: vec!["run"],
+        faults_started: 0,
+        faults,
+        latched: None,
+    }
+}
+
+/// The text of a caught panic's payload (a `&str` or `String` message; anything else says
+/// so).
+pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".into())
 }
 
 /// Whether `case` still breaks `invariant`.
